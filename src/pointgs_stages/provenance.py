@@ -1,0 +1,82 @@
+"""Source hashes that make Snakemake rerun a stage when its code changes.
+
+Snakemake reruns a rule when its ``script:`` changes, not when a module the rule calls changes. Each rule therefore
+carries, among its params, :func:`module_hash` of its stage module: a hash over the module's source and, transitively,
+every ``pointgs_stages`` module it imports. Editing ``splat/cpu.py`` changes the hash of ``fit``, ``render`` and
+``distill`` (which import it) and nothing else, so ``snakemake`` plans exactly those stages and what depends on them.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+from functools import lru_cache
+from pathlib import Path
+
+PACKAGE = "pointgs_stages"
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _module_file(name: str) -> Path | None:
+    """``pointgs_stages.a.b`` -> its source file (module or package ``__init__``), or None outside the package."""
+    if name != PACKAGE and not name.startswith(PACKAGE + "."):
+        return None
+    rel = name.split(".")[1:]
+    base = PACKAGE_DIR.joinpath(*rel)
+    if base.with_suffix(".py").is_file():
+        return base.with_suffix(".py")
+    if (base / "__init__.py").is_file():
+        return base / "__init__.py"
+    return None
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = module.split(".")
+                base = parts if is_package else parts[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                prefix = ".".join(base + ([node.module] if node.module else []))
+            else:
+                prefix = node.module or ""
+            found.add(prefix)
+            # `from pkg import submodule` imports a module too
+            found.update(f"{prefix}.{alias.name}" for alias in node.names)
+    return {name for name in found if _module_file(name) is not None}
+
+
+@lru_cache(maxsize=None)
+def module_hash(module: str) -> str:
+    """SHA-256 (first 16 hex digits) over the sources of ``module`` and the package modules it imports.
+
+    Args:
+        module: a stage name (``"fit"``) or a full module name (``"pointgs_stages.fit"``).
+    """
+    if not module.startswith(PACKAGE):
+        module = f"{PACKAGE}.{module}"
+    seen: dict[str, Path] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        path = _module_file(name)
+        if path is None or name in seen:
+            continue
+        seen[name] = path
+        todo.extend(_imports(path, name))
+        # importing pkg.sub runs pkg/__init__.py as well
+        parent = name.rsplit(".", 1)[0]
+        if parent != name:
+            todo.append(parent)
+    if module not in seen:
+        raise ValueError(f"no module {module} in {PACKAGE_DIR}")
+    digest = hashlib.sha256()
+    for name in sorted(seen):
+        digest.update(name.encode())
+        digest.update(seen[name].read_bytes())
+    return digest.hexdigest()[:16]
