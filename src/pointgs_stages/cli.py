@@ -164,6 +164,7 @@ def run_stage(
     outputs: Sequence[str],
     argv: Sequence[str] | None = None,
     optional_inputs: Sequence[str] = (),
+    options: Sequence[str] = (),
 ) -> int:
     """Parses the stage's command line, runs it with logging and timing, and turns user errors into one line.
 
@@ -176,6 +177,7 @@ def run_stage(
         outputs: output names (``--<name> PATH``).
         argv: command line without the program name (default ``sys.argv[1:]``).
         optional_inputs: input names that may be omitted (passed as None).
+        options: plain string arguments that are not files (``--part p0``), passed as str keywords (required).
 
     Returns:
         The exit status (0, or 2 on a user error). ``main`` functions pass it to ``sys.exit``.
@@ -184,6 +186,8 @@ def run_stage(
     for name in list(inputs) + list(outputs) + list(optional_inputs):
         flag = "--" + name.replace("_", "-")
         parser.add_argument(flag, dest=name, action="append", required=name not in optional_inputs, type=Path)
+    for name in options:
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, required=True)
     parser.add_argument("--config", default="{}", help="the stage's config section as JSON")
     parser.add_argument("--log", default=None, help="log file")
     parser.add_argument("--threads", type=int, default=1)
@@ -201,6 +205,8 @@ def run_stage(
         for name in list(inputs) + list(outputs) + list(optional_inputs):
             value = getattr(args, name)
             paths[name] = None if value is None else (value[0] if len(value) == 1 else value)
+        for name in options:
+            paths[name] = getattr(args, name)
         log.info("stage %s starting: %s", stage, json.dumps(config_to_dict(config), sort_keys=True))
         run(config, threads=args.threads, **paths)
     except PointGSError as exc:
