@@ -165,18 +165,20 @@ def run_stage(
     argv: Sequence[str] | None = None,
     optional_inputs: Sequence[str] = (),
     options: Sequence[str] = (),
+    multi: Sequence[str] = (),
 ) -> int:
     """Parses the stage's command line, runs it with logging and timing, and turns user errors into one line.
 
     Args:
         stage: the stage name, also the config section name used in messages.
         run: ``run(config, threads=int, **paths)``; each input/output name becomes a ``Path`` keyword (a list of
-            paths when given several times, e.g. ``--points a.h5 --points b.h5`` for multi-scene stages).
+            paths for names in ``multi``, e.g. ``--points a.h5 --points b.h5`` for multi-scene stages).
         config_cls: the stage's config dataclass.
         inputs: required input names (``--<name> PATH``).
         outputs: output names (``--<name> PATH``).
         argv: command line without the program name (default ``sys.argv[1:]``).
         optional_inputs: input names that may be omitted (passed as None).
+        multi: input/output names that may be given several times; always passed as a list of paths.
         options: plain string arguments that are not files (``--part p0``), passed as str keywords (required).
 
     Returns:
@@ -204,7 +206,12 @@ def run_stage(
         paths = {}
         for name in list(inputs) + list(outputs) + list(optional_inputs):
             value = getattr(args, name)
-            paths[name] = None if value is None else (value[0] if len(value) == 1 else value)
+            if name in multi:
+                paths[name] = list(value or [])
+            elif value is not None and len(value) > 1:
+                raise ConfigError(f"--{name.replace('_', '-')} given {len(value)} times; stage {stage} takes one")
+            else:
+                paths[name] = None if value is None else value[0]
         for name in options:
             paths[name] = getattr(args, name)
         log.info("stage %s starting: %s", stage, json.dumps(config_to_dict(config), sort_keys=True))
