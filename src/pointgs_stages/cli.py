@@ -117,13 +117,17 @@ def config_to_dict(config: Any) -> dict[str, Any]:
 
 
 def setup_logging(log_path: str | os.PathLike | None) -> None:
-    """Logs INFO and above to stderr and, when given, to ``log_path`` (truncated)."""
+    """Logs INFO and above to ``log_path`` (truncated) and to stderr; with a log file, stderr gets warnings only.
+
+    Under Snakemake the log file keeps the whole story while the console shows only what needs attention.
+    """
     root = logging.getLogger()
     root.handlers.clear()
     root.setLevel(logging.INFO)
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", "%H:%M:%S")
     stream = logging.StreamHandler(sys.stderr)
     stream.setFormatter(fmt)
+    stream.setLevel(logging.WARNING if log_path else logging.INFO)
     root.addHandler(stream)
     if log_path:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
