@@ -1,0 +1,336 @@
+"""Tests of the distill stage: scale quantiles, correspondence kernel vs reference, the loss by hand, sparse feature
+rendering vs the rasterizer, determinism, bad inputs, and a two-box toy scene end to end (distill + cluster)."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pointgs_stages import distill, splat
+from pointgs_stages.cluster import ClusterConfig
+from pointgs_stages.cluster import run as cluster_run
+from pointgs_stages.distill import DistillConfig
+from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5
+from pointgs_stages.io.masks import pack_masks
+
+# --------------------------------------------------------------------------------------------------------------
+# toy scene: two boxes of Gaussians seen by a ring of cameras, masks from rendering which box each pixel shows
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    forward = target - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.array([0.0, 0.0, 1.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    rotation = np.stack([right, down, forward])  # rows: camera x, y, z in world coordinates
+    w2c = np.eye(4)
+    w2c[:3, :3] = rotation
+    w2c[:3, 3] = -rotation @ eye
+    return w2c.astype(np.float32)
+
+
+def make_two_boxes(tmp_path, n_per_box=120, size=32, n_views=6, seed=0, levels=2):
+    """Writes gaussians.ply, renders.h5, masks.h5 of two boxes; masks: each box (fine) and, with levels=2, both."""
+    rng = np.random.default_rng(seed)
+    centres = np.array([[-0.8, 0.0, 0.0], [0.8, 0.0, 0.0]])
+    means = np.concatenate([c + rng.uniform(-0.35, 0.35, (n_per_box, 3)) for c in centres]).astype(np.float32)
+    box_of = np.repeat([0, 1], n_per_box)
+    n = len(means)
+    colours = np.where(box_of[:, None] == 0, [0.9, 0.1, 0.1], [0.1, 0.1, 0.9]).astype(np.float32)
+    cloud = GaussianCloud(
+        means=means,
+        sh_dc=((colours - 0.5) / 0.28209479177387814).astype(np.float32),
+        sh_rest=np.zeros((n, 0, 3), np.float32),
+        opacity_logits=np.full(n, 3.0, np.float32),
+        log_scales=np.full((n, 3), np.log(0.12), np.float32),
+        quats=np.tile(np.array([1, 0, 0, 0], np.float32), (n, 1)),
+    )
+    focal = size * 0.9
+    K = np.array([[focal, 0, size / 2], [0, focal, size / 2], [0, 0, 1]], np.float32)
+    w2cs = []
+    for v in range(n_views):
+        angle = 2 * np.pi * v / n_views + 0.3
+        eye = np.array([4.0 * np.sin(angle) * 0.6, -4.0 * np.cos(angle), 1.2])
+        w2cs.append(_look_at(eye, np.zeros(3)))
+    w2cs = np.stack(w2cs)
+    masks, views, levels_out, scales = [], [], [], []
+    one_hot = torch.from_numpy(np.eye(2, dtype=np.float32)[box_of])
+    for v in range(n_views):
+        camera = splat.Camera(torch.from_numpy(w2cs[v]), torch.from_numpy(K), size, size)
+        raster = splat.render_gaussians(
+            torch.from_numpy(means), torch.from_numpy(cloud.quats), torch.from_numpy(cloud.log_scales),
+            torch.from_numpy(cloud.opacity_logits), one_hot, camera, backend="reference",
+        )  # fmt: skip
+        colour = raster.color.detach().numpy()
+        for box in range(2):
+            mask = (colour[..., box] > colour[..., 1 - box]) & (raster.alpha.detach().numpy() > 0.5)
+            if mask.sum() > 0:
+                masks.append(mask), views.append(v), levels_out.append(0), scales.append(0.7)
+        if levels == 2:
+            mask = raster.alpha.detach().numpy() > 0.5
+            masks.append(mask), views.append(v), levels_out.append(1), scales.append(2.3)
+    runs, offsets = pack_masks(masks)
+    paths = {"gaussians": tmp_path / "gaussians.ply", "renders": tmp_path / "renders.h5", "masks": tmp_path / "masks.h5"}
+    write_gaussians_ply(paths["gaussians"], cloud)
+    write_h5(
+        paths["renders"], "render", {"K": K, "world_to_camera": w2cs},
+        attrs={"width": size, "height": size, "n_gaussians": n},
+    )  # fmt: skip
+    write_h5(
+        paths["masks"], "segment",
+        {"runs": runs, "offsets": offsets, "view": np.array(views, np.int32), "level": np.array(levels_out, np.int16),
+         "area": np.array([m.sum() for m in masks], np.int32), "scale": np.array(scales, np.float32)},
+        attrs={"width": size, "height": size, "n_views": n_views, "masker": "test", "dropped_no_depth": 0},
+    )  # fmt: skip
+    return paths, box_of
+
+
+TOY = dict(iterations=150, pixels_per_iter=200, knn_smooth=4, backend="reference", seed=0)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# quantile transform and gate
+
+
+def test_quantile_transform_maps_median_to_half_and_clips():
+    scales = np.array([0.1, 0.2, 0.5, 1.0, 3.0])
+    table = distill.quantile_table(scales, 101)
+    q = distill.scale_to_quantile(np.array([0.5, 0.1, 3.0, 0.05, 10.0]), table)
+    np.testing.assert_allclose(q, [0.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
+    # monotone between the sample scales
+    grid = np.linspace(0.1, 3.0, 50)
+    assert np.all(np.diff(distill.scale_to_quantile(grid, table)) >= 0)
+
+
+def test_quantile_transform_ties_map_to_block_middle():
+    table = distill.quantile_table(np.ones(7), 11)
+    np.testing.assert_allclose(distill.scale_to_quantile(np.array([1.0]), table), [0.5])
+
+
+def test_gated_features_normalised_and_use_the_gate():
+    rng = np.random.default_rng(0)
+    feats = rng.normal(size=(5, 4)).astype(np.float32)
+    data = {"features": feats, "gate_weight": np.array([0, 0, 100, -100.0]), "gate_bias": np.array([50, -50, -40, 40.0])}
+    out = distill.gated_features(data, 0.4)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-6)
+    # gate at 0.4: channel 0 open, 1 closed, 2 = sigmoid(0) half, 3 = sigmoid(0) half
+    expected = feats * np.array([1.0, 0.0, 0.5, 0.5], np.float32)
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(out, expected, atol=1e-5)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# correspondence, pair weights, loss
+
+
+def test_correspondence_kernel_matches_reference():
+    rng = np.random.default_rng(3)
+    for m, p in [(1, 5), (6, 40), (12, 70)]:
+        member = rng.random((m, p)) < 0.35
+        thresholds = np.array([m, 0, *rng.integers(0, m, 4)])
+        np.testing.assert_array_equal(
+            distill.scale_correspondence(member, thresholds), distill.scale_correspondence_reference(member, thresholds)
+        )
+
+
+def test_correspondence_by_hand():
+    # masks finest first: a0 = {0, 1}, a1 = {2}, a2 = {0, 1, 2, 3}
+    member = np.array([[1, 1, 0, 0], [0, 0, 1, 0], [1, 1, 1, 1]], bool)
+    corr = distill.scale_correspondence(member, np.array([0, 2, 3]))
+    # t = 0: tightest masks are a0, a0, a1, a2 -> only pixels 0 and 1 pair up
+    assert corr[0][0, 1] and not corr[0][0, 2] and not corr[0][2, 3] and not corr[0][0, 3]
+    # t = 2: only a2 is coarse enough -> everyone together
+    assert corr[1].all()
+    # t = 3 (above the largest): any shared mask -> everyone shares a2
+    assert corr[2].all()
+
+
+def test_pair_weights_emphasise_small_masks():
+    w = distill.pair_weights(np.array([10.0, 10.0, 100.0]), 10.0)
+    assert w[0, 1] == pytest.approx(10.0) and w[2, 2] == pytest.approx(1.0)
+    assert 1.0 < w[0, 2] < 10.0
+    np.testing.assert_array_equal(distill.pair_weights(np.array([5.0, 5.0]), 10.0), np.ones((2, 2)))
+
+
+def test_loss_equals_hand_computed_value_on_four_pixels():
+    # 4 pixels, one scale; features in 2D: pixels 0,1 along x, pixel 2 at 60 degrees, pixel 3 along -x
+    feats = torch.tensor([[1.0, 0.0], [1.0, 0.0], [0.5, np.sqrt(3) / 2], [-1.0, 0.0]])
+    corr_f = (feats @ feats.T)[None]
+    corr_m = torch.tensor([[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]], dtype=torch.float32)[None]
+    weight = torch.ones(4, 4)
+    weight[0, 1] = 2.0
+    upper = torch.ones(4, 4, dtype=torch.bool).triu(1)
+    positive = upper & (corr_m[0] > 0)  # (0,1) w 2 sim 1 ; (2,3) w 1 sim -0.5
+    negative = upper & (corr_m[0] == 0)  # (0,2) 0.5 ; (0,3) -1 ; (1,2) 0.5 ; (1,3) -1
+    loss = distill.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=True)
+    # positive term: -(2*1 + 1*max(-0.5, 0)) / 2 = -1 ; negative term: (0.5 + 0 + 0.5 + 0) / 4 = 0.25
+    assert float(loss) == pytest.approx(-0.75, abs=1e-6)
+    unclamped = distill.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=False)
+    assert float(unclamped) == pytest.approx(-(2.0 - 0.5) / 2 + 0.25, abs=1e-6)
+
+
+def test_select_pairs_keeps_hard_and_inconsistent_pairs():
+    corr_m = torch.zeros(2, 4, 4)
+    corr_m[:, 0, 1] = corr_m[:, 1, 0] = 1  # consistent positive
+    corr_m[0, 2, 3] = corr_m[0, 3, 2] = 1  # inconsistent
+    corr_f = torch.zeros(2, 4, 4)
+    corr_f[:, 0, 1] = 0.1  # hard positive (< 0.75)
+    corr_f[:, 0, 2] = 0.9  # hard negative (> 0.5)
+    pos, neg = distill.select_pairs(corr_m, corr_f, torch.Generator().manual_seed(0))
+    assert pos[0, 1] and pos[2, 3] and neg[2, 3] and neg[0, 2]
+    assert not pos.tril().any() and not neg.tril().any()
+
+
+def test_sample_scales_thresholds_and_ranges():
+    scales = np.array([0.2, 0.5, 1.0, 2.0])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        t, s = distill.sample_scales(scales, 6, rng)
+        assert t[0] == 4 and t[-1] == 0 and len(t) == 6
+        for ti, si in zip(t, s):
+            if ti == 4:
+                assert 1.0 <= si <= 4.0
+            elif ti == 0:
+                assert 0 <= si <= 0.2
+            else:
+                assert scales[ti - 1] <= si <= scales[ti]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# sparse rendering agrees with the rasterizer
+
+
+def test_sparse_feature_render_matches_rasterizer(tmp_path):
+    rng = np.random.default_rng(1)
+    n, size = 60, 24
+    means = torch.from_numpy(rng.uniform(-1, 1, (n, 3)).astype(np.float32))
+    quats = torch.from_numpy(rng.normal(size=(n, 4)).astype(np.float32))
+    log_scales = torch.full((n, 3), float(np.log(0.15)))
+    opacities = torch.full((n,), 0.7)
+    K = torch.tensor([[20.0, 0, 12], [0, 20.0, 12], [0, 0, 1]])
+    camera = splat.Camera(torch.from_numpy(_look_at(np.array([0.0, -4.0, 0.5]), np.zeros(3))), K, size, size)
+    tensors = {"means": means, "quats": quats, "log_scales": log_scales, "opacities": opacities}
+    pixel, gauss, weight = distill.composite_view_weights(tensors, camera, "reference", 0.0)
+    pool = np.arange(size * size)
+    view = distill.pool_weights(pixel, gauss, weight, pool, max_entries=10**6)
+    feats = torch.from_numpy(rng.normal(size=(n, 5)).astype(np.float32))
+    rows = np.arange(len(pool))
+    out_row, g, w = distill.gather_rows(view, rows)
+    sparse = torch.zeros(len(rows), 5).index_add_(0, torch.from_numpy(out_row), feats[g] * torch.from_numpy(w)[:, None])
+    projected = splat.project_gaussians(means, quats, log_scales, camera)
+    dense = splat.rasterize(projected, opacities, feats, camera, backend="reference").color.reshape(-1, 5)
+    torch.testing.assert_close(sparse, dense.detach(), atol=1e-5, rtol=1e-4)
+
+
+def test_pool_weights_keeps_heaviest_entries_per_pixel():
+    pixel = np.array([0, 0, 0, 3, 3, 5])
+    gauss = np.array([1, 2, 3, 1, 4, 9])
+    weight = np.array([0.1, 0.5, 0.3, 0.2, 0.05, 0.9], np.float32)
+    view = distill.pool_weights(pixel, gauss, weight, np.array([0, 3, 4]), max_entries=2)
+    np.testing.assert_array_equal(view.row_ptr, [0, 2, 4, 4])
+    np.testing.assert_array_equal(view.gaussians, [2, 3, 1, 4])
+    np.testing.assert_allclose(view.weights, [0.5, 0.3, 0.2, 0.05])
+
+
+# --------------------------------------------------------------------------------------------------------------
+# stage runs
+
+
+def _run_distill(paths, out, **config):
+    rc = distill.main(
+        ["--gaussians", str(paths["gaussians"]), "--renders", str(paths["renders"]), "--masks", str(paths["masks"]),
+         "--features", str(out), "--config", json.dumps(config)]
+    )  # fmt: skip
+    return rc
+
+
+@pytest.mark.slow
+def test_two_boxes_features_separate_and_cluster_into_two(tmp_path):
+    paths, box_of = make_two_boxes(tmp_path)
+    out = tmp_path / "features.h5"
+    assert _run_distill(paths, out, **TOY) == 0
+    data, _ = read_h5(out, "distill")
+    assert data["features"].shape == (len(box_of), 32) and data["loss"].shape == (TOY["iterations"],)
+    np.testing.assert_allclose(np.linalg.norm(data["features"], axis=1), 1.0, atol=1e-4)
+    assert data["loss"][-30:].mean() < data["loss"][:30].mean()
+    fine = float(distill.scale_to_quantile(np.array([0.7]), data["scale_quantiles"])[0])
+    gated = distill.gated_features(data, fine)
+    sim = gated @ gated.T
+    same = box_of[:, None] == box_of[None, :]
+    assert sim[same].mean() > sim[~same].mean() + 0.3
+    # cluster stage at the fine scale's quantile finds the two boxes
+    labels_path = tmp_path / "gaussian_labels.h5"
+    cluster_run(
+        ClusterConfig(scale_gate=fine, sample_fraction=1.0, min_samples_count=10), 1,
+        features=out, gaussians=paths["gaussians"], labels=labels_path,
+    )  # fmt: skip
+    labels_data, attrs = read_h5(labels_path, "cluster")
+    labels = labels_data["labels"]
+    assert attrs["n_clusters"] == 2
+    for box in range(2):
+        values, counts = np.unique(labels[box_of == box], return_counts=True)
+        assert counts.max() >= 0.95 * (box_of == box).sum()
+    assert len(set(labels[box_of == 0]) & set(labels[box_of == 1])) == 0 or (
+        np.bincount(labels[box_of == 0]).argmax() != np.bincount(labels[box_of == 1]).argmax()
+    )
+
+
+@pytest.mark.slow
+def test_same_seed_same_features(tmp_path):
+    paths, _ = make_two_boxes(tmp_path, n_per_box=40, size=24, n_views=3)
+    config = dict(TOY, iterations=20, pixels_per_iter=100)
+    assert _run_distill(paths, tmp_path / "a.h5", **config) == 0
+    assert _run_distill(paths, tmp_path / "b.h5", **config) == 0
+    assert _run_distill(paths, tmp_path / "c.h5", **dict(config, seed=1)) == 0
+    a, _ = read_h5(tmp_path / "a.h5", "distill")
+    b, _ = read_h5(tmp_path / "b.h5", "distill")
+    c, _ = read_h5(tmp_path / "c.h5", "distill")
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    assert not np.allclose(a["features"], c["features"])
+
+
+def test_no_masks_at_all_is_a_clear_error(tmp_path, capsys):
+    paths, _ = make_two_boxes(tmp_path, n_per_box=10, size=16, n_views=2)
+    write_h5(
+        paths["masks"], "segment",
+        {"runs": np.zeros(0, np.int32), "offsets": np.zeros(1, np.int64), "view": np.zeros(0, np.int32),
+         "level": np.zeros(0, np.int16), "area": np.zeros(0, np.int32), "scale": np.zeros(0, np.float32)},
+        attrs={"width": 16, "height": 16, "n_views": 2, "masker": "test", "dropped_no_depth": 0},
+    )  # fmt: skip
+    out = tmp_path / "features.h5"
+    assert _run_distill(paths, out, **dict(TOY, iterations=2)) == 2
+    assert "holds no masks" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_single_mask_is_handled(tmp_path):
+    paths, box_of = make_two_boxes(tmp_path, n_per_box=15, size=16, n_views=2, levels=2)
+    with h5py.File(paths["masks"], "r") as f:
+        runs, offsets = f["runs"][()], f["offsets"][()]
+        views, scale, area = f["view"][()], f["scale"][()], f["area"][()]
+    last = len(views) - 1  # the union mask of the last view
+    write_h5(
+        paths["masks"], "segment",
+        {"runs": runs[offsets[last] : offsets[last + 1]], "offsets": np.array([0, offsets[last + 1] - offsets[last]]),
+         "view": views[last:], "level": np.array([1], np.int16), "area": area[last:], "scale": scale[last:]},
+        attrs={"width": 16, "height": 16, "n_views": 2, "masker": "test", "dropped_no_depth": 0},
+    )  # fmt: skip
+    out = tmp_path / "features.h5"
+    assert _run_distill(paths, out, **dict(TOY, iterations=10, pixels_per_iter=50)) == 0
+    data, _ = read_h5(out, "distill")
+    assert np.all(np.isfinite(data["loss"])) and np.all(np.isfinite(data["features"]))
+    np.testing.assert_allclose(data["scale_quantiles"], scale[last])
+
+
+def test_bad_config_key_is_refused(tmp_path, capsys):
+    paths, _ = make_two_boxes(tmp_path, n_per_box=10, size=16, n_views=2)
+    assert _run_distill(paths, tmp_path / "f.h5", iteratons=3) == 2
+    assert "distill.iteratons" in capsys.readouterr().err
+    with pytest.raises(Exception, match="pixels_per_iter"):
+        DistillConfig(pixels_per_iter=0)
