@@ -13,7 +13,6 @@ needed. Preprocessed layout (Pointcept and others)::
 
 from __future__ import annotations
 
-import logging
 import re
 from pathlib import Path
 
@@ -22,7 +21,6 @@ import numpy as np
 from pointgs_stages.datasets import S3DIS_CLASSES, Scene, check_points, remap_labels
 from pointgs_stages.errors import InputError
 
-log = logging.getLogger(__name__)
 
 #: Annotation classes that are folded into another class.
 CLASS_ALIASES = {"stairs": "clutter"}

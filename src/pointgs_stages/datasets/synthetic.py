@@ -40,7 +40,7 @@ import numpy as np
 from pointgs_stages.datasets import S3DIS_CLASSES
 from pointgs_stages.errors import ConfigError
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("pointgs.synthetic")
 
 GENERATOR_VERSION = 1
 
