@@ -35,10 +35,10 @@ def _gaussian_window_1d(size: int, sigma: float, dtype: torch.dtype) -> torch.Te
     return (weights / weights.sum()).to(dtype)
 
 
-def _blur(x: torch.Tensor, window: torch.Tensor) -> torch.Tensor:
-    """Separable Gaussian blur of [B, C, H, W] per channel, zero padded to the same size."""
+def _blur(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Separable zero-padded Gaussian blur of [B, C, H, W] per channel, same size out (two depthwise convs)."""
     channels = x.shape[1]
-    size = window.numel()
+    window = _gaussian_window_1d(size, SSIM_SIGMA, x.dtype).to(x.device)
     horizontal = window.view(1, 1, 1, size).expand(channels, 1, 1, size)
     vertical = window.view(1, 1, size, 1).expand(channels, 1, size, 1)
     x = F.conv2d(x, horizontal, padding=(0, size // 2), groups=channels)
@@ -59,12 +59,13 @@ def ssim_map(image: torch.Tensor, target: torch.Tensor, window_size: int = SSIM_
     if image.shape != target.shape:
         raise ValueError(f"image {tuple(image.shape)} and target {tuple(target.shape)} differ in shape")
     x, y = _as_nchw(image), _as_nchw(target)
-    window = _gaussian_window_1d(window_size, SSIM_SIGMA, x.dtype).to(x.device)
-    mu_x, mu_y = _blur(x, window), _blur(y, window)
+    # one depthwise blur of all five moment images at once: [B, 5C, H, W]
+    blurred = _blur(torch.cat([x, y, x * x, y * y, x * y], dim=1), window_size)
+    mu_x, mu_y, e_xx, e_yy, e_xy = blurred.chunk(5, dim=1)
     mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
-    sigma_xx = _blur(x * x, window) - mu_xx
-    sigma_yy = _blur(y * y, window) - mu_yy
-    sigma_xy = _blur(x * y, window) - mu_xy
+    sigma_xx = e_xx - mu_xx
+    sigma_yy = e_yy - mu_yy
+    sigma_xy = e_xy - mu_xy
     numerator = (2.0 * mu_xy + SSIM_C1) * (2.0 * sigma_xy + SSIM_C2)
     denominator = (mu_xx + mu_yy + SSIM_C1) * (sigma_xx + sigma_yy + SSIM_C2)
     return numerator / denominator
