@@ -1,0 +1,43 @@
+# PointGS: unsupervised 3D point cloud segmentation with 3D Gaussian Splatting.
+#
+#   snakemake -j2                                   # the default dataset (config: default_dataset), PointGS + baseline
+#   snakemake -j2 results/s3dis_area5/miou.json --config s3dis_root=/path/to/Stanford3dDataset_v1.2_Aligned_Version
+#   snakemake -j2 results/demo/sweeps/scale_gate.tsv
+#
+# The logic lives in src/pointgs_stages; each rule file below is one paper stage (see ../shared/DESIGN.md).
+
+import os
+
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+# Found next to this Snakefile, so `snakemake -s /path/to/Snakefile -d /scratch/run` works from anywhere.
+configfile: os.path.join(workflow.basedir, "config/config.yaml")
+
+
+report: "workflow/report/workflow.rst"
+
+
+wildcard_constraints:
+    ds=r"[^/]+",
+    sc=r"[^/]+",
+    p=r"p\d+",
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/ingest.smk"
+include: "workflow/rules/project.smk"
+include: "workflow/rules/fit.smk"
+include: "workflow/rules/segment.smk"
+include: "workflow/rules/distill.smk"
+include: "workflow/rules/align.smk"
+include: "workflow/rules/evaluate.smk"
+
+
+rule all:
+    input:
+        f"results/{config['default_dataset']}/miou.json",
+        f"results/{config['default_dataset']}/baseline/miou.json",
+    default_target: True

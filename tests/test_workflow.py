@@ -1,0 +1,222 @@
+"""The Snakemake workflow: config validation, the DAG, variants, partial reruns, and the tiny end-to-end run."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import run_snakemake
+
+REPO = Path(__file__).resolve().parents[1]
+
+# stage section -> (module, config dataclass)
+STAGE_CONFIGS = {
+    "partition": ("partition", "PartitionConfig"),
+    "project": ("project", "ProjectConfig"),
+    "fit": ("fit", "FitConfig"),
+    "render": ("render", "RenderConfig"),
+    "segment": ("segment", "SegmentConfig"),
+    "distill": ("distill", "DistillConfig"),
+    "cluster": ("cluster", "ClusterConfig"),
+    "align": ("align", "AlignConfig"),
+    "transfer": ("transfer", "TransferConfig"),
+    "group": ("group", "GroupConfig"),
+    "evaluate": ("evaluate", "EvaluateConfig"),
+    "baseline": ("baseline", "BaselineConfig"),
+}
+
+
+def snakemake(workdir: Path, *args: str, check: bool = True, timeout: int = 900):
+    return run_snakemake(workdir, *args, check=check, timeout=timeout)
+
+
+def planned_rules(proc: subprocess.CompletedProcess) -> dict[str, int]:
+    """Rule -> job count from a dry run's job-stats table."""
+    counts = {}
+    text = proc.stdout + proc.stderr
+    if "Nothing to be done" in text:
+        return counts
+    table = text.split("Job stats:", 1)[1]
+    for line in table.splitlines()[3:]:
+        parts = line.split()
+        if len(parts) != 2 or parts[0] == "total":
+            if parts and parts[0] == "total":
+                break
+            continue
+        counts[parts[0]] = int(parts[1])
+    return counts
+
+
+# ------------------------------------------------------------------ config
+
+
+def _schema():
+    with open(REPO / "workflow" / "schemas" / "config.schema.yaml") as fh:
+        return yaml.safe_load(fh)
+
+
+@pytest.mark.parametrize("section", sorted(STAGE_CONFIGS))
+def test_schema_defaults_match_stage_dataclasses(section):
+    """The schema's defaults and keys are the stage dataclass's: one source of truth, checked."""
+    module, cls_name = STAGE_CONFIGS[section]
+    cls = getattr(importlib.import_module(f"pointgs_stages.{module}"), cls_name)
+    schema = _schema()["properties"][section]
+    assert schema.get("additionalProperties") is False, f"{section}: unknown keys must be refused"
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    assert set(schema["properties"]) == set(fields), f"{section}: schema keys differ from {cls_name}"
+    defaults = dataclasses.asdict(cls())
+    for name, prop in schema["properties"].items():
+        assert "default" in prop, f"{section}.{name} has no default in the schema"
+        expected = json.loads(json.dumps(defaults[name]))  # tuples -> lists
+        assert prop["default"] == expected, f"{section}.{name}: schema {prop['default']!r} != dataclass {expected!r}"
+        assert prop.get("description"), f"{section}.{name} is undocumented in the schema"
+
+
+def test_config_yaml_only_sets_known_keys():
+    with open(REPO / "config" / "config.yaml") as fh:
+        cfg = yaml.safe_load(fh)
+    schema = _schema()
+    for key, value in cfg.items():
+        assert key in schema["properties"], key
+        if isinstance(value, dict) and key in STAGE_CONFIGS:
+            assert set(value) <= set(schema["properties"][key]["properties"]), key
+
+
+def test_bad_config_key_fails_before_any_job(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cluster:\n  scale_gatee: 0.3\n")
+    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    assert proc.returncode != 0
+    assert "scale_gatee" in proc.stdout + proc.stderr
+
+
+def test_bad_config_type_names_the_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fit:\n  iterations: many\n")
+    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    assert proc.returncode != 0
+    assert "iterations" in proc.stdout + proc.stderr
+
+
+def test_bad_dataset_override_names_the_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("datasets:\n  tiny:\n    overrides:\n      cluster: {min_cluster_size: -3}\n")
+    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    assert proc.returncode != 0
+    assert "min_cluster_size" in proc.stdout + proc.stderr
+
+
+def test_unknown_variant_key_is_refused(tmp_path):
+    proc = snakemake(tmp_path, "-n", "results/tiny~cluster.no_such_key=1/miou.json", check=False)
+    assert proc.returncode != 0
+    assert "cluster.no_such_key" in proc.stdout + proc.stderr
+
+
+# ------------------------------------------------------------------ DAG
+
+
+def test_dry_run_plans_the_whole_dag(tmp_path):
+    proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "results/tiny/baseline/miou.json")
+    rules = planned_rules(proc)
+    # partition is a checkpoint: the per-part jobs are planned once it has run
+    for rule in ("synthesize", "ingest", "partition", "baseline", "evaluate_baseline", "group", "evaluate"):
+        assert rule in rules, (rule, rules)
+
+
+def test_dry_run_s3dis_needs_its_root(tmp_path):
+    proc = snakemake(tmp_path, "-n", "results/s3dis_area5/miou.json", "--config", "s3dis_root=/nonexistent/s3dis",
+                     check=False)  # fmt: skip
+    assert proc.returncode != 0
+    assert "/nonexistent/s3dis" in proc.stdout + proc.stderr
+
+
+@pytest.mark.shared
+def test_dry_run_shared_s3dis_room(tmp_path, shared_data):
+    proc = snakemake(tmp_path, "-n", "results/s3dis_area5/baseline/miou.json", "--config",
+                     f"s3dis_root={shared_data / 's3dis_sample'}")  # fmt: skip
+    assert planned_rules(proc)["ingest"] == 1
+
+
+# ------------------------------------------------------------------ end to end
+
+
+@pytest.mark.slow
+def test_end_to_end_tiny(tiny_run):
+    for method in ("", "baseline/"):
+        metrics = json.loads((tiny_run / f"results/tiny/{method}miou.json").read_text())
+        for key in ("miou", "oacc", "macc"):
+            assert 0.0 <= metrics[key] <= 100.0
+        assert metrics["num_classes"] == 13
+        assert (tiny_run / f"results/tiny/{method}confusion.png").stat().st_size > 0
+    scene_dirs = [p for p in (tiny_run / "results/tiny").iterdir() if p.is_dir() and p.name.startswith("Area_")]
+    assert scene_dirs
+    for scene in scene_dirs:
+        for name in ("points.h5", "gt.h5", "parts.h5", "point_labels.h5", "segmented.ply", "gaussians_labelled.ply"):
+            assert (scene / name).is_file(), name
+        parts = [p for p in scene.iterdir() if p.is_dir() and re.fullmatch(r"p\d+", p.name)]
+        assert parts
+        for part in parts:
+            for name in ("views.h5", "gaussians.ply", "fit.json", "renders.h5", "masks.h5", "features.h5",
+                         "gaussian_labels.h5", "alignment.json", "aligned.h5"):  # fmt: skip
+                assert (part / name).is_file(), (part, name)
+    # every rule wrote its benchmark and log
+    assert list((tiny_run / "benchmarks/tiny").rglob("*.tsv"))
+    assert list((tiny_run / "logs/tiny").rglob("*.log"))
+    # nothing half-written is left behind
+    assert not list((tiny_run / "results").rglob("*.tmp"))
+    # and a second run has nothing to do
+    proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "results/tiny/baseline/miou.json")
+    assert planned_rules(proc) == {}
+
+
+@pytest.mark.slow
+def test_cluster_parameter_change_reruns_cluster_onwards_only(tiny_run):
+    proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "--config", "cluster={scale_gate: 0.3}")
+    rules = planned_rules(proc)
+    assert set(rules) == {"cluster", "align", "transfer", "group", "evaluate"}, rules
+
+
+@pytest.mark.slow
+def test_fit_parameter_change_never_reruns_ingest_or_project(tiny_run):
+    override = tiny_run / "fit_override.yaml"
+    override.write_text("datasets:\n  tiny:\n    overrides:\n      fit: {iterations: 121}\n")
+    proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "--configfile", str(override))
+    rules = planned_rules(proc)
+    assert "fit" in rules and "evaluate" in rules
+    assert not {"synthesize", "ingest", "partition", "project", "baseline"} & set(rules), rules
+
+
+@pytest.mark.slow
+def test_module_edit_reruns_its_stage(tiny_run, tmp_path):
+    """Editing a stage's library module (not a rule file) reruns that stage: its source hash is a param."""
+    from pointgs_stages import provenance
+
+    before = provenance.module_hash("cluster")
+    copy = tmp_path / "pkg"
+    shutil.copytree(REPO / "src" / "pointgs_stages", copy / "pointgs_stages")
+    (copy / "pointgs_stages" / "cluster.py").write_text(
+        (copy / "pointgs_stages" / "cluster.py").read_text() + "\n# an edit\n"
+    )
+    code = (
+        "import sys; sys.path.insert(0, %r); from pointgs_stages import provenance; "
+        "print(provenance.module_hash('cluster'), provenance.module_hash('fit'))" % str(copy)
+    )
+    after_cluster, after_fit = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                              check=True).stdout.split()  # fmt: skip
+    assert after_cluster != before
+    assert after_fit == provenance.module_hash("fit")
+
+
+@pytest.mark.slow
+def test_variant_reuses_upstream_artifacts(tiny_run):
+    proc = snakemake(tiny_run, "-n", "results/tiny~cluster.scale_gate=0.3/miou.json")
+    rules = planned_rules(proc)
+    assert set(rules) == {"cluster", "align", "transfer", "group", "evaluate"}, rules

@@ -1,0 +1,63 @@
+# gaussian_labels + points -> alignment.json + aligned.h5 (KDE denoising, diameter scale, ICP over 24 orientations)
+# all parts' aligned labels + points -> point_labels.h5 + segmented.ply (+ labelled 3D-GS PLY).
+
+
+rule align:
+    input:
+        labels=lambda w: part_path(w.ds, "cluster", w.sc, w.p, "gaussian_labels.h5"),
+        points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        parts=lambda w: scene_path(w.ds, "partition", w.sc, "parts.h5"),
+    output:
+        alignment="results/{ds}/{sc}/{p}/alignment.json",
+        aligned="results/{ds}/{sc}/{p}/aligned.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "align"),
+        code=code("align"),
+    log:
+        log_path("align", per_part=True),
+    benchmark:
+        bench_path("align", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=20,
+    shell:
+        "{PY}.align --labels {input.labels} --points {input.points} --parts {input.parts} --part {wildcards.p}"
+        " --alignment {output.alignment} --aligned {output.aligned} --config {params.cfg:q}"
+        " --threads {threads} --log {log}"
+
+
+def transfer_inputs(w):
+    names = parts(w.ds, w.sc)
+    return {
+        "points": scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        "parts": scene_path(w.ds, "partition", w.sc, "parts.h5"),
+        "aligned": [part_path(w.ds, "align", w.sc, p, "aligned.h5") for p in names],
+        "gaussians": [gaussians_ply(w.ds, w.sc, p) for p in names],
+    }
+
+
+rule transfer:
+    input:
+        unpack(transfer_inputs),
+    output:
+        point_labels="results/{ds}/{sc}/point_labels.h5",
+        segmented="results/{ds}/{sc}/segmented.ply",
+        labelled_gaussians="results/{ds}/{sc}/gaussians_labelled.ply",
+    params:
+        cfg=lambda w: stage_json(w.ds, "transfer"),
+        aligned=lambda w, input: " ".join(f"--aligned {p}" for p in input.aligned),
+        gaussians=lambda w, input: " ".join(f"--gaussians {p}" for p in input.gaussians),
+        code=code("transfer"),
+    log:
+        log_path("transfer"),
+    benchmark:
+        bench_path("transfer")
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=20,
+    shell:
+        "{PY}.transfer --points {input.points} --parts {input.parts} {params.aligned} {params.gaussians}"
+        " --point-labels {output.point_labels} --segmented {output.segmented}"
+        " --labelled-gaussians {output.labelled_gaussians} --config {params.cfg:q} --threads {threads} --log {log}"

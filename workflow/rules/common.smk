@@ -1,0 +1,263 @@
+# Input functions, config handling and path helpers shared by every rule file.
+#
+# Variants. A dataset directory name may carry parameter overrides after a "~", e.g.
+#     results/demo~cluster.scale_gate=0.3,cluster.min_cluster_size=5/miou.json
+# Every stage reads its params from `stage_config(ds, stage)`, which applies the dataset's own `overrides` and then the
+# variant's. Each artifact is looked up in the *canonical* directory of its stage: the base dataset plus only those
+# overrides that touch that stage or a stage upstream of it. So a variant of `cluster` reuses the base dataset's
+# views, Gaussians, renders, masks and features and computes only cluster -> align -> ... -> evaluate. Sweeps and
+# ablations (workflow/rules/sweep.smk) are lists of such variants.
+
+import copy
+import glob
+import json
+import os
+from pathlib import Path
+
+import h5py
+import yaml
+from snakemake.utils import validate
+
+from pointgs_stages.provenance import module_hash
+
+# The stages in data-flow order. An override of a stage's section affects that stage and every later one.
+STAGE_ORDER = [
+    "partition", "project", "fit", "render", "segment", "distill", "cluster", "align", "transfer", "group",
+    "evaluate",
+]
+# Sections that form no part of the PointGS chain: baseline depends on ingest only.
+SIDE_STAGES = ["baseline"]
+CLASS_SETS = {
+    "s3dis": [
+        "ceiling", "floor", "wall", "beam", "column", "window", "door", "table", "chair", "sofa", "bookcase", "board",
+        "clutter",
+    ],
+    "scannet20": [
+        "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window", "bookshelf", "picture",
+        "counter", "desk", "curtain", "refrigerator", "shower-curtain", "toilet", "sink", "bathtub", "otherfurniture",
+    ],
+}
+
+WORKFLOW_ROOT = Path(workflow.basedir) / "workflow"
+
+
+def _load_dataset_files():
+    """Declared datasets: config/datasets/*.yaml, each holding `name: {...}`; --config/--configfile entries win."""
+    declared = {}
+    folder = Path(config.get("datasets_dir", "config/datasets"))
+    if not folder.is_absolute() and not folder.is_dir():
+        folder = WORKFLOW_ROOT.parent / folder  # relative to the repository when run with -d elsewhere
+    for path in sorted(glob.glob(str(folder / "*.yaml"))):
+        with open(path) as fh:
+            content = yaml.safe_load(fh) or {}
+        if not isinstance(content, dict):
+            raise ValueError(f"{path}: expected a mapping of dataset name -> settings")
+        declared.update(content)
+    for name, settings in (config.get("datasets") or {}).items():
+        declared[name] = {**declared.get(name, {}), **(settings or {})}
+    config["datasets"] = declared
+
+
+_load_dataset_files()
+validate(config, str(WORKFLOW_ROOT / "schemas" / "config.schema.yaml"))
+with open(WORKFLOW_ROOT / "schemas" / "config.schema.yaml") as _fh:
+    _SECTION_SCHEMAS = yaml.safe_load(_fh)["properties"]
+
+
+def check_section(stage, section, where):
+    """Validates a (merged) stage section against the schema, so bad overrides fail before any job runs."""
+    import jsonschema
+
+    try:
+        jsonschema.validate(section, _SECTION_SCHEMAS[stage])
+    except jsonschema.ValidationError as exc:
+        key = ".".join(str(k) for k in exc.absolute_path)
+        raise ValueError(f"{where}: invalid config {stage}{'.' + key if key else ''}: {exc.message}") from None
+
+
+for _name, _settings in config["datasets"].items():
+    validate(_settings, str(WORKFLOW_ROOT / "schemas" / "dataset.schema.yaml"))
+    if "~" in _name or "/" in _name:
+        raise ValueError(f"dataset name {_name!r}: '~' and '/' are reserved (variants, paths)")
+    for _stage, _section in (_settings.get("overrides") or {}).items():
+        if _stage not in _SECTION_SCHEMAS or _stage in ("datasets",):
+            raise ValueError(f"dataset {_name}: overrides name unknown stage {_stage!r}")
+        check_section(_stage, {**config[_stage], **_section}, f"dataset {_name} overrides")
+
+
+def _deep_merge(base, extra):
+    out = copy.deepcopy(base)
+    for key, value in (extra or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def parse_variant(ds):
+    """'demo~cluster.scale_gate=0.3,fit.iterations=500' -> ('demo', {('cluster', 'scale_gate'): 0.3, ...})."""
+    base, _, spec = ds.partition("~")
+    if base not in config["datasets"]:
+        raise ValueError(f"unknown dataset {base!r}; declared: {sorted(config['datasets'])}")
+    overrides = {}
+    for item in filter(None, spec.split(",")):
+        key, sep, value = item.partition("=")
+        section, _, name = key.partition(".")
+        if not sep or not name or (section not in STAGE_ORDER and section not in SIDE_STAGES):
+            raise ValueError(f"variant {ds!r}: {item!r} is not <stage>.<key>=<value> with a known stage")
+        if name not in config.get(section, {}):
+            raise ValueError(f"variant {ds!r}: unknown config key {section}.{name}")
+        overrides[(section, name)] = yaml.safe_load(value)
+        check_section(section, {**config[section], name: overrides[(section, name)]}, f"variant {ds!r}")
+    return base, overrides
+
+
+def variant_name(base, overrides):
+    """Canonical directory name of a variant: overrides sorted by stage order, then key."""
+    if not overrides:
+        return base
+    order = {s: i for i, s in enumerate(STAGE_ORDER + SIDE_STAGES)}
+    items = sorted(overrides.items(), key=lambda kv: (order[kv[0][0]], kv[0][1]))
+    return base + "~" + ",".join(f"{s}.{k}={json.dumps(v) if not isinstance(v, str) else v}" for (s, k), v in items)
+
+
+def stage_dir(ds, stage):
+    """The directory holding `stage`'s artifacts for dataset (variant) `ds`: results/<canonical name>."""
+    base, overrides = parse_variant(ds)
+    if stage == "ingest":
+        return f"results/{base}"
+    if stage in SIDE_STAGES:
+        kept = {k: v for k, v in overrides.items() if k[0] == stage}
+    else:
+        limit = STAGE_ORDER.index(stage)
+        kept = {k: v for k, v in overrides.items() if k[0] in STAGE_ORDER and STAGE_ORDER.index(k[0]) <= limit}
+    return f"results/{variant_name(base, kept)}"
+
+
+def dataset(ds):
+    """The settings of the base dataset of `ds`, with its root resolved."""
+    base, _ = parse_variant(ds)
+    settings = dict(config["datasets"][base])
+    if "root" in settings:
+        settings["root"] = settings["root"].format(**{k: v for k, v in config.items() if isinstance(v, str)})
+    return settings
+
+
+def class_names(ds):
+    classes = dataset(ds).get("classes", "s3dis")
+    return CLASS_SETS[classes] if isinstance(classes, str) else list(classes)
+
+
+def stage_config(ds, stage):
+    """The config section of `stage` for dataset variant `ds`: defaults <- dataset overrides <- variant overrides."""
+    section = _deep_merge(config.get(stage, {}), dataset(ds).get("overrides", {}).get(stage, {}))
+    for (s, key), value in parse_variant(ds)[1].items():
+        if s == stage:
+            section[key] = value
+    if stage in ("group", "baseline"):
+        section.setdefault("num_classes", len(class_names(ds)))
+    return section
+
+
+def stage_json(ds, stage, **extra):
+    return json.dumps({**stage_config(ds, stage), **extra}, sort_keys=True)
+
+
+def code(stage):
+    """Hash of a stage module and the package modules it imports: editing them reruns the stage."""
+    return module_hash(stage)
+
+
+# ---------------------------------------------------------------- scenes
+
+
+_SCENES = {}
+
+
+def scenes(ds):
+    """Scene ids of a dataset, discovered from its root (only when a target of that dataset is asked for)."""
+    base, _ = parse_variant(ds)
+    if base not in _SCENES:
+        settings = dataset(base)
+        if settings["format"] == "synthetic":
+            from pointgs_stages.datasets.synthetic import scene_ids
+
+            _SCENES[base] = scene_ids(**settings.get("synthetic", {}))
+        else:
+            from pointgs_stages.datasets import discover_scenes
+
+            spec = settings.get("scenes", "*")
+            if isinstance(spec, str):
+                spec = spec.format(**{k: v for k, v in config.items() if isinstance(v, str)})
+            _SCENES[base] = discover_scenes(settings["format"], settings["root"], spec)
+    return _SCENES[base]
+
+
+def external_gaussians(ds, sc):
+    """Path of a 3D-GS scene trained elsewhere for this scene, or None (then project/fit run)."""
+    return (dataset(ds).get("gaussians_ply") or {}).get(sc)
+
+
+def ingest_source(ds):
+    """Where ingest reads a dataset from: the generated folder for synthetic datasets, else its root."""
+    settings = dataset(ds)
+    base, _ = parse_variant(ds)
+    if settings["format"] == "synthetic":
+        return f"results/{base}/source"
+    return settings["root"]
+
+
+# ---------------------------------------------------------------- per-stage artifact paths
+
+
+def scene_path(ds, stage, sc, name):
+    return f"{stage_dir(ds, stage)}/{sc}/{name}"
+
+
+def part_path(ds, stage, sc, p, name):
+    return f"{stage_dir(ds, stage)}/{sc}/{p}/{name}"
+
+
+def parts(ds, sc):
+    """Part names of a scene, read from the partition checkpoint's output."""
+    path = checkpoints.partition.get(ds=stage_dir(ds, "partition").split("/", 1)[1], sc=sc).output.parts
+    with h5py.File(path, "r") as fh:
+        return [p["name"] for p in json.loads(fh.attrs["parts"])]
+
+
+def gaussians_ply(ds, sc, p):
+    external = external_gaussians(ds, sc)
+    return external if external else part_path(ds, "fit", sc, p, "gaussians.ply")
+
+
+def log_path(rule, per_part=False):
+    return f"logs/{{ds}}/{rule}/{{sc}}/{{p}}.log" if per_part else f"logs/{{ds}}/{rule}/{{sc}}.log"
+
+
+def bench_path(rule, per_part=False):
+    return f"benchmarks/{{ds}}/{rule}/{{sc}}/{{p}}.tsv" if per_part else f"benchmarks/{{ds}}/{rule}/{{sc}}.tsv"
+
+
+PY = "python -m pointgs_stages"
+
+
+_CUDA = None
+
+
+def gpu_resource(ds, stage):
+    """1 when the stage will run its GPU backend here (so `--resources gpu=1` serialises GPU jobs), else 0.
+
+    On a cluster whose submit host has no GPU, the slurm profile asks for GPUs through set-resources instead.
+    """
+    global _CUDA
+    backend = stage_config(ds, stage).get("backend", "auto")
+    if backend == "gsplat":
+        return 1
+    if backend != "auto":
+        return 0
+    if _CUDA is None:
+        import torch
+
+        _CUDA = bool(torch.cuda.is_available())
+    return int(_CUDA)

@@ -1,0 +1,78 @@
+# gaussians + renders + masks -> features.h5 (SAGA's scale-aware contrastive affinity features)
+# features -> gaussian_labels.h5 (HDBSCAN at a scale gate); all scenes' point labels -> dataset classes (group).
+
+
+rule distill:
+    input:
+        gaussians=lambda w: gaussians_ply(w.ds, w.sc, w.p),
+        renders=lambda w: part_path(w.ds, "render", w.sc, w.p, "renders.h5"),
+        masks=lambda w: part_path(w.ds, "segment", w.sc, w.p, "masks.h5"),
+    output:
+        features="results/{ds}/{sc}/{p}/features.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "distill"),
+        code=code("distill"),
+    log:
+        log_path("distill", per_part=True),
+    benchmark:
+        bench_path("distill", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=60,
+        gpu=lambda w: gpu_resource(w.ds, "distill"),
+    shell:
+        "{PY}.distill --gaussians {input.gaussians} --renders {input.renders} --masks {input.masks}"
+        " --features {output.features} --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+rule cluster:
+    input:
+        features=lambda w: part_path(w.ds, "distill", w.sc, w.p, "features.h5"),
+        gaussians=lambda w: gaussians_ply(w.ds, w.sc, w.p),
+    output:
+        labels="results/{ds}/{sc}/{p}/gaussian_labels.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "cluster"),
+        code=code("cluster"),
+    log:
+        log_path("cluster", per_part=True),
+    benchmark:
+        bench_path("cluster", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=30,
+    shell:
+        "{PY}.cluster --features {input.features} --gaussians {input.gaussians} --labels {output.labels}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+def group_inputs(w):
+    return {
+        "points": [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
+        "point_labels": [scene_path(w.ds, "transfer", sc, "point_labels.h5") for sc in scenes(w.ds)],
+    }
+
+
+rule group:
+    input:
+        unpack(group_inputs),
+    output:
+        classes="results/{ds}/classes.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "group"),
+        points=lambda w, input: " ".join(f"--points {p}" for p in input.points),
+        point_labels=lambda w, input: " ".join(f"--point-labels {p}" for p in input.point_labels),
+        code=code("group"),
+    log:
+        "logs/{ds}/group.log",
+    benchmark:
+        "benchmarks/{ds}/group.tsv"
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=30,
+    shell:
+        "{PY}.group {params.points} {params.point_labels} --classes {output.classes}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"

@@ -1,0 +1,94 @@
+# classes + gt -> miou.json (one Hungarian match over the whole dataset), per-scene json, confusion PNG.
+# The geometric baseline writes classes through the same evaluation.
+
+
+def gt_files(w):
+    return [scene_path(w.ds, "ingest", sc, "gt.h5") for sc in scenes(w.ds)]
+
+
+EVALUATE_SHELL = (
+    "{PY}.evaluate --classes {input.classes} {params.gt} --metrics {output.metrics}"
+    " --per-scene {output.per_scene} --confusion {output.confusion} --config {params.cfg:q} --log {log}"
+)
+
+
+rule evaluate:
+    input:
+        classes=lambda w: f"{stage_dir(w.ds, 'group')}/classes.h5",
+        gt=gt_files,
+    output:
+        metrics="results/{ds}/miou.json",
+        per_scene="results/{ds}/per_scene.json",
+        confusion=report(
+            "results/{ds}/confusion.png",
+            category="Metrics",
+            subcategory="{ds}",
+            caption="../report/confusion.rst",
+            labels={"dataset": "{ds}", "method": "PointGS", "figure": "confusion matrix"},
+        ),
+    params:
+        cfg=lambda w: stage_json(w.ds, "evaluate"),
+        gt=lambda w, input: " ".join(f"--gt {p}" for p in input.gt),
+        code=code("evaluate"),
+    log:
+        "logs/{ds}/evaluate.log",
+    benchmark:
+        "benchmarks/{ds}/evaluate.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    shell:
+        EVALUATE_SHELL
+
+
+rule baseline:
+    input:
+        points=lambda w: [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
+    output:
+        classes="results/{ds}/baseline/classes.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "baseline"),
+        points=lambda w, input: " ".join(f"--points {p}" for p in input.points),
+        code=code("baseline"),
+    log:
+        "logs/{ds}/baseline.log",
+    benchmark:
+        "benchmarks/{ds}/baseline.tsv"
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=30,
+    shell:
+        "{PY}.baseline {params.points} --classes {output.classes} --config {params.cfg:q}"
+        " --threads {threads} --log {log}"
+
+
+rule evaluate_baseline:
+    input:
+        classes=lambda w: f"{stage_dir(w.ds, 'baseline')}/baseline/classes.h5",
+        gt=gt_files,
+    output:
+        metrics="results/{ds}/baseline/miou.json",
+        per_scene="results/{ds}/baseline/per_scene.json",
+        confusion=report(
+            "results/{ds}/baseline/confusion.png",
+            category="Metrics",
+            subcategory="{ds}",
+            caption="../report/confusion.rst",
+            labels={"dataset": "{ds}", "method": "geometric baseline", "figure": "confusion matrix"},
+        ),
+    params:
+        cfg=lambda w: stage_json(w.ds, "evaluate"),
+        gt=lambda w, input: " ".join(f"--gt {p}" for p in input.gt),
+        code=code("evaluate"),
+    log:
+        "logs/{ds}/evaluate_baseline.log",
+    benchmark:
+        "benchmarks/{ds}/evaluate_baseline.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    shell:
+        EVALUATE_SHELL

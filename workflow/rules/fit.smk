@@ -1,0 +1,67 @@
+# views.h5 -> gaussians.ply (3D-GS fit + multi-view consistency check) -> renders.h5 (dense, occlusion-aware).
+
+
+rule fit:
+    input:
+        points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        views=lambda w: part_path(w.ds, "project", w.sc, w.p, "views.h5"),
+    output:
+        gaussians="results/{ds}/{sc}/{p}/gaussians.ply",
+        metrics="results/{ds}/{sc}/{p}/fit.json",
+    params:
+        cfg=lambda w: stage_json(w.ds, "fit"),
+        code=code("fit"),
+    log:
+        log_path("fit", per_part=True),
+    benchmark:
+        bench_path("fit", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=120,
+        gpu=lambda w: gpu_resource(w.ds, "fit"),
+    shell:
+        "{PY}.fit --points {input.points} --views {input.views} --gaussians {output.gaussians}"
+        " --metrics {output.metrics} --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+def render_inputs(w):
+    inputs = {"gaussians": gaussians_ply(w.ds, w.sc, w.p)}
+    if not external_gaussians(w.ds, w.sc):
+        inputs["views"] = part_path(w.ds, "project", w.sc, w.p, "views.h5")
+    return inputs
+
+
+def render_args(w, input):
+    return f"--views {input.views}" if "views" in input.keys() else ""
+
+
+rule render:
+    input:
+        unpack(render_inputs),
+    output:
+        renders="results/{ds}/{sc}/{p}/renders.h5",
+        sheet=report(
+            "results/{ds}/{sc}/{p}/renders.png",
+            category="Renders",
+            subcategory="{ds}",
+            caption="../report/renders.rst",
+            labels={"dataset": "{ds}", "scene": "{sc}", "part": "{p}", "figure": "3D-GS renders"},
+        ),
+    params:
+        # cameras for Gaussians trained elsewhere come from the project section's trajectory
+        cfg=lambda w: stage_json(w.ds, "render", trajectory=stage_config(w.ds, "project")),
+        views=render_args,
+        code=code("render"),
+    log:
+        log_path("render", per_part=True),
+    benchmark:
+        bench_path("render", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=30,
+        gpu=lambda w: gpu_resource(w.ds, "render"),
+    shell:
+        "{PY}.render --gaussians {input.gaussians} {params.views} --renders {output.renders}"
+        " --contact-sheet {output.sheet} --config {params.cfg:q} --threads {threads} --log {log}"

@@ -1,0 +1,58 @@
+# points.h5 -> parts.h5 (checkpoint: how many parts a room has is known only once its points are read)
+#           -> {p}/views.h5 per part: the paper's multi-view projection with occlusion.
+
+
+def partition_config(w):
+    # A 3D-GS scene trained elsewhere brings its own frame: it is one part, nothing to cut.
+    if external_gaussians(w.ds, w.sc):
+        return stage_json(w.ds, "partition", mode="none")
+    return stage_json(w.ds, "partition")
+
+
+checkpoint partition:
+    input:
+        points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
+    output:
+        parts="results/{ds}/{sc}/parts.h5",
+    params:
+        cfg=partition_config,
+        code=code("partition"),
+    log:
+        log_path("partition"),
+    benchmark:
+        bench_path("partition")
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    shell:
+        "{PY}.partition --points {input.points} --parts {output.parts} --config {params.cfg:q} --log {log}"
+
+
+rule project:
+    input:
+        points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        parts=lambda w: scene_path(w.ds, "partition", w.sc, "parts.h5"),
+    output:
+        views="results/{ds}/{sc}/{p}/views.h5",
+        sheet=report(
+            "results/{ds}/{sc}/{p}/views.png",
+            category="Views",
+            subcategory="{ds}",
+            caption="../report/views.rst",
+            labels={"dataset": "{ds}", "scene": "{sc}", "part": "{p}", "figure": "projected views"},
+        ),
+    params:
+        cfg=lambda w: stage_json(w.ds, "project"),
+        code=code("project"),
+    log:
+        log_path("project", per_part=True),
+    benchmark:
+        bench_path("project", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=20,
+    shell:
+        "{PY}.project --points {input.points} --parts {input.parts} --part {wildcards.p} --views {output.views}"
+        " --contact-sheet {output.sheet} --config {params.cfg:q} --threads {threads} --log {log}"

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Runs a command inside the project's Python environment, creating or updating it first when needed:
+#   bash workflow/scripts/env.sh snakemake -j2        # the main job
+#   bash workflow/scripts/env.sh pytest               # the tests
+# The environment is .venv (override with POINTGS_VENV), installed from the hash-checked environment.lock plus the
+# project itself, editable. It is rebuilt when environment.lock changes.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
+venv=${POINTGS_VENV:-.venv}
+stamp="$venv/.environment.lock.sha256"
+want=$(sha256sum environment.lock | cut -d' ' -f1)
+
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$venv/bin/python" -c "import pointgs_stages" 2>/dev/null; then
+    # open3d's wheel links libusb-1.0; a bare Debian lacks it (ImportError: libusb-1.0.so.0).
+    if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
+        sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+        echo "env.sh: installing libusb-1.0-0 (needed by open3d)" >&2
+        $sudo apt-get update -qq && $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null
+    fi
+    echo "env.sh: creating $venv from environment.lock" >&2
+    python3 -m venv "$venv"
+    "$venv/bin/python" -m pip install -q --upgrade "pip>=24"
+    "$venv/bin/python" -m pip install -q --require-hashes --no-deps -r environment.lock
+    "$venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
+    "$venv/bin/python" -c "import open3d, torch, pointgs_stages" >/dev/null
+    echo "$want" > "$stamp"
+fi
+export PATH="$PWD/$venv/bin:$PATH"
+exec "$@"
