@@ -67,7 +67,7 @@ class SyntheticConfig:
         rooms: number of rooms; None takes the preset's (default 3, tiny 1).
         seed: random seed; the same seed gives byte-identical files.
         points_per_room: exact number of points in each room; None takes the preset's (default 100,000, tiny
-            10,000). At least 2,000 so that every class gets points.
+            10,000). At least 3,000 so that every class gets points.
         preset: ``default`` (rooms 4-9 m long, the first longer than 7 m) or ``tiny`` (one smaller room).
     """
 
@@ -904,8 +904,8 @@ def generate_dataset(
     points_per_room = spec["points_per_room"] if points_per_room is None else points_per_room
     if isinstance(rooms, bool) or not isinstance(rooms, int) or rooms < 1:
         raise ConfigError(f"config key synthetic.rooms: must be a positive integer, got {rooms!r}")
-    if isinstance(points_per_room, bool) or not isinstance(points_per_room, int) or points_per_room < 2000:
-        raise ConfigError(f"config key synthetic.points_per_room: must be an integer >= 2000, got {points_per_room!r}")
+    if isinstance(points_per_room, bool) or not isinstance(points_per_room, int) or points_per_room < 3000:
+        raise ConfigError(f"config key synthetic.points_per_room: must be an integer >= 3000, got {points_per_room!r}")
     root = Path(root)
     root.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
