@@ -53,7 +53,8 @@ def main() -> int:
         rng = np.random.default_rng(0)
         millimetres = rng.integers(-20_000, 20_000, (1_000_000, 3))
         colours = rng.integers(0, 256, (1_000_000, 3))
-        big.write_bytes(format_rows([(millimetres[:, i], 3) for i in range(3)] + [(colours[:, i], 0) for i in range(3)]))
+        columns = [(millimetres[:, i], 3) for i in range(3)] + [(colours[:, i], 0) for i in range(3)]
+        big.write_bytes(format_rows(columns))
     seconds, (xyz, _) = timed(read_points_txt, big)
     rows.append(("parse 1M-line x y z r g b file", len(xyz), seconds))
 

@@ -371,14 +371,16 @@ def test_user_ply_bad_input(tmp_path):
                                              "property float y\nproperty float z\nend_header\n1 2 3\n")  # fmt: skip
     with pytest.raises(InputError, match=r"no_colour.ply: PLY vertex element lacks properties \['red'"):
         read_scene("ply", tmp_path, "no_colour", S3DIS_CLASSES)
-    (tmp_path / "colour.ply").write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
-                                          "property float y\nproperty float z\nproperty short red\nproperty short green\n"
-                                          "property short blue\nend_header\n1 2 3 300 0 0\n")  # fmt: skip
+    (tmp_path / "colour.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+        "property short red\nproperty short green\nproperty short blue\nend_header\n1 2 3 300 0 0\n"
+    )
     with pytest.raises(InputError, match=r"colour.ply: colour \[300, 0, 0\] of point 0 is outside 0..255"):
         read_scene("ply", tmp_path, "colour", S3DIS_CLASSES)
-    (tmp_path / "empty.ply").write_text("ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
-                                         "property float y\nproperty float z\nproperty uchar red\nproperty uchar green\n"
-                                         "property uchar blue\nend_header\n")  # fmt: skip
+    (tmp_path / "empty.ply").write_text(
+        "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        "property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
     with pytest.raises(InputError, match=r"empty.ply: PLY has no vertices"):
         read_scene("ply", tmp_path, "empty", S3DIS_CLASSES)
     with pytest.raises(InputError, match=r"absent.ply: PLY of scene 'absent' not found"):

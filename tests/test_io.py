@@ -170,8 +170,8 @@ def test_gaussian_ply_refuses_bad_files(tmp_path):
     with pytest.raises(InputError, match="points.ply: not a 3D Gaussian Splatting PLY"):
         read_gaussians_ply(points)
     n = 4
-    cloud = GaussianCloud(np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32), np.zeros((n, 3, 3), np.float32),
-                          np.zeros(n, np.float32), np.zeros((n, 3), np.float32), np.ones((n, 4), np.float32))  # fmt: skip
+    zeros = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
+    cloud = GaussianCloud(zeros(n, 3), zeros(n, 3), zeros(n, 3, 3), zeros(n), zeros(n, 3), np.ones((n, 4), np.float32))
     cloud.means[2, 1] = np.nan
     write_gaussians_ply(tmp_path / "nan.ply", cloud)
     with pytest.raises(InputError, match="nan.ply: 1 Gaussians have NaN/inf means"):

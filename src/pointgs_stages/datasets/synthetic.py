@@ -567,7 +567,7 @@ class _Room:
         centre = np.array([cx, cy, 0.0])
         table = self.instance("table")
         colour = _jitter(rng, _WOOD[rng.integers(len(_WOOD))])
-        top = self.box(table, centre + [0, 0, height - thickness / 2], [length, width, thickness], colour, yaw=yaw,
+        self.box(table, centre + [0, 0, height - thickness / 2], [length, width, thickness], colour, yaw=yaw,
                        pattern=("wood",))  # fmt: skip
         leg = 0.05
         legs_colour = colour * 0.8 if rng.random() < 0.5 else np.asarray(_METAL, float)
@@ -588,7 +588,7 @@ class _Room:
                 facing = yaw + (math.pi / 2 if b < 0 else -math.pi / 2) + rng.uniform(-0.25, 0.25)
                 self.chair(position, facing, chair_colour)
         for _ in range(int(rng.integers(2, 5))):
-            self.table_clutter(centre, yaw, length, width, height, top)
+            self.table_clutter(centre, yaw, length, width, height)
         return True
 
     def chair(self, position: np.ndarray, facing: float, colour: np.ndarray) -> None:
@@ -610,7 +610,7 @@ class _Room:
                 self.box(inst, foot + [0, 0, (seat_h - seat_t) / 2], [leg, leg, seat_h - seat_t], _METAL, yaw=yaw,
                          top=False)  # fmt: skip
 
-    def table_clutter(self, centre, yaw, length, width, height, table_top) -> None:
+    def table_clutter(self, centre, yaw, length, width, height) -> None:
         rng = self.rng
         inst = self.instance("clutter", on="table")
         axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
