@@ -74,6 +74,7 @@ def test_read_s3dis_text_room(tmp_path):
         "chair_1.txt": "1.5 2.25 0.5 10 20 30\n1.0 2.0 3.0 0 0 255\n",
         "stairs_1.txt": "0.0\t0.0  1.0 1 2 3\r\n\r\n-2.125 1e-3 5 4 5 6 \r\n",  # tabs, CRLF, blank line
         "board_12.txt": "7 7 7 200 200 200",  # no trailing newline
+        "._chair_1.txt": "\x00\x05\x16\x07 binary resource fork",  # macOS archive debris, skipped
     })  # fmt: skip
     (tmp_path / "Area_2" / "office_3" / "office_3.txt").write_text("ignored room-level file\n")
     scene = read_scene("s3dis", tmp_path, "Area_2_office_3", S3DIS_CLASSES)

@@ -10,7 +10,14 @@ import pytest
 
 from pointgs_stages.datasets import S3DIS_CLASSES, discover_scenes, read_scene
 from pointgs_stages.datasets.s3dis import read_points_txt
-from pointgs_stages.datasets.synthetic import format_rows, format_rows_reference, generate_dataset, main, room_size
+from pointgs_stages.datasets.synthetic import (
+    format_rows,
+    format_rows_reference,
+    generate_dataset,
+    main,
+    room_size,
+    scene_ids,
+)
 from pointgs_stages.errors import ConfigError
 
 
@@ -32,7 +39,7 @@ def _files(root: Path) -> dict[str, bytes]:
 
 def test_default_preset_layout_and_classes(default_dataset):
     root, manifest = default_dataset
-    assert manifest["scenes"] == ["Area_1_room_0", "Area_1_room_1", "Area_1_room_2"]
+    assert manifest["scenes"] == ["Area_1_room_0", "Area_1_room_1", "Area_1_room_2"] == scene_ids()
     assert json.loads((root / "manifest.json").read_text()) == manifest
     assert manifest["classes"] == S3DIS_CLASSES and manifest["seed"] == 0 and manifest["preset"] == "default"
     assert discover_scenes("s3dis", root, "Area_1_*") == manifest["scenes"]
@@ -66,7 +73,8 @@ def test_default_preset_layout_and_classes(default_dataset):
 
 def test_tiny_preset(tiny_dataset):
     root, manifest = tiny_dataset
-    assert manifest["scenes"] == ["Area_1_room_0"] and manifest["points_per_room"] == 10_000
+    assert manifest["scenes"] == ["Area_1_room_0"] == scene_ids(preset="tiny")
+    assert manifest["points_per_room"] == 10_000 and scene_ids(5, "tiny")[-1] == "Area_1_room_4"
     scene = read_scene("s3dis", root, "Area_1_room_0", S3DIS_CLASSES)
     assert len(scene) == 10_000
     assert np.all(np.bincount(scene.labels, minlength=13) >= 10)

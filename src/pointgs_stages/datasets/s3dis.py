@@ -132,7 +132,8 @@ def read_s3dis_room(root: Path, scene_id: str, class_names: list[str]) -> Scene:
     folder = room_dir(root, scene_id) / "Annotations"
     if not folder.is_dir():
         raise InputError(f"{folder}: Annotations folder of scene {scene_id!r} not found")
-    files = sorted(p for p in folder.iterdir() if p.suffix == ".txt" and p.is_file())
+    # hidden files (macOS "._chair_1.txt" resource forks in some unpacked archives) are not annotations
+    files = sorted(p for p in folder.iterdir() if p.suffix == ".txt" and not p.name.startswith(".") and p.is_file())
     if not files:
         raise InputError(f"{folder}: no Annotations/*.txt files")
     xyzs, rgbs, labels = [], [], []

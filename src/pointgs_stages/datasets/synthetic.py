@@ -756,6 +756,17 @@ def _preset(preset: str) -> dict:
     return PRESETS[preset]
 
 
+def scene_ids(rooms: int | None = None, preset: str = "default") -> list[str]:
+    """The scene ids a dataset will have, without generating it (for the workflow's parse time).
+
+    Args:
+        rooms: number of rooms; None takes the preset's.
+        preset: ``default`` or ``tiny``.
+    """
+    count = _preset(preset)["rooms"] if rooms is None else rooms
+    return [f"Area_1_room_{i}" for i in range(count)]
+
+
 def room_size(preset: str, seed: int, index: int) -> tuple[float, float, float]:
     """The size (length, width, height) in metres of room ``index``; the first default room is longer than 7 m."""
     spec = _preset(preset)
