@@ -85,8 +85,10 @@ class SegmentConfig:
         min_area_fraction: regions smaller than this share of the image are merged into a neighbour, and masks
             smaller than it are dropped (64 px at 256x256 = 1/1024).
         sigma: Gaussian pre-blur (pixels, at 256x256; scaled with resolution) of the render before the colour term.
-        normal_sigma: Gaussian smoothing (pixels) of the back-projected points before computing normals, which
-            keeps rendering noise in the depth from turning into normal noise.
+        normal_sigma: spatial sigma (pixels at 256x256) of the bilateral smoothing of the depth before computing
+            normals, which keeps rendering noise in the depth from turning into normal noise. 0 = raw depth.
+        normal_depth_tolerance: range sigma of that bilateral filter, in log depth (0.02 = 2 % relative depth):
+            pixels across a larger depth gap do not smooth each other.
         keep_duplicates: graph masker: also write a coarse-level mask identical to a finer one (a region that did
             not grow). False writes each distinct region once, at the finest level where it appears.
         sam_checkpoint: path of the SAM checkpoint (``.pth``); required for ``masker: sam``.
@@ -103,14 +105,15 @@ class SegmentConfig:
     """
 
     masker: Literal["graph", "sam"] = "graph"
-    levels: list[float] = field(default_factory=lambda: [0.5, 16.0, 128.0, 1024.0])
+    levels: list[float] = field(default_factory=lambda: [0.5, 16.0, 64.0, 256.0, 512.0, 1024.0])
     colour_weight: float = 1.0
     depth_weight: float = 4.0
-    normal_weight: float = 0.5
+    normal_weight: float = 0.2
     depth_break: float | None = 0.1
     min_area_fraction: float = 64.0 / REFERENCE_PIXELS
     sigma: float = 0.8
     normal_sigma: float = 1.0
+    normal_depth_tolerance: float = 0.02
     keep_duplicates: bool = False
     sam_checkpoint: str | None = None
     sam_model_type: str = "vit_h"
@@ -128,7 +131,7 @@ class SegmentConfig:
             raise ValueError("segment.levels must list at least one k value")
         if any(k <= 0 for k in self.levels) or any(b <= a for a, b in zip(self.levels, self.levels[1:])):
             raise ValueError(f"segment.levels must be positive and strictly increasing, got {self.levels}")
-        for name in ("colour_weight", "depth_weight", "normal_weight", "sigma", "normal_sigma"):
+        for name in ("colour_weight", "depth_weight", "normal_weight", "sigma", "normal_sigma", "normal_depth_tolerance"):
             if getattr(self, name) < 0:
                 raise ValueError(f"segment.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 <= self.min_area_fraction < 1:
@@ -160,7 +163,7 @@ class ViewMasks:
     @property
     def areas(self) -> np.ndarray:
         """Pixel count of each mask. [m] int32."""
-        return self.masks.reshape(len(self.masks), -1).sum(axis=1).astype(np.int32)
+        return self.masks.sum(axis=(1, 2)).astype(np.int32)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -597,10 +600,13 @@ def edge_features(
     points = backproject(depth, K)
     smooth_points = points
     if config.normal_sigma > 0:
-        # Normalised convolution: only surface pixels contribute, so the background does not pull points to 0.
-        weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), config.normal_sigma * res)
-        blurred = cv2.GaussianBlur((points * valid[..., None]).astype(np.float32), (0, 0), config.normal_sigma * res)
-        smooth_points = np.where(valid[..., None], blurred / np.maximum(weight, 1e-12)[..., None], 0.0)
+        # Bilateral smoothing of log depth: noise is averaged within a surface, but neighbours across an occlusion
+        # (relative depth gap >> normal_depth_tolerance) or the background do not mix in, so pixels next to a
+        # depth edge keep their own surface's normal and the point-to-plane term still sees the edge.
+        background = np.float32(50.0)
+        log_depth = np.where(valid, np.log(np.where(valid, depth, 1.0)), background).astype(np.float32)
+        smooth_log = cv2.bilateralFilter(log_depth, -1, config.normal_depth_tolerance, config.normal_sigma * res)
+        smooth_points = backproject(np.where(valid, np.exp(smooth_log.astype(np.float64)), 0.0), K)
     normals = depth_normals_fast(smooth_points, valid) if fast else depth_normals(smooth_points, valid)
     return np.ascontiguousarray(lab), points, normals
 
@@ -793,6 +799,8 @@ def merge_regions(
         ``(labels, region_internal)`` of the coarser partition (every new region a union of old ones).
     """
     n_regions = int(region_internal.shape[0])
+    if n_regions == 0:
+        return labels, region_internal
     la, lb = labels[edge_a], labels[edge_b]
     crossing = la != lb
     lo = np.minimum(la[crossing], lb[crossing]).astype(np.int64)
@@ -938,8 +946,9 @@ def make_sam_generator(config: SegmentConfig) -> MaskGenerator:
         InputError: the configured checkpoint file does not exist or cannot be loaded.
     """
     try:
-        import torch
+        # segment_anything first: without it, fail before paying for the torch import.
         from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
+        import torch
     except ImportError as exc:
         raise ConfigError(
             f"segment.masker is 'sam' but segment_anything cannot be imported ({exc}); {SAM_INSTALL_HINT}"
