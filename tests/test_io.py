@@ -288,8 +288,6 @@ def test_rle_edge_cases():
         rle_decode(np.array([2, 3]), 2, 3)
 
 
-@pytest.mark.xfail(strict=True, reason="io/ply.py _parse_header: a malformed element line raises a bare ValueError "
-                   "instead of InputError (fix reported to the lead)")  # fmt: skip
 @pytest.mark.parametrize("line", ["element vertex abc", "element vertex"])
 def test_read_ply_malformed_element_line_is_an_input_error(tmp_path, line):
     path = tmp_path / "bad_header.ply"

@@ -54,9 +54,14 @@ def _parse_header(path: Path, fh) -> tuple[str, list[_Element]]:
         if words[0] == "end_header":
             break
         if words[0] == "format":
+            if len(words) < 2:
+                raise InputError(f"{path}: bad PLY format line {line!r}")
             fmt = words[1]
         elif words[0] == "element":
-            elements.append(_Element(words[1], int(words[2]), []))
+            try:
+                elements.append(_Element(words[1], int(words[2]), []))
+            except (IndexError, ValueError) as exc:
+                raise InputError(f"{path}: bad PLY element line {line!r}") from exc
         elif words[0] == "property":
             if not elements:
                 raise InputError(f"{path}: PLY property before any element")
