@@ -1065,6 +1065,9 @@ class MaskFile:
             self.height = int(self._file.attrs["height"])
             self.width = int(self._file.attrs["width"])
             self.n_views = int(self._file.attrs["n_views"])
+            masker = self._file.attrs.get("masker", "")
+            self.masker = masker.decode() if isinstance(masker, bytes) else str(masker)
+            self.dropped_no_depth = int(self._file.attrs.get("dropped_no_depth", 0))
             self.views = self._file["view"][()]
             self.levels = self._file["level"][()]
             self.scales = self._file["scale"][()]
