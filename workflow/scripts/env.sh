@@ -6,13 +6,14 @@
 # project itself, editable. It is rebuilt when environment.lock changes.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
-venv=${POINTGS_VENV:-.venv}
+venv=$(realpath -m "${POINTGS_VENV:-.venv}")
 stamp="$venv/.environment.lock.sha256"
 want=$(sha256sum environment.lock | cut -d' ' -f1)
 
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$venv/bin/python" -c "import pointgs_stages" 2>/dev/null; then
     # open3d's wheel links libusb-1.0; a bare Debian lacks it (ImportError: libusb-1.0.so.0).
-    if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
+    # (no grep -q: with pipefail, an early exit of grep fails the pipeline)
+    if ! ldconfig -p 2>/dev/null | grep "libusb-1.0.so.0" >/dev/null; then
         sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
         echo "env.sh: installing libusb-1.0-0 (needed by open3d)" >&2
         $sudo apt-get update -qq && $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null
@@ -25,5 +26,5 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$venv/bin/python" -c "impo
     "$venv/bin/python" -c "import open3d, torch, pointgs_stages" >/dev/null
     echo "$want" > "$stamp"
 fi
-export PATH="$PWD/$venv/bin:$PATH"
+export PATH="$venv/bin:$PATH" VIRTUAL_ENV="$venv"
 exec "$@"
