@@ -1,0 +1,471 @@
+"""CPU rasteriser: numba forward and hand-written backward kernels, wrapped in a torch.autograd.Function.
+
+Screen-space Gaussians of an indoor room are small (a few pixels), so the kernels are Gaussian-major within each
+16x16 tile: the tile's depth-sorted list is walked once and each Gaussian touches only the pixels of its own
+footprint (the exact box of the ellipse where alpha can reach 1/255), clipped to the tile, skipping saturated
+pixels. A pixel-major loop would instead make every pixel test every Gaussian of its tile, ~60x more work on a
+real room. Tiles run in parallel (``prange``, dynamic chunks of one tile because the load is very uneven).
+
+The backward walks the same lists back to front and recovers each contribution's transmittance by division, as
+3D-GS does, from the per-pixel final transmittance and index of the last contribution saved by the forward; the
+skip/stop rules are re-evaluated with the same float64 arithmetic so both passes see the same contributions.
+Gradients are accumulated per list entry (a Gaussian appears once per tile, so tiles never race) and summed per
+Gaussian afterwards.
+
+All kernel arithmetic is float64 whatever the input dtype; outputs come back in the dtype of the inputs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numba
+import numpy as np
+import torch
+from numba import njit, prange
+
+from pointgs_stages.splat.projection import TILE_SIZE, tile_ranges
+from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_MIN
+
+# Footprint boxes are widened by this many pixels so float rounding can never cut off a pixel the alpha test keeps.
+_FOOTPRINT_MARGIN = 1e-3
+
+
+@njit(cache=True)
+def _bin_tiles(order, ranges, tiles_x, n_tiles):  # pragma: no cover - numba
+    """Per-tile Gaussian lists in depth order by a counting sort over tiles (``order``: Gaussians by depth)."""
+    counts = np.zeros(n_tiles + 1, dtype=np.int64)
+    for i in range(order.shape[0]):
+        g = order[i]
+        for ty in range(ranges[g, 2], ranges[g, 3]):
+            for tx in range(ranges[g, 0], ranges[g, 1]):
+                counts[ty * tiles_x + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    cursor = offsets[:-1].copy()
+    entries = np.empty(offsets[-1], dtype=np.int64)
+    for i in range(order.shape[0]):
+        g = order[i]
+        for ty in range(ranges[g, 2], ranges[g, 3]):
+            for tx in range(ranges[g, 0], ranges[g, 1]):
+                tile = ty * tiles_x + tx
+                entries[cursor[tile]] = g
+                cursor[tile] += 1
+    return offsets, entries
+
+
+def _footprints(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Inclusive pixel box (col0, col1, row0, row1) of the region where alpha >= 1/255 can hold. [N, 4] int64.
+
+    alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse whose bounding box
+    has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy). Gaussians that can never reach
+    1/255 get an empty box; conics that are not positive definite get the whole image (the per-pixel test decides).
+    """
+    a, b, c = conics[:, 0], conics[:, 1], conics[:, 2]
+    det = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        level = 2.0 * np.log(np.maximum(opacities, 1e-300) / ALPHA_MIN)
+        positive = (a > 0) & (c > 0) & (det > 0) & np.isfinite(det)
+        half_x = np.sqrt(np.maximum(level, 0.0) * c / det) + _FOOTPRINT_MARGIN
+        half_y = np.sqrt(np.maximum(level, 0.0) * a / det) + _FOOTPRINT_MARGIN
+        # pixel centre col + 0.5 inside [mx - hx, mx + hx]
+        col0 = np.ceil(means2d[:, 0] - half_x - 0.5)
+        col1 = np.floor(means2d[:, 0] + half_x - 0.5)
+        row0 = np.ceil(means2d[:, 1] - half_y - 0.5)
+        row1 = np.floor(means2d[:, 1] + half_y - 0.5)
+    box = np.stack([col0, col1, row0, row1], axis=1)
+    box[~positive] = (0, width - 1, 0, height - 1)
+    box[:, 0:2] = np.clip(box[:, 0:2], -1, width)
+    box[:, 2:4] = np.clip(box[:, 2:4], -1, height)
+    box[~np.isfinite(box).all(axis=1) | (level < 0)] = (0, -1, 0, -1)
+    return box.astype(np.int64)
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _forward_kernel(
+    offsets, entries, boxes, means2d, conics, opacities, colors, depths, background, width, height, tiles_x
+):  # pragma: no cover - numba
+    n_tiles = offsets.shape[0] - 1
+    channels = colors.shape[1]
+    n_pixels = width * height
+    out_color = np.empty((n_pixels, channels))
+    out_transmittance = np.empty(n_pixels)
+    out_depth = np.empty(n_pixels)
+    out_last = np.empty(n_pixels, dtype=np.int64)
+    entry_weight = np.zeros(entries.shape[0])
+    visited = np.zeros(n_tiles, dtype=np.int64)
+    for tile in prange(n_tiles):
+        tx0 = (tile % tiles_x) * TILE_SIZE
+        ty0 = (tile // tiles_x) * TILE_SIZE
+        tx1 = min(tx0 + TILE_SIZE, width) - 1
+        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
+        transmittance = np.ones(TILE_SIZE * TILE_SIZE)
+        acc = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+        acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+        last = np.full(TILE_SIZE * TILE_SIZE, -1, dtype=np.int64)
+        done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
+        n_done = 0
+        n_visited = 0
+        for k in range(offsets[tile], offsets[tile + 1]):
+            if n_done == n_tile_pixels:
+                break
+            g = entries[k]
+            c0 = max(boxes[g, 0], tx0)
+            c1 = min(boxes[g, 1], tx1)
+            r0 = max(boxes[g, 2], ty0)
+            r1 = min(boxes[g, 3], ty1)
+            if c0 > c1 or r0 > r1:
+                continue
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            ca = conics[g, 0]
+            cb = conics[g, 1]
+            cc = conics[g, 2]
+            opacity = opacities[g]
+            z = depths[g]
+            weight_sum = 0.0
+            for row in range(r0, r1 + 1):
+                dy = row + 0.5 - my
+                for col in range(c0, c1 + 1):
+                    li = (row - ty0) * TILE_SIZE + (col - tx0)
+                    if done[li]:
+                        continue
+                    n_visited += 1
+                    dx = col + 0.5 - mx
+                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                    if power > 0.0:
+                        continue
+                    alpha = min(ALPHA_MAX, opacity * math.exp(power))
+                    if alpha < ALPHA_MIN:
+                        continue
+                    t = transmittance[li]
+                    next_t = t * (1.0 - alpha)
+                    if next_t < TRANSMITTANCE_MIN:
+                        done[li] = True
+                        n_done += 1
+                        continue
+                    w = alpha * t
+                    for ch in range(channels):
+                        acc[li, ch] += w * colors[g, ch]
+                    acc_depth[li] += w * z
+                    weight_sum += w
+                    transmittance[li] = next_t
+                    last[li] = k
+            entry_weight[k] = weight_sum
+        visited[tile] = n_visited
+        for row in range(ty0, ty1 + 1):
+            for col in range(tx0, tx1 + 1):
+                li = (row - ty0) * TILE_SIZE + (col - tx0)
+                pi = row * width + col
+                t = transmittance[li]
+                for ch in range(channels):
+                    out_color[pi, ch] = acc[li, ch] + t * background[ch]
+                out_transmittance[pi] = t
+                out_depth[pi] = acc_depth[li]
+                out_last[pi] = last[li]
+    return out_color, out_transmittance, out_depth, out_last, entry_weight, visited
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _backward_kernel(
+    offsets, entries, boxes, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
+    final_transmittance, last_entry, grad_color, grad_alpha, grad_depth,
+):  # pragma: no cover - numba
+    n_tiles = offsets.shape[0] - 1
+    channels = colors.shape[1]
+    n_entries = entries.shape[0]
+    # per entry: d/d(mx, my, a, b, c, opacity, depth)
+    entry_grad = np.zeros((n_entries, 7))
+    entry_grad_color = np.zeros((n_entries, channels))
+    for tile in prange(n_tiles):
+        start = offsets[tile]
+        tx0 = (tile % tiles_x) * TILE_SIZE
+        ty0 = (tile // tiles_x) * TILE_SIZE
+        tx1 = min(tx0 + TILE_SIZE, width) - 1
+        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        transmittance = np.ones(TILE_SIZE * TILE_SIZE)
+        t_final = np.ones(TILE_SIZE * TILE_SIZE)
+        last = np.full(TILE_SIZE * TILE_SIZE, -1, dtype=np.int64)
+        g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+        g_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+        # dL/dT_final summed over outputs: -dL/dalpha_out + background . dL/dcolor
+        g_final = np.zeros(TILE_SIZE * TILE_SIZE)
+        behind = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+        behind_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+        k_max = start - 1
+        for row in range(ty0, ty1 + 1):
+            for col in range(tx0, tx1 + 1):
+                li = (row - ty0) * TILE_SIZE + (col - tx0)
+                pi = row * width + col
+                t = final_transmittance[pi]
+                transmittance[li] = t
+                t_final[li] = t
+                last[li] = last_entry[pi]
+                k_max = max(k_max, last_entry[pi])
+                bg_dot = 0.0
+                for ch in range(channels):
+                    g_color[li, ch] = grad_color[pi, ch]
+                    bg_dot += background[ch] * grad_color[pi, ch]
+                g_depth[li] = grad_depth[pi]
+                g_final[li] = bg_dot - grad_alpha[pi]
+        for k in range(k_max, start - 1, -1):
+            g = entries[k]
+            c0 = max(boxes[g, 0], tx0)
+            c1 = min(boxes[g, 1], tx1)
+            r0 = max(boxes[g, 2], ty0)
+            r1 = min(boxes[g, 3], ty1)
+            if c0 > c1 or r0 > r1:
+                continue
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            ca = conics[g, 0]
+            cb = conics[g, 1]
+            cc = conics[g, 2]
+            opacity = opacities[g]
+            z = depths[g]
+            g_mx = 0.0
+            g_my = 0.0
+            g_a = 0.0
+            g_b = 0.0
+            g_c = 0.0
+            g_opacity = 0.0
+            g_z = 0.0
+            for row in range(r0, r1 + 1):
+                dy = row + 0.5 - my
+                for col in range(c0, c1 + 1):
+                    li = (row - ty0) * TILE_SIZE + (col - tx0)
+                    if k > last[li]:
+                        continue
+                    dx = col + 0.5 - mx
+                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                    if power > 0.0:
+                        continue
+                    gauss = math.exp(power)
+                    raw_alpha = opacity * gauss
+                    alpha = min(ALPHA_MAX, raw_alpha)
+                    if alpha < ALPHA_MIN:
+                        continue
+                    one_minus = 1.0 - alpha
+                    t = transmittance[li] / one_minus
+                    w = alpha * t
+                    g_alpha = 0.0
+                    for ch in range(channels):
+                        gc_pix = g_color[li, ch]
+                        entry_grad_color[k, ch] += w * gc_pix
+                        color = colors[g, ch]
+                        g_alpha += (color - behind[li, ch]) * gc_pix
+                        behind[li, ch] = alpha * color + one_minus * behind[li, ch]
+                    g_alpha *= t
+                    g_alpha += g_depth[li] * t * (z - behind_depth[li])
+                    behind_depth[li] = alpha * z + one_minus * behind_depth[li]
+                    g_alpha -= t_final[li] / one_minus * g_final[li]
+                    g_z += w * g_depth[li]
+                    transmittance[li] = t
+                    if raw_alpha <= ALPHA_MAX:
+                        g_opacity += gauss * g_alpha
+                        g_power = alpha * g_alpha
+                        g_a -= 0.5 * dx * dx * g_power
+                        g_b -= dx * dy * g_power
+                        g_c -= 0.5 * dy * dy * g_power
+                        g_mx += (ca * dx + cb * dy) * g_power
+                        g_my += (cb * dx + cc * dy) * g_power
+            entry_grad[k, 0] = g_mx
+            entry_grad[k, 1] = g_my
+            entry_grad[k, 2] = g_a
+            entry_grad[k, 3] = g_b
+            entry_grad[k, 4] = g_c
+            entry_grad[k, 5] = g_opacity
+            entry_grad[k, 6] = g_z
+    return entry_grad, entry_grad_color
+
+
+@njit(cache=True)
+def _sum_by_gaussian(entries, values, n):  # pragma: no cover - numba
+    """Sums per-entry rows into per-Gaussian rows (serial: entries of one Gaussian live in different tiles)."""
+    out = np.zeros((n, values.shape[1]))
+    for k in range(entries.shape[0]):
+        g = entries[k]
+        for j in range(values.shape[1]):
+            out[g, j] += values[k, j]
+    return out
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _weights_kernel(
+    offsets, entries, boxes, means2d, conics, opacities, width, height, tiles_x, min_weight, tile_start,
+    out_pixel, out_gaussian, out_weight, write,
+):  # pragma: no cover - numba
+    """The forward's compositing loop emitting (pixel, Gaussian, w) for w >= min_weight; counts when not ``write``."""
+    n_tiles = offsets.shape[0] - 1
+    counts = np.zeros(n_tiles, dtype=np.int64)
+    for tile in prange(n_tiles):
+        tx0 = (tile % tiles_x) * TILE_SIZE
+        ty0 = (tile // tiles_x) * TILE_SIZE
+        tx1 = min(tx0 + TILE_SIZE, width) - 1
+        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
+        transmittance = np.ones(TILE_SIZE * TILE_SIZE)
+        done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
+        n_done = 0
+        cursor = tile_start[tile] if write else 0
+        for k in range(offsets[tile], offsets[tile + 1]):
+            if n_done == n_tile_pixels:
+                break
+            g = entries[k]
+            c0 = max(boxes[g, 0], tx0)
+            c1 = min(boxes[g, 1], tx1)
+            r0 = max(boxes[g, 2], ty0)
+            r1 = min(boxes[g, 3], ty1)
+            for row in range(r0, r1 + 1):
+                dy = row + 0.5 - means2d[g, 1]
+                for col in range(c0, c1 + 1):
+                    li = (row - ty0) * TILE_SIZE + (col - tx0)
+                    if done[li]:
+                        continue
+                    dx = col + 0.5 - means2d[g, 0]
+                    power = -0.5 * (conics[g, 0] * dx * dx + conics[g, 2] * dy * dy) - conics[g, 1] * dx * dy
+                    if power > 0.0:
+                        continue
+                    alpha = min(ALPHA_MAX, opacities[g] * math.exp(power))
+                    if alpha < ALPHA_MIN:
+                        continue
+                    t = transmittance[li]
+                    next_t = t * (1.0 - alpha)
+                    if next_t < TRANSMITTANCE_MIN:
+                        done[li] = True
+                        n_done += 1
+                        continue
+                    w = alpha * t
+                    transmittance[li] = next_t
+                    if w >= min_weight:
+                        if write:
+                            out_pixel[cursor] = row * width + col
+                            out_gaussian[cursor] = g
+                            out_weight[cursor] = w
+                        cursor += 1
+        counts[tile] = cursor
+    return counts
+
+
+# Below this many tile-list entries the kernels run on one thread: a parallel launch (thread wake-up, ~0.01 ms on an
+# idle machine but ~10-20 ms on an oversubscribed one) costs more than it saves.
+PARALLEL_MIN_ENTRIES = 4096
+
+
+@contextlib.contextmanager
+def _threads_for(prepared):
+    """Dynamic one-tile chunks (tile costs are very uneven); a single thread for small workloads."""
+    previous = numba.get_num_threads()
+    if len(prepared.entries) < PARALLEL_MIN_ENTRIES:
+        numba.set_num_threads(1)
+    try:
+        with numba.parallel_chunksize(1):
+            yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+class _Prepared:
+    """Float64 numpy copies of the inputs plus the tile lists and footprints both passes use."""
+
+    def __init__(self, means2d, conics, opacities, depths, radii, width, height):
+        as64 = lambda t: np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy())  # noqa: E731
+        self.means2d, self.conics = as64(means2d), as64(conics)
+        self.opacities, self.depths = as64(opacities), as64(depths)
+        self.width, self.height = width, height
+        self.tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+        tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
+        ranges = tile_ranges(means2d, radii, width, height)
+        order = np.argsort(self.depths, kind="stable")
+        self.offsets, self.entries = _bin_tiles(order, ranges, self.tiles_x, self.tiles_x * tiles_y)
+        self.boxes = _footprints(self.means2d, self.conics, self.opacities, width, height)
+
+
+class _RasterizeFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height):
+        prepared = _Prepared(means2d, conics, opacities, depths, radii, width, height)
+        colors64 = np.ascontiguousarray(colors.detach().to("cpu", torch.float64).numpy())
+        background64 = (
+            np.zeros(colors.shape[1])
+            if background is None
+            else np.ascontiguousarray(background.detach().to("cpu", torch.float64).numpy())
+        )
+        with _threads_for(prepared):
+            color, transmittance, depth, last, entry_weight, visited = _forward_kernel(
+                prepared.offsets, prepared.entries, prepared.boxes, prepared.means2d, prepared.conics,
+                prepared.opacities, colors64, prepared.depths, background64, width, height, prepared.tiles_x,
+            )  # fmt: skip
+        contrib = np.bincount(prepared.entries, weights=entry_weight, minlength=len(prepared.depths))
+        ctx.prepared, ctx.colors64, ctx.background64 = prepared, colors64, background64
+        ctx.transmittance, ctx.last = transmittance, last
+        ctx.has_background = background is not None
+        ctx.out_dtype, ctx.out_device = colors.dtype, colors.device
+        out = dict(dtype=colors.dtype, device=colors.device)
+        color_t = torch.from_numpy(color).to(**out).reshape(height, width, -1)
+        alpha_t = torch.from_numpy(1.0 - transmittance).to(**out).reshape(height, width)
+        depth_t = torch.from_numpy(depth).to(**out).reshape(height, width)
+        contrib_t = torch.from_numpy(contrib).to(**out)
+        visited_t = torch.tensor(int(visited.sum()), dtype=torch.int64)
+        ctx.mark_non_differentiable(contrib_t, visited_t)
+        return color_t, alpha_t, depth_t, contrib_t, visited_t
+
+    @staticmethod
+    def backward(ctx, grad_color, grad_alpha, grad_depth, _grad_contrib, _grad_visited):
+        p = ctx.prepared
+        n, channels = ctx.colors64.shape
+        n_pixels = p.width * p.height
+        as64 = lambda t, shape: (  # noqa: E731
+            np.zeros(shape) if t is None else np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy()).reshape(shape)
+        )
+        g_color = as64(grad_color, (n_pixels, channels))
+        g_alpha = as64(grad_alpha, (n_pixels,))
+        g_depth = as64(grad_depth, (n_pixels,))
+        with _threads_for(p):
+            entry_grad, entry_grad_color = _backward_kernel(
+                p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, ctx.colors64, p.depths,
+                ctx.background64, p.width, p.height, p.tiles_x, ctx.transmittance, ctx.last, g_color, g_alpha,
+                g_depth,
+            )  # fmt: skip
+        grads = _sum_by_gaussian(p.entries, np.concatenate([entry_grad, entry_grad_color], axis=1), n)
+        dtype, device = ctx.out_dtype, ctx.out_device
+        grads_t = torch.from_numpy(grads).to(dtype=dtype, device=device)
+        grad_background = None
+        if ctx.has_background:
+            grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=dtype, device=device)
+        return (
+            grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grads_t[:, 7:], grads_t[:, 6], grad_background,
+            None, None, None,
+        )  # fmt: skip
+
+
+def rasterize(means2d, conics, opacities, colors, depths, radii, width, height, background=None):
+    """Cpu-backend rasterisation; same arguments and returns as ``reference.rasterize``."""
+    color, alpha, depth, contrib, visited = _RasterizeFunction.apply(
+        means2d, conics, opacities, colors, depths, background, radii, width, height
+    )
+    return color, alpha, depth, contrib, int(visited)
+
+
+def composite_weights(means2d, conics, opacities, depths, radii, width, height, min_weight):
+    """Cpu-backend compositing weights; same arguments and returns as ``reference.composite_weights``.
+
+    Triplets are grouped by tile and, within a pixel, ordered front to back.
+    """
+    p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
+    empty_i = np.zeros(0, dtype=np.int64)
+    n_tiles = len(p.offsets) - 1
+    with _threads_for(p):
+        counts = _weights_kernel(
+            p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            min_weight, np.zeros(n_tiles, dtype=np.int64), empty_i, empty_i, np.zeros(0), False,
+        )  # fmt: skip
+        tile_start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        total = int(counts.sum())
+        pixel, gaussian, weight = np.empty(total, np.int64), np.empty(total, np.int64), np.empty(total)
+        _weights_kernel(
+            p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            min_weight, tile_start, pixel, gaussian, weight, True,
+        )  # fmt: skip
+    return torch.from_numpy(pixel), torch.from_numpy(gaussian), torch.from_numpy(weight.astype(np.float32))
