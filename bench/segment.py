@@ -1,0 +1,104 @@
+"""Benchmark of the segment stage's graph masker: seconds per view (goal: <= 0.2 s per 256x256 view, one core).
+
+Renders are ray-cast synthetic rooms (wall, floor, board, sign, chair; the test suite's ray caster) at several
+yaws. Prints one table row per resolution: masks per view, wall and CPU seconds per view (CPU time is the
+process's own, so it stays meaningful on a shared machine), and a phase breakdown at 256x256.
+
+Run: ``.venv/bin/python bench/segment.py [--views 8] [--sizes 128 256 512]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+import numpy as np  # noqa: E402
+
+from pointgs_stages import segment as seg  # noqa: E402
+from test_segment import ROOM, look_camera, raycast, write_renders  # noqa: E402
+
+
+def make_views(size: int, n_views: int) -> list[dict]:
+    yaws = np.linspace(-35, 35, n_views)
+    return [raycast(*look_camera(size, size, yaw_deg=float(y)), size, size, ROOM, seed=i) for i, y in enumerate(yaws)]
+
+
+def time_views(views: list[dict], config: seg.SegmentConfig) -> tuple[float, float, float]:
+    walls, cpus, counts = [], [], []
+    for view in views:
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        result = seg.graph_view_masks(
+            view["rgb"], view["depth"], view["alpha"], view["K"].astype(np.float64),
+            view["world_to_camera"].astype(np.float64), config,
+        )  # fmt: skip
+        walls.append(time.perf_counter() - wall0)
+        cpus.append(time.process_time() - cpu0)
+        counts.append(len(result.masks))
+    return float(np.median(walls)), float(np.median(cpus)), float(np.mean(counts))
+
+
+def phase_breakdown(view: dict, config: seg.SegmentConfig, repeats: int = 5) -> dict[str, float]:
+    K = view["K"].astype(np.float64)
+    valid = seg.valid_pixels(view["depth"], view["alpha"])
+    phases: dict[str, list[float]] = {"edges (features, weights, sort)": [], "partitions (all levels)": [],
+                                      "masks + scales": []}  # fmt: skip
+    for _ in range(repeats):
+        t0 = time.process_time()
+        seg.graph_edges(view["rgb"], view["depth"], valid, K, config)
+        t1 = time.process_time()
+        seg.graph_partitions(view["rgb"], view["depth"], view["alpha"], K, config)
+        t2 = time.process_time()
+        seg.graph_view_masks(view["rgb"], view["depth"], view["alpha"], K, view["world_to_camera"].astype(np.float64),
+                             config)  # fmt: skip
+        t3 = time.process_time()
+        phases["edges (features, weights, sort)"].append(t1 - t0)
+        phases["partitions (all levels)"].append(t2 - t1 - (t1 - t0))
+        phases["masks + scales"].append(t3 - t2 - (t2 - t1))
+    return {k: float(np.median(v)) for k, v in phases.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--views", type=int, default=8)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 512])
+    args = parser.parse_args()
+    config = seg.SegmentConfig()
+    seg._warm_up_numba()
+    warm = make_views(64, 1)[0]
+    seg.graph_view_masks(warm["rgb"], warm["depth"], warm["alpha"], warm["K"].astype(np.float64),
+                         warm["world_to_camera"].astype(np.float64), config)  # fmt: skip  (compile / load cache)
+    print(f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load {os.getloadavg()[0]:.1f}")
+    print(f"{'size':>9} | {'masks/view':>10} | {'wall s/view':>11} | {'cpu s/view':>10} | goal")
+    print("-" * 62)
+    for size in args.sizes:
+        views = make_views(size, args.views)
+        wall, cpu, masks = time_views(views, config)
+        goal = f"<= {0.2 * size * size / 65536:.3f} s (0.2 s at 256^2, scaled by area)"
+        print(f"{size:>4}x{size:<4} | {masks:>10.1f} | {wall:>11.3f} | {cpu:>10.3f} | {goal}")
+    view = make_views(256, 1)[0]
+    print("\nphase breakdown at 256x256 (CPU s, median of 5):")
+    for phase, seconds in phase_breakdown(view, config).items():
+        print(f"  {phase:<34} {seconds:.4f}")
+    # The stage end to end (h5 read, RLE, h5 write, contact sheet) with 1 and 2 worker processes.
+    views = make_views(256, args.views)
+    with tempfile.TemporaryDirectory() as tmp:
+        renders = write_renders(Path(tmp) / "renders.h5", views)
+        print(f"\nstage end to end, {args.views} views of 256x256:")
+        for threads in (1, 2):
+            start = time.perf_counter()
+            seg.run(config, threads=threads, renders=renders, masks=Path(tmp) / "masks.h5",
+                    contact_sheet=Path(tmp) / "masks.png")  # fmt: skip
+            print(f"  threads={threads}: {time.perf_counter() - start:.2f} s wall "
+                  f"({(time.perf_counter() - start) / args.views:.3f} s/view)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
