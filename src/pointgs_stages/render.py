@@ -1,0 +1,256 @@
+"""Stage render: dense re-renders of every view from fitted (or externally trained) 3D Gaussians.
+
+``python -m pointgs_stages.render --gaussians p0/gaussians.ply [--views p0/views.h5] --renders p0/renders.h5
+--contact-sheet p0/renders.png --config '{...}'``
+
+With ``--views`` the cameras (K, world_to_camera, image size) are those of the project stage, so the dense renders
+line up pixel for pixel with the sparse projections they replace downstream. Without it (Gaussians trained
+elsewhere, e.g. a user's 3D-GS ``point_cloud.ply`` that comes with no cameras), cameras are placed around the
+Gaussian centres with :func:`pointgs_stages.cameras.make_trajectory` and the project configuration nested here as
+``trajectory`` (a dict with the keys of the project stage's config).
+
+Colour: SH coefficients are evaluated per view (view-dependent colour, as the trainer renders) up to the file's
+degree; ``sh_degree: 0`` renders the degree-0 colour only. renders.h5 holds per view the colour (uint8), the expected
+depth ``sum w z / alpha`` where alpha >= ``depth_alpha_threshold`` (else 0), alpha, and the per-Gaussian
+contribution (sum over pixels of the compositing weight) used by later stages.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, run_stage
+from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.fit import GaussianModel, check_cameras, check_in_front, make_camera
+from pointgs_stages.io import GaussianCloud, atomic_path, read_gaussians_ply, read_h5, write_h5
+
+log = logging.getLogger("pointgs.render")
+
+
+@dataclass
+class RenderConfig:
+    """Parameters of the render stage.
+
+    Attributes:
+        backend: rasterizer backend ("auto", "cpu", "reference", "gsplat").
+        background: background colour RGB in [0, 1] (use the fit stage's).
+        sh_degree: SH degree to evaluate; None = the file's degree (view-dependent colour), 0 = base colour only.
+        depth_alpha_threshold: pixels with accumulated alpha below this get depth 0 (no surface).
+        contact_sheet_views: number of views (evenly spread over the trajectory) on the contact sheet.
+        trajectory: the project stage's config, used to place cameras when no views.h5 is given.
+    """
+
+    backend: str = "auto"
+    background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    sh_degree: int | None = None
+    depth_alpha_threshold: float = 0.5
+    contact_sheet_views: int = 8
+    trajectory: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.background) != 3:
+            raise ConfigError(f"config key render.background must hold 3 numbers, got {self.background}")
+        if self.sh_degree is not None and not 0 <= self.sh_degree <= 3:
+            raise ConfigError(f"config key render.sh_degree must be 0..3 or null, got {self.sh_degree}")
+        if not 0.0 < self.depth_alpha_threshold <= 1.0:
+            raise ConfigError(f"config key render.depth_alpha_threshold must be in (0, 1], got "
+                              f"{self.depth_alpha_threshold}")  # fmt: skip
+        if self.contact_sheet_views < 1:
+            raise ConfigError(f"config key render.contact_sheet_views must be >= 1, got {self.contact_sheet_views}")
+
+
+@dataclass
+class Cameras:
+    """The cameras to render: intrinsics, extrinsics in trajectory order and the image size.
+
+    Attributes:
+        K: intrinsics. [3, 3].
+        world_to_camera: extrinsics. [V, 4, 4].
+        width: image width.
+        height: image height.
+        trajectory: description of where they came from (stored as an attribute).
+    """
+
+    K: np.ndarray
+    world_to_camera: np.ndarray
+    width: int
+    height: int
+    trajectory: dict
+
+
+def cameras_from_views(path: Path) -> Cameras:
+    """Reads the cameras of a project stage's views.h5, checking that they agree with its images.
+
+    Raises:
+        InputError / ArtifactError: naming the file (mismatched view counts, bad matrices, missing datasets).
+    """
+    data, attrs = read_h5(path, "project", ["K", "world_to_camera", "rgb"])
+    K, world_to_camera, rgb = data["K"].astype(np.float64), data["world_to_camera"].astype(np.float64), data["rgb"]
+    if rgb.ndim != 4:
+        raise InputError(f"{path}: rgb has shape {rgb.shape}, expected (V, H, W, 3)")
+    width, height = int(attrs.get("width", rgb.shape[2])), int(attrs.get("height", rgb.shape[1]))
+    check_cameras(path, K, world_to_camera, width, height)
+    if len(rgb) != len(world_to_camera):
+        raise InputError(f"{path}: view counts disagree: world_to_camera has {len(world_to_camera)}, rgb {len(rgb)}")
+    if rgb.shape[1:3] != (height, width):
+        raise InputError(f"{path}: rgb images are {rgb.shape[2]}x{rgb.shape[1]}, attrs say {width}x{height}")
+    trajectory = attrs.get("trajectory")
+    return Cameras(K, world_to_camera, width, height, trajectory if isinstance(trajectory, dict) else {})
+
+
+def cameras_from_trajectory(means: np.ndarray, project_section: dict) -> Cameras:
+    """Places the project stage's trajectory around Gaussian centres (no views.h5 given)."""
+    from pointgs_stages.cameras import make_trajectory
+    from pointgs_stages.project import ProjectConfig
+
+    project_config = config_from_dict(ProjectConfig, project_section, "render.trajectory")
+    K, world_to_camera, info = make_trajectory(means, project_config)
+    return Cameras(np.asarray(K, np.float64), np.asarray(world_to_camera, np.float64), int(project_config.width),
+                   int(project_config.height), {**info, "source": "make_trajectory"})  # fmt: skip
+
+
+@dataclass
+class Renders:
+    """Dense renders of every view.
+
+    Attributes:
+        rgb: colours. [V, H, W, 3] uint8.
+        depth: expected depth where alpha >= threshold, else 0. [V, H, W] float32.
+        alpha: accumulated opacity. [V, H, W] float32.
+        contrib: per-view per-Gaussian summed compositing weight. [V, G] float32.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    alpha: np.ndarray
+    contrib: np.ndarray
+
+
+def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, source: str = "gaussians") -> Renders:
+    """Renders every camera of ``cams`` from ``cloud``.
+
+    Args:
+        cloud: the Gaussians.
+        cams: the cameras.
+        config: render parameters.
+        source: name of the Gaussians for error messages.
+
+    Returns:
+        The renders.
+    """
+    from pointgs_stages.splat import resolve_backend
+
+    backend = resolve_backend(config.backend)
+    check_in_front(cloud.means.astype(np.float64), cams.world_to_camera, f"{source} seen from the given cameras")
+    degree = cloud.sh_degree if config.sh_degree is None else min(config.sh_degree, cloud.sh_degree)
+    if config.sh_degree is not None and config.sh_degree > cloud.sh_degree:
+        log.warning("render: sh_degree %d asked, %s holds degree %d; rendering degree %d", config.sh_degree, source,
+                    cloud.sh_degree, degree)  # fmt: skip
+    rest = (degree + 1) ** 2 - 1
+    trimmed = GaussianCloud(cloud.means, cloud.sh_dc, cloud.sh_rest[:, :rest], cloud.opacity_logits,
+                            cloud.log_scales, cloud.quats)  # fmt: skip
+    model = GaussianModel.from_cloud(trimmed)
+    background = torch.tensor(config.background, dtype=torch.float32)
+    n_views, height, width = len(cams.world_to_camera), cams.height, cams.width
+    rgb = np.zeros((n_views, height, width, 3), np.uint8)
+    depth = np.zeros((n_views, height, width), np.float32)
+    alpha = np.zeros((n_views, height, width), np.float32)
+    contrib = np.zeros((n_views, len(cloud)), np.float32)
+    progress = Progress(n_views, "render: views")
+    from pointgs_stages.splat import project_gaussians, rasterize
+
+    with torch.no_grad():
+        p = model.params
+        opacities = torch.sigmoid(p["opacity_logits"])
+        quats = F.normalize(p["quats"], dim=-1)
+        for v in range(n_views):
+            camera = make_camera(cams.world_to_camera[v], cams.K, width, height)
+            projected = project_gaussians(p["means"], quats, p["log_scales"], camera)
+            raster = rasterize(projected, opacities, model.colors(camera.world_to_camera), camera, backend=backend,
+                               background=background, return_contrib=True)  # fmt: skip
+            a = raster.alpha.cpu().numpy()
+            rgb[v] = np.round(raster.color.clamp(0, 1).cpu().numpy() * 255.0).astype(np.uint8)
+            alpha[v] = a
+            surface = a >= config.depth_alpha_threshold
+            depth[v] = np.where(surface, raster.depth.cpu().numpy() / np.maximum(a, 1e-12), 0.0)
+            contrib[v] = raster.contrib.cpu().numpy()
+            progress.update(v + 1)
+    return Renders(rgb, depth, alpha, contrib)
+
+
+def make_contact_sheet(rgb: np.ndarray, count: int, columns: int = 4) -> np.ndarray:
+    """A grid of ``count`` views evenly spread over the sequence, each labelled with its index. [H', W', 3] uint8."""
+    import cv2
+
+    n_views, height, width = rgb.shape[:3]
+    chosen = np.unique(np.linspace(0, n_views - 1, min(count, n_views)).round().astype(int))
+    columns = min(columns, len(chosen))
+    rows = (len(chosen) + columns - 1) // columns
+    sheet = np.full((rows * height, columns * width, 3), 255, np.uint8)
+    for slot, v in enumerate(chosen):
+        tile = np.ascontiguousarray(rgb[v])
+        cv2.putText(tile, str(int(v)), (2, max(10, height // 12)), cv2.FONT_HERSHEY_SIMPLEX, max(0.3, height / 512),
+                    (255, 255, 255), 1, cv2.LINE_AA)  # fmt: skip
+        r, c = divmod(slot, columns)
+        sheet[r * height:(r + 1) * height, c * width:(c + 1) * width] = tile
+    return sheet
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """Writes an RGB uint8 image as PNG, atomically."""
+    import cv2
+
+    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
+    if not ok:
+        raise RuntimeError(f"could not encode {path}")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(encoded.tobytes())
+
+
+def run(config: RenderConfig, threads: int = 1, *, gaussians: Path, renders: Path, contact_sheet: Path,
+        views: Path | None = None) -> Renders:  # fmt: skip
+    """Re-renders every view densely from the Gaussians and writes renders.h5 and a contact sheet."""
+    start = time.perf_counter()
+    cloud = read_gaussians_ply(gaussians)
+    if views is not None:
+        cams = cameras_from_views(views)
+        where = f"the views of {views}"
+    else:
+        cams = cameras_from_trajectory(cloud.means.astype(np.float64), config.trajectory)
+        where = "a trajectory placed around the Gaussian centres"
+    log.info("render: %d Gaussians (SH degree %d) from %s, %d views of %dx%d", len(cloud), cloud.sh_degree, gaussians,
+             len(cams.world_to_camera), cams.width, cams.height)  # fmt: skip
+    log.info("render: cameras from %s", where)
+    result = render_views(cloud, cams, config, source=str(gaussians))
+    sheet = make_contact_sheet(result.rgb, config.contact_sheet_views)
+    write_h5(
+        renders, "render",
+        {"K": cams.K.astype(np.float32), "world_to_camera": cams.world_to_camera.astype(np.float32),
+         "rgb": result.rgb, "depth": result.depth, "alpha": result.alpha, "contrib": result.contrib},
+        params=config_to_dict(config),
+        attrs={"width": cams.width, "height": cams.height, "n_gaussians": len(cloud), "trajectory": cams.trajectory,
+               "sh_degree": cloud.sh_degree if config.sh_degree is None else min(config.sh_degree, cloud.sh_degree),
+               "cameras_from": "views" if views is not None else "make_trajectory"},
+    )  # fmt: skip
+    write_png(contact_sheet, sheet)
+    covered = float((result.alpha >= config.depth_alpha_threshold).mean())
+    log.info("render: wrote %s and %s in %.1f s; %.1f %% of pixels have a surface", renders, contact_sheet,
+             time.perf_counter() - start, 100.0 * covered)  # fmt: skip
+    return result
+
+
+def main(argv=None) -> int:
+    return run_stage("render", run, RenderConfig, inputs=["gaussians"], outputs=["renders", "contact_sheet"],
+                     optional_inputs=["views"], argv=argv)  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())
