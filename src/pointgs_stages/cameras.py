@@ -43,29 +43,37 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     image keeps a well-defined orientation instead of becoming NaN.
 
     Args:
-        eye: camera centre in world coordinates. [3].
-        target: point the optical axis passes through. [3].
+        eye: camera centre in world coordinates. [3] (or [V, 3] for several cameras).
+        target: point the optical axis passes through. [3] (or [V, 3]).
         up: world direction that should appear up in the image. [3].
 
     Returns:
         world_to_camera: rows 0-2 of the rotation are the camera x (right), y (down), z (forward) axes in world
-        coordinates; translation ``-R @ eye``. [4, 4] float64.
+        coordinates; translation ``-R @ eye``. [4, 4] (or [V, 4, 4]) float64.
     """
     eye = np.asarray(eye, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
+    single = eye.ndim == 1 and target.ndim == 1
+    eyes, targets = np.broadcast_arrays(np.atleast_2d(eye), np.atleast_2d(target))
     up = _unit(np.asarray(up, dtype=np.float64), "look_at up vector")
-    forward = _unit(target - eye, "look_at view direction (target - eye)")
+    view = targets - eyes
+    length = np.linalg.norm(view, axis=1)
+    if not (np.isfinite(length).all() and (length > 1e-12).all()):
+        bad = int(np.argmin(np.where(np.isfinite(length), length, -1.0)))
+        raise InputError(f"look_at view direction (target - eye) has zero length or is not finite: {view[bad].tolist()}")
+    forward = view / length[:, None]
     right = np.cross(forward, up)
-    if np.linalg.norm(right) < 1e-6:
-        fallback = np.eye(3)[int(np.argmin(np.abs(forward)))]
-        right = np.cross(forward, fallback)
-    right = right / np.linalg.norm(right)
+    parallel = np.linalg.norm(right, axis=1) < 1e-6
+    if parallel.any():
+        fallback = np.eye(3)[np.argmin(np.abs(forward[parallel]), axis=1)]
+        right[parallel] = np.cross(forward[parallel], fallback)
+    right /= np.linalg.norm(right, axis=1, keepdims=True)
     down = np.cross(forward, right)
-    rotation = np.stack([right, down, forward])
-    world_to_camera = np.eye(4)
-    world_to_camera[:3, :3] = rotation
-    world_to_camera[:3, 3] = -rotation @ eye
-    return world_to_camera
+    rotation = np.stack([right, down, forward], axis=1)
+    world_to_camera = np.tile(np.eye(4), (len(eyes), 1, 1))
+    world_to_camera[:, :3, :3] = rotation
+    world_to_camera[:, :3, 3] = -np.einsum("vij,vj->vi", rotation, eyes)
+    return world_to_camera[0] if single else world_to_camera
 
 
 def camera_centers(world_to_camera: np.ndarray) -> np.ndarray:
@@ -197,7 +205,7 @@ def surround_trajectory(
         + np.sin(el)[:, None] * up
     )
     eyes = center + radius * directions
-    world_to_camera = np.stack([look_at(eye, center, up) for eye in eyes])
+    world_to_camera = look_at(eyes, center[None], up)
     return eyes, world_to_camera, elevations, azimuths
 
 
@@ -263,7 +271,7 @@ def tiled_trajectory(
     eyes = uu[:, None] * first + vv[:, None] * second + height * up
     targets = (uu + offset_u)[:, None] * first + (vv + offset_v)[:, None] * second + far * up
     # image "up" along the grid's second axis: looking straight down, the world up is parallel to the view
-    world_to_camera = np.stack([look_at(eye, target, second) for eye, target in zip(eyes, targets)])
+    world_to_camera = look_at(eyes, targets, second)
     info = {"rows": rows, "cols": cols, "hover_m": float(hover), "look_down": bool(look_down)}
     return eyes, world_to_camera, info
 
@@ -370,7 +378,7 @@ def make_trajectory(
                         and np.all(np.abs(v) <= config.fill_fraction * K[1, 2]))  # fmt: skip
 
         inside, outside = sphere_radius, sphere * 1e-3
-        for _ in range(40):
+        for _ in range(30):  # ~1e-9 relative
             middle = (inside + outside) / 2.0
             inside, outside = (middle, outside) if fits(middle) else (inside, middle)
         radius = config.radius_scale * inside

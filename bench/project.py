@@ -1,0 +1,129 @@
+"""Benchmark of the partition + project stages: time, views/s and coverage on the real S3DIS room and synthetic rooms.
+
+For every scene: partition (default ``auto``), then every part rendered with the default ProjectConfig
+(V = 150, 256x256) and, for comparison, with back-face culling switched on. Prints one row per scene and setting:
+points, parts, wall and CPU time of rendering (kNN + z-buffer, all parts), views/s, the time of a full
+``project.run`` (with the views.h5 + contact sheet write), and the coverage (fraction of points in >= 3 views) per
+part and over the scene (union over parts).
+
+    .venv/bin/python bench/project.py [--threads 2] [--width 256] [--synthetic 3] [--no-cull-compare]
+
+Run it with ``taskset -c 0,1`` to pin it to two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pointgs_stages import partition as partition_stage
+from pointgs_stages import project as project_stage
+from pointgs_stages.cli import set_threads
+from pointgs_stages.io import write_h5
+
+SHARED_ROOM = Path(__file__).resolve().parents[2] / "shared" / "data" / "s3dis_sample"
+
+
+def load_scenes(synthetic_rooms: int, synthetic_points: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    scenes = []
+    if SHARED_ROOM.is_dir():
+        try:
+            from pointgs_stages.datasets import read_scene
+
+            scene = read_scene("s3dis", SHARED_ROOM, "Area_5_conferenceRoom_1")
+            scenes.append(("s3dis Area_5_conferenceRoom_1", scene.xyz, scene.rgb))
+        except ImportError:  # the dataset readers are another module; parse the files directly without them
+            tables = [np.loadtxt(p) for p in sorted((SHARED_ROOM / "Area_5/conferenceRoom_1/Annotations").glob("*.txt"))]
+            table = np.concatenate(tables)
+            scenes.append(("s3dis Area_5_conferenceRoom_1", table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)))
+    if synthetic_rooms:
+        from pointgs_stages.datasets.synthetic import generate_room
+
+        for index in range(synthetic_rooms):
+            info, files = generate_room("default", 0, index, synthetic_points)
+            table = np.concatenate([t for _, t in files])
+            size = "x".join(f"{s:.1f}" for s in info["size"])
+            scenes.append((f"synthetic room_{index} ({size} m)", table[:, :3].astype(np.float32),
+                           table[:, 3:].astype(np.uint8)))  # fmt: skip
+    return scenes
+
+
+def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
+    part_of_point, parts = partition_stage.partition_points(xyz, partition_stage.PartitionConfig())
+    wall = cpu = 0.0
+    covered = np.zeros(len(xyz), dtype=bool)
+    per_part = []
+    for number, description in enumerate(parts):
+        point_index = np.nonzero(part_of_point == number)[0]
+        part_xyz = xyz[point_index].astype(np.float64)
+        K, world_to_camera, _ = project_stage.trajectory_for_part(part_xyz, config, description)
+        start_wall, start_cpu = time.perf_counter(), time.process_time()
+        rendered = project_stage.render_views(part_xyz, rgb[point_index], K, world_to_camera, config,
+                                              np.asarray(description["interior_point"]), threads)  # fmt: skip
+        wall += time.perf_counter() - start_wall
+        cpu += time.process_time() - start_cpu
+        seen = rendered.views_per_point >= config.coverage_min_views
+        covered[point_index[seen]] = True
+        per_part.append(f"{description['name']}:{description['role'][0]}={100 * seen.mean():.1f}")
+    run_s = float("nan")
+    if full_run:
+        points_path = workdir / "points.h5"
+        parts_path = workdir / "parts.h5"
+        write_h5(points_path, "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"dataset": "bench", "scene": name})
+        partition_stage.run(partition_stage.PartitionConfig(), threads, points=points_path, parts=parts_path)
+        start = time.perf_counter()
+        for description in parts:
+            part = description["name"]
+            project_stage.run(config, threads, points=points_path, parts=parts_path, part=part,
+                              views=workdir / part / "views.h5", contact_sheet=workdir / part / "views.png")  # fmt: skip
+        run_s = time.perf_counter() - start
+    views = config.num_views * len(parts)
+    return {
+        "scene": name, "points": len(xyz), "parts": len(parts), "wall_s": wall, "cpu_s": cpu,
+        "views_per_s": views / wall, "run_s": run_s, "coverage": 100 * covered.mean(), "per_part": " ".join(per_part),
+    }  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--width", type=int, default=256, help="image width = height")
+    parser.add_argument("--synthetic", type=int, default=3, help="synthetic rooms (default preset)")
+    parser.add_argument("--synthetic-points", type=int, default=250_000)
+    parser.add_argument("--no-cull-compare", action="store_true", help="skip the back-face culling rows")
+    parser.add_argument("--no-full-run", action="store_true", help="skip the full project.run (with file writes)")
+    args = parser.parse_args()
+    set_threads(args.threads)
+    base = project_stage.ProjectConfig(width=args.width, height=args.width)
+    settings = [("default", base)]
+    if not args.no_cull_compare:
+        settings.append(("cull=on" if not base.backface_cull else "cull=off",
+                         dataclasses.replace(base, backface_cull=not base.backface_cull)))  # fmt: skip
+    # warm the numba cache so the first scene does not pay for compilation
+    warm = project_stage.ProjectConfig(num_views=2, width=16, height=16)
+    project_stage.render_views(np.random.default_rng(0).random((50, 3)), np.zeros((50, 3), np.uint8),
+                               *project_stage.make_trajectory(np.random.default_rng(0).random((50, 3)), warm)[:2],
+                               warm)  # fmt: skip
+    scenes = load_scenes(args.synthetic, args.synthetic_points)
+    header = (f"{'scene':36s} {'setting':8s} {'points':>7s} {'parts':>5s} {'render s':>8s} {'cpu s':>6s} "
+              f"{'views/s':>7s} {'run s':>6s} {'cover %':>7s}  per part %")  # fmt: skip
+    print(f"V = {base.num_views}, {base.width}x{base.height}, threads = {args.threads}")
+    print(header)
+    print("-" * len(header))
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, xyz, rgb in scenes:
+            for setting, config in settings:
+                full = not args.no_full_run and setting == "default"
+                row = bench_scene(name, xyz, rgb, config, args.threads, Path(tmp) / f"{len(xyz)}", full)
+                print(f"{row['scene']:36s} {setting:8s} {row['points']:7d} {row['parts']:5d} {row['wall_s']:8.1f} "
+                      f"{row['cpu_s']:6.1f} {row['views_per_s']:7.1f} {row['run_s']:6.1f} {row['coverage']:7.1f}  "
+                      f"{row['per_part']}", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
