@@ -1229,9 +1229,14 @@ def _graph_worker(view: int) -> _EncodedView:
 
 
 def _warm_up_numba() -> None:
-    """Compiles (or loads from cache) the union-find kernels before worker processes fork."""
-    edge = np.zeros(1, np.int64)
-    felzenszwalb_levels(2, edge, edge + 1, np.zeros(1, np.float32), [1.0], 1)
+    """Compiles (or loads from the cache) every numba kernel once, before worker processes fork."""
+    size = 16
+    depth = np.full((size, size), 2.0, np.float32)
+    depth[4:10, 4:10] = 1.0
+    rgb = np.zeros((size, size, 3), np.uint8)
+    rgb[:, : size // 2] = 200
+    K = np.array([[20.0, 0, size / 2], [0, 20.0, size / 2], [0, 0, 1]])
+    graph_view_masks(rgb, depth, np.ones_like(depth), K, np.eye(4), SegmentConfig(min_area_fraction=0.0))
 
 
 def level_description(config: SegmentConfig) -> list[dict[str, Any]]:
@@ -1247,7 +1252,12 @@ def level_description(config: SegmentConfig) -> list[dict[str, Any]]:
 def write_contact_sheet(
     path: Path, renders: Path, results: list[_EncodedView], info: RenderInfo, config: SegmentConfig
 ) -> None:
-    """Writes a PNG: one row per shown view, columns = the render and its masks per level (boundaries in white)."""
+    """Writes a PNG: one row per shown view, columns = the render and its masks per level (boundaries in white).
+
+    A graph level's tile shows that level's partition: its own masks plus the finer masks that did not grow
+    (stored once, at their finest level); ``n`` counts the masks stored at that level, ``of`` the tile's regions.
+    SAM masks (level -1) are drawn largest first, so small masks stay visible on top of large ones.
+    """
     shown = [r for r in results][:: max(1, len(results) // max(1, config.contact_sheet_views))]
     shown = shown[: config.contact_sheet_views]
     level_values = sorted({int(v) for r in results for v in r.levels}) or (
@@ -1260,21 +1270,33 @@ def write_contact_sheet(
     for result in shown:
         rgb, _, _ = _read_view(renders, result.view)
         base = rgb.astype(np.float32)
+        dense = [rle_decode(r, info.height, info.width) for r in result.runs]
+        colours = rng.uniform(60, 255, (len(dense), 3)).astype(np.float32)
         tiles = [_label_tile(rgb, f"view {result.view}", tile_w, tile_h)]
         for level in level_values:
             overlay = base * 0.45
             boundary = np.zeros((info.height, info.width), bool)
-            chosen = [i for i, lv in enumerate(result.levels) if lv == level]
-            # Largest first so small masks stay visible on top of large ones.
-            chosen.sort(key=lambda i: -int(result.areas[i]))
+            if level == UNKNOWN_LEVEL:
+                chosen = sorted(np.flatnonzero(result.levels == level), key=lambda i: -int(result.areas[i]))
+            else:
+                # Coarsest first; a finer mask inside an already drawn one belongs to that region at this level.
+                candidates = sorted(
+                    np.flatnonzero((result.levels <= level) & (result.levels >= 0)),
+                    key=lambda i: (-int(result.levels[i]), -int(result.areas[i])),
+                )
+                covered = np.zeros((info.height, info.width), bool)
+                chosen = []
+                for i in candidates:
+                    if not (dense[i] & covered).any():
+                        chosen.append(i)
+                        covered |= dense[i]
             for i in chosen:
-                mask = rle_decode(result.runs[i], info.height, info.width)
-                colour = rng.uniform(60, 255, 3).astype(np.float32)
-                overlay[mask] = 0.45 * base[mask] + 0.55 * colour
-                edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-                boundary |= edge
+                mask = dense[i]
+                overlay[mask] = 0.45 * base[mask] + 0.55 * colours[i]
+                boundary |= mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
             overlay[boundary] = 255.0
-            tiles.append(_label_tile(overlay.astype(np.uint8), f"L{level} n={len(chosen)}", tile_w, tile_h))
+            label = f"L{level} n={int(np.sum(result.levels == level))} of {len(chosen)}"
+            tiles.append(_label_tile(overlay.astype(np.uint8), label, tile_w, tile_h))
         rows.append(np.concatenate(tiles, axis=1))
     if not rows:
         rows = [np.zeros((tile_h, tile_w, 3), np.uint8)]
