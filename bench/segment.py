@@ -75,7 +75,8 @@ def main() -> None:
     warm = make_views(64, 1)[0]
     seg.graph_view_masks(warm["rgb"], warm["depth"], warm["alpha"], warm["K"].astype(np.float64),
                          warm["world_to_camera"].astype(np.float64), config)  # fmt: skip  (compile / load cache)
-    print(f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load {os.getloadavg()[0]:.1f}")
+    load = os.getloadavg()[0]
+    print(f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load average {load:.1f}")
     print(f"{'size':>9} | {'masks/view':>10} | {'wall s/view':>11} | {'cpu s/view':>10} | goal")
     print("-" * 62)
     for size in args.sizes:

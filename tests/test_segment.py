@@ -79,10 +79,8 @@ def raycast(K, world_to_camera, width, height, boxes, seed=0, rgb_noise=4.0, dep
     centre = -rotation.T @ translation
     u = np.arange(width) + 0.5
     v = np.arange(height) + 0.5
-    rays_cam = np.stack(
-        np.broadcast_arrays((u[None, :] - K[0, 2]) / K[0, 0], (v[:, None] - K[1, 2]) / K[1, 1], np.ones((height, width))),
-        axis=-1,
-    )
+    x, y = (u[None, :] - K[0, 2]) / K[0, 0], (v[:, None] - K[1, 2]) / K[1, 1]
+    rays_cam = np.stack(np.broadcast_arrays(x, y, np.ones((height, width))), axis=-1)
     rays = rays_cam @ rotation  # camera z = 1, so the ray parameter is the camera depth
     nearest = np.full((height, width), np.inf)
     obj = np.full((height, width), -1)
@@ -556,7 +554,8 @@ def test_mismatched_render_and_camera_counts(tmp_path, capsys):
     }, attrs={"width": 48, "height": 48})  # fmt: skip
     with pytest.raises(InputError, match="3 cameras in world_to_camera but 2 rendered views"):
         run(SegmentConfig(), renders=path, masks=tmp_path / "m.h5", contact_sheet=None)
-    status = main(["--renders", str(path), "--masks", str(tmp_path / "m.h5"), "--contact-sheet", str(tmp_path / "m.png")])
+    status = main(["--renders", str(path), "--masks", str(tmp_path / "m.h5"),
+                   "--contact-sheet", str(tmp_path / "m.png")])  # fmt: skip
     assert status == 2
     assert "renders.h5" in capsys.readouterr().err
     assert not (tmp_path / "m.h5").exists()

@@ -131,11 +131,13 @@ class SegmentConfig:
             raise ValueError("segment.levels must list at least one k value")
         if any(k <= 0 for k in self.levels) or any(b <= a for a, b in zip(self.levels, self.levels[1:])):
             raise ValueError(f"segment.levels must be positive and strictly increasing, got {self.levels}")
-        for name in ("colour_weight", "depth_weight", "normal_weight", "sigma", "normal_sigma", "normal_depth_tolerance"):
+        for name in ("colour_weight", "depth_weight", "normal_weight", "sigma", "normal_sigma"):
             if getattr(self, name) < 0:
                 raise ValueError(f"segment.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 <= self.min_area_fraction < 1:
             raise ValueError(f"segment.min_area_fraction must be in [0, 1), got {self.min_area_fraction}")
+        if self.normal_depth_tolerance <= 0:
+            raise ValueError(f"segment.normal_depth_tolerance must be > 0, got {self.normal_depth_tolerance}")
         if self.depth_break is not None and self.depth_break <= 0:
             raise ValueError(f"segment.depth_break must be > 0 or null, got {self.depth_break}")
         if self.max_views is not None and self.max_views < 1:
@@ -392,7 +394,9 @@ def _partition_moments(labels, depth, world, n_regions, centre):
     return counts, sums, squares
 
 
-def partition_scales_fast(labels: np.ndarray, n_regions: int, depth: np.ndarray, world_points: np.ndarray) -> np.ndarray:
+def partition_scales_fast(
+    labels: np.ndarray, n_regions: int, depth: np.ndarray, world_points: np.ndarray
+) -> np.ndarray:
     """Numba version of :func:`partition_scales` (same arguments and result)."""
     valid = (labels >= 0) & (depth > 0)
     centre = world_points[valid].mean(axis=0) if valid.any() else np.zeros(3)
@@ -653,7 +657,8 @@ def edge_weights_reference(
 
 @njit(cache=True)
 def _edge_kernel(
-    lab, points, normals, valid, colour_weight, depth_weight, normal_weight, depth_break, out_a, out_b, out_w, out_barrier
+    lab, points, normals, valid, colour_weight, depth_weight, normal_weight, depth_break,
+    out_a, out_b, out_w, out_barrier,
 ):
     """Fast path of :func:`edge_weights_reference` (same formula, edges in pixel order); returns the edge count."""
     height, width = valid.shape
@@ -1107,7 +1112,8 @@ class MaskFile:
             runs = self._file["runs"][self.offsets[start] : self.offsets[stop]]
             base = self.offsets[start]
             for j, i in enumerate(range(start, stop)):
-                masks[j] = rle_decode(runs[self.offsets[i] - base : self.offsets[i + 1] - base], self.height, self.width)
+                own = runs[self.offsets[i] - base : self.offsets[i + 1] - base]
+                masks[j] = rle_decode(own, self.height, self.width)
         return masks, self.scales[start:stop], self.levels[start:stop]
 
 
@@ -1309,8 +1315,9 @@ def write_contact_sheet(
 
 
 def _label_tile(image: np.ndarray, text: str, width: int, height: int) -> np.ndarray:
-    tile = cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST) if image.shape[:2] != (height, width) else image.copy()
-    tile = np.ascontiguousarray(tile)
+    if image.shape[:2] != (height, width):
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST)
+    tile = np.ascontiguousarray(image).copy()
     cv2.putText(tile, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(tile, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     return tile
@@ -1378,7 +1385,7 @@ def run(
     offsets = np.zeros(len(all_runs) + 1, np.int64)
     offsets[1:] = np.cumsum([len(r) for r in all_runs])
     runs = np.concatenate(all_runs).astype(np.int32) if all_runs else np.zeros(0, np.int32)
-    view_of_mask = np.concatenate([np.full(len(r.runs), r.view, np.int32) for r in results]) if results else np.zeros(0, np.int32)
+    view_of_mask = np.concatenate([np.full(len(r.runs), r.view, np.int32) for r in results] or [np.zeros(0, np.int32)])
     level = np.concatenate([r.levels for r in results]).astype(np.int16) if results else np.zeros(0, np.int16)
     area = np.concatenate([r.areas for r in results]).astype(np.int32) if results else np.zeros(0, np.int32)
     scale = np.concatenate([r.scales for r in results]).astype(np.float32) if results else np.zeros(0, np.float32)
