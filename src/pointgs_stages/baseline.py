@@ -1,0 +1,492 @@
+"""A purely geometric + colour unsupervised segmentation: the floor that PointGS must beat.
+
+No 2D priors, no learning, no ground truth. Per scene:
+
+1. Voxel grid (``voxel_size``): every point falls in one voxel; a voxel carries its points' centroid and mean
+   CIE Lab colour.
+2. Voxel normals by PCA of the ``normal_k`` nearest voxels (:func:`pointgs_stages.features3d.local_pca`).
+3. Superpoints: Felzenszwalb-Huttenlocher graph segmentation (as the ScanNet segmentator, on a kNN graph of the
+   voxels instead of mesh edges). Edge weight = ``1 - |n_i . n_j|`` (normal change) + ``colour_weight *
+   ||Lab_i - Lab_j|| / 100`` (colour change); two regions merge when the edge is no heavier than either region's
+   internal difference plus ``threshold / size``; regions under ``min_superpoint_voxels`` are then merged into a
+   neighbour. Each point takes its voxel's superpoint.
+4. Robust floor and ceiling from the histogram of z weighted by ``|n_z|``
+   (:func:`pointgs_stages.features3d.estimate_floor_ceiling`).
+5. Handcrafted per-superpoint features: verticality of the superpoint's own normal and mean per-voxel ``|n_z|``,
+   height of its centroid, bottom and top normalised between floor and ceiling, Lab colour, planarity, log
+   extents. Standardised over the whole dataset, then scaled by ``feature_weights``.
+
+Then over the whole dataset (all scenes' superpoints pooled): k-means (weighted by each superpoint's point count,
+so the clustering optimises what the point-level metric counts) into ``num_classes`` classes. Deterministic for a
+fixed ``seed``. ``segments`` in the output are the per-scene superpoint ids.
+
+CLI::
+
+    python -m pointgs_stages.baseline --points a/points.h5 --points b/points.h5 \
+        --classes results/{ds}/baseline/classes.h5 --config '{"num_classes": 13}'
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from numba import njit
+
+from pointgs_stages import features3d
+from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.errors import InputError
+from pointgs_stages.io import read_h5, write_h5
+
+log = logging.getLogger("pointgs.baseline")
+
+#: Feature groups of a superpoint, in the order of the feature matrix columns.
+FEATURE_GROUPS = ("verticality", "height", "extent_up", "colour", "planarity", "size")
+
+#: Default weight of each feature group; ``feature_weights`` entries override these one by one.
+DEFAULT_FEATURE_WEIGHTS = {
+    "verticality": 2.0, "height": 2.0, "extent_up": 2.0, "colour": 0.5, "planarity": 0.0, "size": 0.0,
+}  # fmt: skip
+
+
+@dataclass
+class BaselineConfig:
+    """Parameters of the geometric baseline.
+
+    Attributes:
+        num_classes: classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).
+        voxel_size: voxel edge (metres) of the grid the superpoints are grown on.
+        normal_k: voxels in the PCA neighbourhood of a voxel normal.
+        graph_k: nearest voxels each voxel is linked to in the superpoint graph.
+        colour_weight: weight of the Lab colour difference (per 100 Lab units) against the normal change
+            ``1 - |cos|`` in an edge weight.
+        threshold: Felzenszwalb-Huttenlocher constant k: larger gives larger superpoints.
+        min_superpoint_voxels: superpoints smaller than this (in voxels) are merged into a neighbour.
+        max_edge_length: graph edges longer than this (metres) are dropped, so separate objects are not linked.
+        feature_weights: multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``):
+            ``verticality`` (|n_z| of the superpoint normal and of its voxels), ``height`` (normalised centroid
+            height), ``extent_up`` (normalised bottom and top), ``colour`` (Lab), ``planarity``, ``size`` (log
+            extents). A weight of 0 drops the group; groups not named keep their default weight. The defaults were chosen on the real S3DIS room and two
+            synthetic datasets together (planarity and size hurt on both, so they are off).
+        kmeans_init: k-means restarts (the best inertia wins).
+        seed: random seed of k-means.
+    """
+
+    num_classes: int = 13
+    voxel_size: float = 0.05
+    normal_k: int = 16
+    graph_k: int = 10
+    colour_weight: float = 1.0
+    threshold: float = 1.0
+    min_superpoint_voxels: int = 8
+    max_edge_length: float = 0.15
+    feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
+    kmeans_init: int = 10
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.num_classes < 1:
+            raise ValueError("num_classes must be >= 1")
+        if self.voxel_size <= 0:
+            raise ValueError("voxel_size must be > 0")
+        if self.normal_k < 3 or self.graph_k < 1:
+            raise ValueError("normal_k must be >= 3 and graph_k >= 1")
+        unknown = set(self.feature_weights) - set(FEATURE_GROUPS)
+        if unknown:
+            raise ValueError(f"unknown feature_weights key(s) {sorted(unknown)}; known {list(FEATURE_GROUPS)}")
+        for name, weight in self.feature_weights.items():
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or weight < 0:
+                raise ValueError(f"feature_weights.{name} must be a number >= 0, got {weight!r}")
+        if not any({**DEFAULT_FEATURE_WEIGHTS, **self.feature_weights}.values()):
+            raise ValueError("feature_weights: every group has weight 0, nothing to cluster on")
+        if self.kmeans_init < 1:
+            raise ValueError("kmeans_init must be >= 1")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# superpoints
+
+
+def voxelise(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Assigns every point to a voxel of a regular grid.
+
+    Args:
+        xyz: points. [N, 3].
+        voxel_size: voxel edge (metres).
+
+    Returns:
+        ``(voxel_of_point [N] int64, number of occupied voxels)``; voxels are numbered in lexicographic order of
+        their grid cell.
+    """
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64), 0
+    cells = np.floor((xyz - xyz.min(axis=0)) / voxel_size).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    # One int64 key per cell (row-major over the grid): a 1-D unique is far faster than a row-wise one.
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, voxel_of_point = np.unique(keys, return_inverse=True)
+    voxel_of_point = voxel_of_point.reshape(-1).astype(np.int64)
+    return voxel_of_point, int(voxel_of_point.max()) + 1
+
+
+@njit(cache=True)
+def _find(parent: np.ndarray, i: int) -> int:
+    root = i
+    while parent[root] != root:
+        root = parent[root]
+    while parent[i] != root:
+        parent[i], i = root, parent[i]
+    return root
+
+
+@njit(cache=True)
+def _felzenszwalb_kernel(
+    num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
+) -> np.ndarray:
+    order = np.argsort(weights, kind="mergesort")
+    parent = np.arange(num_nodes)
+    size = np.ones(num_nodes, dtype=np.int64)
+    internal = np.full(num_nodes, threshold)
+    for e in order:
+        a = _find(parent, edges[e, 0])
+        b = _find(parent, edges[e, 1])
+        if a == b:
+            continue
+        w = weights[e]
+        if w <= internal[a] and w <= internal[b]:
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+            internal[a] = w + threshold / size[a]
+    for e in order:
+        a = _find(parent, edges[e, 0])
+        b = _find(parent, edges[e, 1])
+        if a != b and (size[a] < min_size or size[b] < min_size):
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+    roots = np.empty(num_nodes, dtype=np.int64)
+    for i in range(num_nodes):
+        roots[i] = _find(parent, i)
+    return roots
+
+
+def felzenszwalb_segments(
+    num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
+) -> np.ndarray:
+    """Felzenszwalb-Huttenlocher graph segmentation (numba kernel).
+
+    Edges are visited by increasing weight (stable order); an edge joins its two regions when its weight is at
+    most ``internal(R) = max edge weight inside R + threshold / |R|`` of both. A second pass over the same order
+    merges every region smaller than ``min_size`` into its neighbour across the lightest edge.
+
+    Args:
+        num_nodes: nodes V.
+        edges: node pairs. [E, 2] int.
+        weights: edge weights. [E].
+        threshold: the constant k of the paper.
+        min_size: smallest region kept (nodes).
+
+    Returns:
+        Region id per node, ``0..R-1`` in order of first appearance. [V] int64.
+    """
+    if num_nodes == 0:
+        return np.zeros(0, np.int64)
+    edges = np.ascontiguousarray(edges, dtype=np.int64).reshape(-1, 2)
+    weights = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+    roots = _felzenszwalb_kernel(num_nodes, edges, weights, float(threshold), int(min_size))
+    _, first, inverse = np.unique(roots, return_index=True, return_inverse=True)
+    rank = np.argsort(np.argsort(first))
+    return rank[inverse].astype(np.int64)
+
+
+def felzenszwalb_reference(
+    num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
+) -> np.ndarray:
+    """Plain-Python version of :func:`felzenszwalb_segments` (explicit region sets), for tests on small graphs."""
+    region = list(range(num_nodes))
+    members = {i: {i} for i in range(num_nodes)}
+    internal = {i: float(threshold) for i in range(num_nodes)}
+    order = sorted(range(len(weights)), key=lambda e: (weights[e], e))
+
+    def join(a: int, b: int) -> int:
+        if len(members[a]) < len(members[b]):
+            a, b = b, a
+        for node in members[b]:
+            region[node] = a
+        members[a] |= members.pop(b)
+        internal.pop(b)
+        return a
+
+    for e in order:
+        a, b = region[edges[e][0]], region[edges[e][1]]
+        if a != b and weights[e] <= internal[a] and weights[e] <= internal[b]:
+            kept = join(a, b)
+            internal[kept] = weights[e] + threshold / len(members[kept])
+    for e in order:
+        a, b = region[edges[e][0]], region[edges[e][1]]
+        if a != b and (len(members[a]) < min_size or len(members[b]) < min_size):
+            join(a, b)
+    relabel: dict[int, int] = {}
+    return np.array([relabel.setdefault(region[i], len(relabel)) for i in range(num_nodes)], dtype=np.int64)
+
+
+def knn_graph(xyz: np.ndarray, k: int, max_length: float, threads: int = 1) -> np.ndarray:
+    """Undirected edges ``i < j`` between each node and its k nearest neighbours, each pair once.
+
+    Args:
+        xyz: nodes. [V, 3].
+        k: neighbours per node.
+        max_length: longer edges are dropped (metres).
+        threads: kd-tree query threads.
+
+    Returns:
+        Edges. [E, 2] int64, sorted.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(xyz) < 2:
+        return np.zeros((0, 2), np.int64)
+    k = min(k + 1, len(xyz))
+    distance, index = cKDTree(xyz).query(xyz, k=k, distance_upper_bound=max_length, workers=max(1, threads))
+    source = np.repeat(np.arange(len(xyz)), k).reshape(len(xyz), k)
+    valid = np.isfinite(distance) & (index != source) & (index < len(xyz))
+    pairs = np.stack([source[valid], index[valid]], axis=1)
+    low, high = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    keys = np.unique(low * len(xyz) + high)
+    return np.stack([keys // len(xyz), keys % len(xyz)], axis=1).astype(np.int64)
+
+
+@dataclass
+class SceneGeometry:
+    """Per-scene superpoints and the per-point / per-voxel quantities the features are computed from.
+
+    Attributes:
+        superpoint_of_point: superpoint id per point. [N].
+        num_superpoints: S.
+        normals: unit normal of each point's voxel. [N, 3].
+        lab: Lab colour per point. [N, 3].
+        floor: estimated floor height.
+        ceiling: estimated ceiling height.
+    """
+
+    superpoint_of_point: np.ndarray
+    num_superpoints: int
+    normals: np.ndarray
+    lab: np.ndarray
+    floor: float
+    ceiling: float
+
+
+def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: BaselineConfig, threads: int = 1) -> SceneGeometry:
+    """Voxel normals, FH superpoints and floor/ceiling of one scene.
+
+    Args:
+        xyz: points (metres, z up). [N, 3].
+        rgb: colours uint8. [N, 3].
+        config: the baseline parameters.
+        threads: kd-tree threads.
+
+    Returns:
+        The scene's :class:`SceneGeometry`.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    voxel_of_point, num_voxels = voxelise(xyz, config.voxel_size)
+    voxel_xyz = features3d.segment_mean(voxel_of_point, xyz, num_voxels)
+    lab = features3d.rgb_to_lab(rgb)
+    voxel_lab = features3d.segment_mean(voxel_of_point, lab, num_voxels)
+    if num_voxels >= 3:
+        voxel_normals = features3d.local_pca(voxel_xyz, config.normal_k, threads)[0].astype(np.float64)
+    else:
+        voxel_normals = np.tile(np.array([0.0, 0.0, 1.0]), (num_voxels, 1))
+    edges = knn_graph(voxel_xyz, config.graph_k, config.max_edge_length, threads)
+    normal_change = 1.0 - np.abs(np.einsum("ij,ij->i", voxel_normals[edges[:, 0]], voxel_normals[edges[:, 1]]))
+    colour_change = np.linalg.norm(voxel_lab[edges[:, 0]] - voxel_lab[edges[:, 1]], axis=1) / 100.0
+    weights = normal_change + config.colour_weight * colour_change
+    voxel_superpoint = felzenszwalb_segments(
+        num_voxels, edges, weights, config.threshold, config.min_superpoint_voxels
+    )
+    normals = voxel_normals[voxel_of_point].astype(np.float32)
+    floor, ceiling = features3d.estimate_floor_ceiling(xyz[:, 2], np.abs(normals[:, 2]))
+    superpoint_of_point = voxel_superpoint[voxel_of_point]
+    return SceneGeometry(
+        superpoint_of_point=superpoint_of_point,
+        num_superpoints=int(voxel_superpoint.max()) + 1 if num_voxels else 0,
+        normals=normals,
+        lab=lab,
+        floor=floor,
+        ceiling=ceiling,
+    )
+
+
+def superpoint_features(xyz: np.ndarray, geometry: SceneGeometry) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Raw (unstandardised) handcrafted features of each superpoint of a scene.
+
+    Args:
+        xyz: points. [N, 3].
+        geometry: the scene's superpoints, normals, colours and floor/ceiling.
+
+    Returns:
+        ``(features [S, F], point counts [S], group of each column [F])``.
+    """
+    segments, count = geometry.superpoint_of_point, geometry.num_superpoints
+    shape = features3d.segment_shape(xyz, segments, count)
+    height = lambda z: features3d.normalised_height(z, geometry.floor, geometry.ceiling)  # noqa: E731
+    mean_verticality = features3d.segment_mean(segments, np.abs(geometry.normals[:, 2]), count)
+    lab = features3d.segment_mean(segments, geometry.lab, count)
+    columns = [
+        ("verticality", shape["verticality"]),
+        ("verticality", mean_verticality),
+        ("height", height(shape["centroid"][:, 2])),
+        ("extent_up", height(shape["up_min"])),
+        ("extent_up", height(shape["up_max"])),
+        ("colour", lab[:, 0] / 100.0),
+        ("colour", lab[:, 1] / 100.0),
+        ("colour", lab[:, 2] / 100.0),
+        ("planarity", shape["planarity"]),
+        ("size", np.log(shape["extent"][:, 1] + 0.02)),
+        ("size", np.log(shape["extent"][:, 2] + 0.02)),
+    ]
+    features = np.stack([np.asarray(values, np.float64) for _, values in columns], axis=1)
+    return features, shape["size"], [group for group, _ in columns]
+
+
+def weighted_standardise(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Columns shifted and scaled to zero mean and unit standard deviation under sample weights. [S, F]."""
+    weights = weights / max(weights.sum(), 1e-12)
+    mean = weights @ features
+    std = np.sqrt(np.maximum(weights @ (features - mean) ** 2, 0.0))
+    return (features - mean) / np.where(std > 1e-9, std, 1.0)
+
+
+def cluster_superpoints(
+    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig
+) -> np.ndarray:
+    """Dataset-level k-means of the pooled superpoints into ``num_classes`` classes.
+
+    Args:
+        features: raw features of every superpoint of every scene. [S, F].
+        sizes: point count of each superpoint (k-means sample weight). [S].
+        groups: the feature group of each column. [F].
+        config: the baseline parameters.
+
+    Returns:
+        Class per superpoint in ``0..num_classes-1``. [S] int64.
+    """
+    from sklearn.cluster import KMeans
+
+    sizes = np.asarray(sizes, np.float64)
+    scaled = weighted_standardise(features, sizes)
+    group_weight = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
+    column_weight = np.array([float(group_weight[g]) for g in groups], np.float64)
+    # A group's columns share its weight, so a 3-column group (colour) does not outweigh a 1-column one.
+    group_columns = {g: groups.count(g) for g in set(groups)}
+    column_weight = column_weight / np.sqrt([group_columns[g] for g in groups])
+    keep = column_weight > 0
+    data = scaled[:, keep] * column_weight[keep]
+    num_clusters = min(config.num_classes, len(data))
+    kmeans = KMeans(num_clusters, n_init=config.kmeans_init, random_state=config.seed)
+    return kmeans.fit_predict(data, sample_weight=sizes).astype(np.int64)
+
+
+def segment_dataset(
+    scenes: Sequence[tuple[np.ndarray, np.ndarray]], config: BaselineConfig, threads: int = 1
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The whole baseline on in-memory scenes.
+
+    Args:
+        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8)`` per scene.
+        config: the baseline parameters.
+        threads: kd-tree threads.
+
+    Returns:
+        ``(pred [N_s] int32 in 0..K-1, superpoints [N_s] int32)`` per scene.
+    """
+    if not scenes:
+        raise ValueError("no scene given")
+    geometries, features, sizes = [], [], []
+    groups: list[str] = []
+    for index, (xyz, rgb) in enumerate(scenes):
+        if len(xyz) == 0:
+            raise ValueError(f"scene {index} has no points")
+        geometry = scene_superpoints(xyz, rgb, config, threads)
+        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry)
+        geometries.append(geometry)
+        features.append(scene_features)
+        sizes.append(scene_sizes)
+    classes = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config)
+    out, offset = [], 0
+    for geometry in geometries:
+        scene_classes = classes[offset : offset + geometry.num_superpoints]
+        offset += geometry.num_superpoints
+        superpoints = geometry.superpoint_of_point
+        out.append((scene_classes[superpoints].astype(np.int32), superpoints.astype(np.int32)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# stage
+
+
+def read_points(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
+    """Reads one ``points.h5`` (stage ingest): ``(scene, xyz [N, 3] f64, rgb [N, 3] u8)``."""
+    data, attrs = read_h5(path, "ingest", ["xyz", "rgb"])
+    xyz = np.asarray(data["xyz"], np.float64)
+    rgb = np.asarray(data["rgb"])
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or rgb.shape != xyz.shape:
+        raise InputError(f"{path}: xyz {xyz.shape} / rgb {rgb.shape} are not both [N, 3]")
+    if len(xyz) == 0:
+        raise InputError(f"{path}: the point cloud is empty")
+    if not np.isfinite(xyz).all():
+        raise InputError(f"{path}: xyz holds non-finite coordinates")
+    if rgb.dtype != np.uint8:
+        rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    scene = str(attrs.get("scene", path.parent.name))
+    return scene, xyz, rgb
+
+
+def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path) -> None:
+    """Geometric + colour baseline: FH superpoints per scene, dataset-level k-means on handcrafted features."""
+    start = time.perf_counter()
+    if not points:
+        raise InputError("no --points file given")
+    scenes, names, sources = [], [], {}
+    for path in points:
+        scene, xyz, rgb = read_points(path)
+        if scene in sources:
+            raise InputError(f"{path}: scene {scene!r} given twice (also in {sources[scene]})")
+        sources[scene] = path
+        names.append(scene)
+        scenes.append((xyz, rgb))
+    total = sum(len(xyz) for xyz, _ in scenes)
+    log.info("%d scene(s), %d points, K = %d", len(scenes), total, config.num_classes)
+    results = segment_dataset(scenes, config, threads)
+    datasets = {}
+    for scene, (pred, superpoints) in zip(names, results):
+        datasets[f"scenes/{scene}/pred"] = pred
+        datasets[f"scenes/{scene}/segments"] = superpoints
+        log.info("scene %s: %d points, %d superpoints", scene, pred.size, int(superpoints.max()) + 1)
+    write_h5(
+        classes,
+        "baseline",
+        datasets,
+        params=config_to_dict(config),
+        attrs={"scenes": names, "num_classes": config.num_classes},
+    )
+    log.info("wrote %s in %.1f s", classes, time.perf_counter() - start)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m pointgs_stages.baseline``."""
+    return run_stage("baseline", run, BaselineConfig, inputs=["points"], outputs=["classes"], multi=["points"], argv=argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,301 @@
+"""Handcrafted geometric and colour features of points and of point segments (superpoints).
+
+Library functions shared by the geometric ``baseline`` and by the ``group`` stage:
+
+* local shape per point: PCA of the k nearest neighbours (:func:`local_pca`) giving normals and the eigenvalue
+  features linearity / planarity / scattering (:func:`eigen_features`); or open3d's normal estimator
+  (:func:`estimate_normals` with ``method="open3d"``);
+* room height: a robust floor and ceiling estimate from the histogram of the up coordinate
+  (:func:`estimate_floor_ceiling`) and the height normalised between them (:func:`normalised_height`);
+* colour: sRGB -> CIE Lab (D65) (:func:`rgb_to_lab`);
+* per-segment statistics: means and standard deviations of any per-point values (:func:`segment_mean`,
+  :func:`segment_std`) and the shape of each segment from its own covariance (:func:`segment_shape`: centroid,
+  normal, extents, planarity, vertical range, size).
+
+Conventions: coordinates in metres, the up axis is an argument (``up_axis``, default 2 = z as in S3DIS, ScanNet and
+the synthetic rooms). Eigenvalues are sorted ascending (``l0 <= l1 <= l2``), so the normal is the eigenvector of
+``l0``. All functions are vectorised numpy; none reads files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: Points per chunk in the kNN covariance computation (bounds memory to ~chunk * k * 3 doubles).
+_CHUNK = 65536
+
+
+def knn_indices(xyz: np.ndarray, k: int, threads: int = 1) -> np.ndarray:
+    """Indices of the k nearest neighbours of every point (the point itself included, first).
+
+    Args:
+        xyz: points. [N, 3].
+        k: neighbours per point (clipped to N).
+        threads: worker threads of the kd-tree query.
+
+    Returns:
+        Neighbour indices. [N, min(k, N)] int64.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    k = int(min(k, len(xyz)))
+    _, index = cKDTree(xyz).query(xyz, k=k, workers=max(1, threads))
+    return np.asarray(index, dtype=np.int64).reshape(len(xyz), k)
+
+
+def covariances_from_neighbours(xyz: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """Covariance of each point's neighbourhood.
+
+    Args:
+        xyz: points. [N, 3].
+        neighbours: neighbour indices per point. [N, k].
+
+    Returns:
+        Covariance matrices (normalised by k). [N, 3, 3] float64.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    out = np.empty((len(neighbours), 3, 3), dtype=np.float64)
+    for start in range(0, len(neighbours), _CHUNK):
+        block = xyz[neighbours[start : start + _CHUNK]]
+        centred = block - block.mean(axis=1, keepdims=True)
+        out[start : start + _CHUNK] = np.einsum("nki,nkj->nij", centred, centred) / block.shape[1]
+    return out
+
+
+def local_pca(xyz: np.ndarray, k: int = 16, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Normals and covariance eigenvalues from PCA of the k nearest neighbours.
+
+    Args:
+        xyz: points. [N, 3].
+        k: neighbourhood size (the point itself included).
+        threads: kd-tree query threads.
+
+    Returns:
+        ``(normals, eigenvalues)``: unit normals, unoriented (sign arbitrary) [N, 3] float32; eigenvalues sorted
+        ascending [N, 3] float32.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if len(xyz) == 0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    covariances = covariances_from_neighbours(xyz, knn_indices(xyz, k, threads))
+    eigenvalues, eigenvectors = np.linalg.eigh(covariances)
+    normals = eigenvectors[:, :, 0]
+    return normals.astype(np.float32), np.maximum(eigenvalues, 0.0).astype(np.float32)
+
+
+def estimate_normals(xyz: np.ndarray, k: int = 16, method: str = "pca", threads: int = 1) -> np.ndarray:
+    """Unit normals (unoriented) by PCA of the kNN or by open3d's estimator.
+
+    Args:
+        xyz: points. [N, 3].
+        k: neighbourhood size.
+        method: ``"pca"`` (:func:`local_pca`) or ``"open3d"`` (``estimate_normals`` with a kNN search).
+        threads: kd-tree query threads (pca only).
+
+    Returns:
+        Normals. [N, 3] float32.
+    """
+    if method == "pca":
+        return local_pca(xyz, k, threads)[0]
+    if method == "open3d":
+        import open3d as o3d
+
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64)))
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(k)))
+        return np.asarray(cloud.normals, dtype=np.float32)
+    raise ValueError(f"unknown normal method {method!r} (pca or open3d)")
+
+
+def eigen_features(eigenvalues: np.ndarray) -> dict[str, np.ndarray]:
+    """Dimensionality features of covariance eigenvalues (Weinmann et al. 2015), each in [0, 1].
+
+    With ``l2 >= l1 >= l0 >= 0``: linearity ``(l2 - l1) / l2``, planarity ``(l1 - l0) / l2``, scattering
+    ``l0 / l2`` (these three sum to 1) and surface variation (curvature) ``l0 / (l0 + l1 + l2)``.
+
+    Args:
+        eigenvalues: sorted ascending. [..., 3].
+
+    Returns:
+        name -> values. Each [...] float32; degenerate (all-zero) neighbourhoods give 0 everywhere.
+    """
+    lam = np.asarray(eigenvalues, dtype=np.float64)
+    l0, l1, l2 = lam[..., 0], lam[..., 1], lam[..., 2]
+    largest = np.where(l2 > 0, l2, 1.0)
+    total = np.where(lam.sum(axis=-1) > 0, lam.sum(axis=-1), 1.0)
+    return {
+        "linearity": ((l2 - l1) / largest).astype(np.float32),
+        "planarity": ((l1 - l0) / largest).astype(np.float32),
+        "scattering": (l0 / largest).astype(np.float32),
+        "curvature": (l0 / total).astype(np.float32),
+    }
+
+
+def estimate_floor_ceiling(
+    height: np.ndarray,
+    verticality: np.ndarray | None = None,
+    bin_size: float = 0.02,
+    search_fraction: float = 0.25,
+    min_peak_fraction: float = 0.01,
+    outlier_quantile: float = 0.001,
+) -> tuple[float, float]:
+    """Floor and ceiling heights from the histogram of the up coordinate.
+
+    The floor is the densest height bin in the lowest ``search_fraction`` of the (outlier-trimmed) height range and
+    the ceiling the densest one in the highest ``search_fraction``. Horizontal surfaces dominate those bins, so
+    when ``verticality`` (e.g. ``|n_z|``) is given each point counts with that weight, which keeps the peak off
+    wall bottoms and furniture. A band without a clear peak (under ``min_peak_fraction`` of all weight, e.g. a
+    scan without ceiling) falls back to the trimmed minimum / maximum.
+
+    Args:
+        height: the up coordinate of every point. [N].
+        verticality: optional per-point weight in [0, 1], large for horizontal surfaces (``|n_up|``). [N].
+        bin_size: histogram bin width (metres).
+        search_fraction: fraction of the height range searched for each peak at its end.
+        min_peak_fraction: the least fraction of the total weight in the peak bin to accept it.
+        outlier_quantile: quantile trimmed at both ends before the range is taken.
+
+    Returns:
+        ``(floor, ceiling)``, ``floor < ceiling``.
+
+    Raises:
+        ValueError: no point given.
+    """
+    height = np.asarray(height, dtype=np.float64).reshape(-1)
+    if height.size == 0:
+        raise ValueError("no point to estimate the floor and ceiling from")
+    weights = np.ones_like(height) if verticality is None else np.clip(np.asarray(verticality, np.float64), 0, 1)
+    low, high = np.quantile(height, [outlier_quantile, 1.0 - outlier_quantile])
+    if high - low < 2 * bin_size:
+        return float(low), float(max(high, low + 2 * bin_size))
+    edges = np.arange(low, high + bin_size, bin_size)
+    counts, edges = np.histogram(height, bins=edges, weights=weights)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    band = max(1, int(round(search_fraction * len(counts))))
+    total = max(counts.sum(), 1e-12)
+
+    def peak(bins: np.ndarray, fallback: float) -> float:
+        best = bins[np.argmax(counts[bins])]
+        return float(centres[best]) if counts[best] >= min_peak_fraction * total else fallback
+
+    floor = peak(np.arange(band), float(low))
+    ceiling = peak(np.arange(len(counts) - band, len(counts)), float(high))
+    if ceiling - floor < 2 * bin_size:
+        floor, ceiling = float(low), float(high)
+    return floor, ceiling
+
+
+def normalised_height(height: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
+    """``(h - floor) / (ceiling - floor)``: 0 at the floor, 1 at the ceiling (not clipped). [N] float32."""
+    span = max(float(ceiling) - float(floor), 1e-6)
+    return ((np.asarray(height, dtype=np.float64) - floor) / span).astype(np.float32)
+
+
+def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """sRGB to CIE L*a*b* (D65 white).
+
+    Args:
+        rgb: colours, uint8 0..255 or float in [0, 1]. [N, 3].
+
+    Returns:
+        ``L`` in [0, 100], ``a``, ``b`` roughly in [-128, 127]. [N, 3] float32.
+    """
+    rgb = np.asarray(rgb)
+    c = rgb.astype(np.float64) / 255.0 if rgb.dtype == np.uint8 else np.clip(rgb.astype(np.float64), 0.0, 1.0)
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    to_xyz = np.array(
+        [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
+    )
+    xyz = linear @ to_xyz.T / np.array([0.95047, 1.0, 1.08883])
+    delta = 6.0 / 29.0
+    f = np.where(xyz > delta**3, np.cbrt(xyz), xyz / (3 * delta**2) + 4.0 / 29.0)
+    lab = np.stack([116.0 * f[:, 1] - 16.0, 500.0 * (f[:, 0] - f[:, 1]), 200.0 * (f[:, 1] - f[:, 2])], axis=1)
+    return lab.astype(np.float32)
+
+
+def segment_sizes(segments: np.ndarray, num_segments: int | None = None) -> np.ndarray:
+    """Points per segment. Segment ids must be in ``0..S-1``. [S] int64."""
+    segments = np.asarray(segments, dtype=np.int64).reshape(-1)
+    num_segments = int(segments.max()) + 1 if num_segments is None and segments.size else (num_segments or 0)
+    return np.bincount(segments, minlength=num_segments).astype(np.int64)
+
+
+def segment_mean(segments: np.ndarray, values: np.ndarray, num_segments: int | None = None) -> np.ndarray:
+    """Mean of per-point values over each segment (empty segments give 0).
+
+    Args:
+        segments: segment id per point in ``0..S-1``. [N].
+        values: per-point values. [N] or [N, D].
+        num_segments: S; None = ``max(segments) + 1``.
+
+    Returns:
+        Per-segment means. [S] or [S, D] float64.
+    """
+    segments = np.asarray(segments, dtype=np.int64).reshape(-1)
+    values = np.asarray(values, dtype=np.float64)
+    flat = values.reshape(len(values), -1)
+    num_segments = int(segments.max()) + 1 if num_segments is None and segments.size else (num_segments or 0)
+    counts = np.bincount(segments, minlength=num_segments).astype(np.float64)
+    sums = np.stack([np.bincount(segments, flat[:, d], minlength=num_segments) for d in range(flat.shape[1])], 1)
+    means = sums / np.maximum(counts, 1.0)[:, None]
+    return means.reshape((num_segments,) + values.shape[1:])
+
+
+def segment_std(segments: np.ndarray, values: np.ndarray, num_segments: int | None = None) -> np.ndarray:
+    """Population standard deviation of per-point values over each segment. Shapes as :func:`segment_mean`."""
+    mean = segment_mean(segments, values, num_segments)
+    square = segment_mean(segments, np.asarray(values, dtype=np.float64) ** 2, num_segments)
+    return np.sqrt(np.maximum(square - mean**2, 0.0))
+
+
+def segment_shape(
+    xyz: np.ndarray, segments: np.ndarray, num_segments: int | None = None, up_axis: int = 2
+) -> dict[str, np.ndarray]:
+    """Shape of each segment from the covariance of all its points.
+
+    Args:
+        xyz: points. [N, 3].
+        segments: segment id per point in ``0..S-1``. [N].
+        num_segments: S; None = ``max(segments) + 1``.
+        up_axis: index of the up coordinate.
+
+    Returns:
+        name -> per-segment array: ``size`` [S] (points), ``centroid`` [S, 3], ``normal`` [S, 3] (unit, eigenvector
+        of the smallest eigenvalue, sign arbitrary), ``verticality`` [S] (``|normal_up|``: 1 for horizontal
+        surfaces, 0 for vertical ones), ``eigenvalues`` [S, 3] (ascending), ``extent`` [S, 3] (``2 * sqrt`` of the
+        eigenvalues, ascending: thickness, width, length in metres), ``linearity`` / ``planarity`` /
+        ``scattering`` / ``curvature`` [S] (:func:`eigen_features`), ``up_min`` / ``up_max`` [S] (lowest and
+        highest up coordinate). Segments of fewer than 3 points have zero eigenvalues and an up normal.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    segments = np.asarray(segments, dtype=np.int64).reshape(-1)
+    num_segments = int(segments.max()) + 1 if num_segments is None and segments.size else (num_segments or 0)
+    size = segment_sizes(segments, num_segments)
+    centroid = segment_mean(segments, xyz, num_segments).reshape(num_segments, 3)
+    centred = xyz - centroid[segments]
+    outer = (centred[:, :, None] * centred[:, None, :]).reshape(-1, 9)
+    covariance = segment_mean(segments, outer, num_segments).reshape(num_segments, 3, 3)
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+    eigenvalues = np.maximum(eigenvalues, 0.0)
+    normal = eigenvectors[:, :, 0].copy()
+    small = size < 3
+    eigenvalues[small] = 0.0
+    normal[small] = np.eye(3)[up_axis]
+    up_min = np.full(num_segments, np.inf)
+    up_max = np.full(num_segments, -np.inf)
+    np.minimum.at(up_min, segments, xyz[:, up_axis])
+    np.maximum.at(up_max, segments, xyz[:, up_axis])
+    empty = size == 0
+    up_min[empty] = 0.0
+    up_max[empty] = 0.0
+    out = {
+        "size": size,
+        "centroid": centroid,
+        "normal": normal,
+        "verticality": np.abs(normal[:, up_axis]),
+        "eigenvalues": eigenvalues,
+        "extent": 2.0 * np.sqrt(eigenvalues),
+        "up_min": up_min,
+        "up_max": up_max,
+    }
+    out.update({k: v.astype(np.float64) for k, v in eigen_features(eigenvalues).items()})
+    return out
