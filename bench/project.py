@@ -2,13 +2,14 @@
 
 For every scene: partition (default ``auto``), then every part rendered with the default ProjectConfig
 (V = 150, 256x256) and, for comparison, with back-face culling switched on. Prints one row per scene and setting:
-points, parts, wall and CPU time of rendering (kNN + z-buffer, all parts), views/s, the time of a full
-``project.run`` (with the views.h5 + contact sheet write), and the coverage (fraction of points in >= 3 views) per
+points, parts, wall and CPU time of rendering (kNN + z-buffer, all parts), views/s, wall and CPU time of a full
+``project.run`` per part (read, render, gzip write of views.h5, contact sheet), and the coverage (fraction of points in >= 3 views) per
 part and over the scene (union over parts).
 
     .venv/bin/python bench/project.py [--threads 2] [--width 256] [--synthetic 3] [--no-cull-compare]
 
-Run it with ``taskset -c 0,1`` to pin it to two cores.
+Run it with ``taskset -c 0,1`` to pin it to two cores. CPU time (all threads of the process) is the number to
+compare on a shared machine, where wall time mostly measures the other jobs.
 """
 
 from __future__ import annotations
@@ -70,22 +71,22 @@ def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
         seen = rendered.views_per_point >= config.coverage_min_views
         covered[point_index[seen]] = True
         per_part.append(f"{description['name']}:{description['role'][0]}={100 * seen.mean():.1f}")
-    run_s = float("nan")
+    run_s = run_cpu_s = float("nan")
     if full_run:
         points_path = workdir / "points.h5"
         parts_path = workdir / "parts.h5"
         write_h5(points_path, "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"dataset": "bench", "scene": name})
         partition_stage.run(partition_stage.PartitionConfig(), threads, points=points_path, parts=parts_path)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for description in parts:
             part = description["name"]
             project_stage.run(config, threads, points=points_path, parts=parts_path, part=part,
                               views=workdir / part / "views.h5", contact_sheet=workdir / part / "views.png")  # fmt: skip
-        run_s = time.perf_counter() - start
+        run_s, run_cpu_s = time.perf_counter() - start, time.process_time() - start_cpu
     views = config.num_views * len(parts)
     return {
         "scene": name, "points": len(xyz), "parts": len(parts), "wall_s": wall, "cpu_s": cpu,
-        "views_per_s": views / wall, "run_s": run_s, "coverage": 100 * covered.mean(), "per_part": " ".join(per_part),
+        "views_per_s": views / wall, "run_s": run_s, "run_cpu_s": run_cpu_s, "coverage": 100 * covered.mean(), "per_part": " ".join(per_part),
     }  # fmt: skip
 
 
@@ -111,7 +112,7 @@ def main() -> None:
                                warm)  # fmt: skip
     scenes = load_scenes(args.synthetic, args.synthetic_points)
     header = (f"{'scene':36s} {'setting':8s} {'points':>7s} {'parts':>5s} {'render s':>8s} {'cpu s':>6s} "
-              f"{'views/s':>7s} {'run s':>6s} {'cover %':>7s}  per part %")  # fmt: skip
+              f"{'views/s':>7s} {'run s':>6s} {'run cpu':>7s} {'cover %':>7s}  per part %")  # fmt: skip
     print(f"V = {base.num_views}, {base.width}x{base.height}, threads = {args.threads}")
     print(header)
     print("-" * len(header))
@@ -121,7 +122,8 @@ def main() -> None:
                 full = not args.no_full_run and setting == "default"
                 row = bench_scene(name, xyz, rgb, config, args.threads, Path(tmp) / f"{len(xyz)}", full)
                 print(f"{row['scene']:36s} {setting:8s} {row['points']:7d} {row['parts']:5d} {row['wall_s']:8.1f} "
-                      f"{row['cpu_s']:6.1f} {row['views_per_s']:7.1f} {row['run_s']:6.1f} {row['coverage']:7.1f}  "
+                      f"{row['cpu_s']:6.1f} {row['views_per_s']:7.1f} {row['run_s']:6.1f} {row['run_cpu_s']:7.1f} "
+                      f"{row['coverage']:7.1f}  "
                       f"{row['per_part']}", flush=True)  # fmt: skip
 
 
