@@ -128,20 +128,10 @@ def test_gated_features_normalised_and_use_the_gate():
 # correspondence, pair weights, loss
 
 
-def test_correspondence_kernel_matches_reference():
-    rng = np.random.default_rng(3)
-    for m, p in [(1, 5), (6, 40), (12, 70)]:
-        member = rng.random((m, p)) < 0.35
-        thresholds = np.array([m, 0, *rng.integers(0, m, 4)])
-        np.testing.assert_array_equal(
-            distill.scale_correspondence(member, thresholds), distill.scale_correspondence_reference(member, thresholds)
-        )
-
-
 def test_correspondence_by_hand():
     # masks finest first: a0 = {0, 1}, a1 = {2}, a2 = {0, 1, 2, 3}
     member = np.array([[1, 1, 0, 0], [0, 0, 1, 0], [1, 1, 1, 1]], bool)
-    corr = distill.scale_correspondence(member, np.array([0, 2, 3]))
+    corr = distill.scale_correspondence_reference(member, np.array([0, 2, 3]))
     # t = 0: tightest masks are a0, a0, a1, a2 -> only pixels 0 and 1 pair up
     assert corr[0][0, 1] and not corr[0][0, 2] and not corr[0][2, 3] and not corr[0][0, 3]
     # t = 2: only a2 is coarse enough -> everyone together
@@ -181,9 +171,45 @@ def test_select_pairs_keeps_hard_and_inconsistent_pairs():
     corr_f = torch.zeros(2, 4, 4)
     corr_f[:, 0, 1] = 0.1  # hard positive (< 0.75)
     corr_f[:, 0, 2] = 0.9  # hard negative (> 0.5)
-    pos, neg = distill.select_pairs(corr_m, corr_f, torch.Generator().manual_seed(0))
+    pos, neg = distill.select_pairs(corr_m, corr_f, torch.full((4, 4), 0.99))
     assert pos[0, 1] and pos[2, 3] and neg[2, 3] and neg[0, 2]
     assert not pos.tril().any() and not neg.tril().any()
+
+
+@pytest.mark.parametrize("clamp_positive", [True, False])
+def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
+    rng = np.random.default_rng(5)
+    m, p, s_count = 7, 60, 5
+    member = rng.random((m, p)) < 0.4
+    member[rng.integers(0, m, p), np.arange(p)] = True  # every pixel in some mask
+    thresholds = np.array([m, 3, 1, 5, 0])
+    areas = rng.uniform(10, 500, m)
+    mean_area = (member * areas[:, None]).sum(0) / member.sum(0)
+    feats = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(s_count, p, 4)).astype(np.float32)), dim=-1)
+    corr_f = (feats @ feats.transpose(1, 2)).requires_grad_(True)
+    draw = rng.random((p, p)).astype(np.float32)
+    config = DistillConfig(clamp_positive=clamp_positive)
+    ref = distill.reference_pair_loss(member, thresholds, mean_area, corr_f, draw, config)
+    (ref_grad,) = torch.autograd.grad(ref, corr_f)
+    loss, grad, counts = distill.fused_pair_loss(member, thresholds, mean_area, corr_f.detach().numpy(), draw, config)
+    assert counts["positive_pairs"] > 0 and counts["negative_pairs"] > 0 and counts["inconsistent"] > 0
+    assert loss == pytest.approx(ref.item(), rel=1e-5, abs=1e-7)
+    np.testing.assert_allclose(grad, ref_grad.numpy(), rtol=1e-5, atol=1e-8)
+    # the autograd Function on the gated features gives the same loss and the chain rule through G G^T
+    gated = feats.clone().requires_grad_(True)
+    fn_loss = distill.PairLoss.apply(gated, member, thresholds, mean_area, draw, config, distill._Buffers())
+    (fn_grad,) = torch.autograd.grad(fn_loss, gated)
+    ref_g = gated.detach().clone().requires_grad_(True)
+    ref2 = distill.reference_pair_loss(member, thresholds, mean_area, ref_g @ ref_g.transpose(1, 2), draw, config)
+    (ref_g_grad,) = torch.autograd.grad(ref2, ref_g)
+    assert fn_loss.item() == pytest.approx(ref2.item(), rel=1e-5, abs=1e-7)
+    torch.testing.assert_close(fn_grad, ref_g_grad, rtol=1e-4, atol=1e-6)
+
+
+def test_unit_rows_matches_torch_normalize_and_its_gradient():
+    x = torch.randn(7, 5, dtype=torch.float64, requires_grad=True)
+    torch.autograd.gradcheck(distill.unit_rows, (x,))
+    torch.testing.assert_close(distill.unit_rows(x), torch.nn.functional.normalize(x, dim=-1))
 
 
 def test_sample_scales_thresholds_and_ranges():

@@ -216,6 +216,27 @@ def knn_table(means: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(index, dtype=np.int64).reshape(len(means), k)
 
 
+class _Unit(torch.autograd.Function):
+    """Row-wise L2 normalisation with a lean backward ``(g - y (g . y)) / |x|`` (torch's is several times slower)."""
+
+    @staticmethod
+    def forward(ctx, x):  # noqa: D102
+        norm = torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min_(1e-12)
+        y = x / norm
+        ctx.save_for_backward(y, norm)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        y, norm = ctx.saved_tensors
+        return (grad - y * (grad * y).sum(dim=-1, keepdim=True)) / norm
+
+
+def unit_rows(x: torch.Tensor) -> torch.Tensor:
+    """L2-normalises the last dimension (as ``torch.nn.functional.normalize``, eps 1e-12), differentiably."""
+    return _Unit.apply(x)
+
+
 def smoothed_features(raw: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
     """Mean of the neighbours' L2-normalised raw features, renormalised.
 
@@ -398,48 +419,20 @@ def tightest_masks(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
     return first_from[np.asarray(thresholds)].astype(np.int32)
 
 
-@njit(parallel=True, cache=True)
-def _correspondence_kernel(member, tight, thresholds):  # pragma: no cover - compiled
-    m, p = member.shape
-    s_count = len(thresholds)
-    out = np.zeros((s_count, p, p), dtype=np.bool_)
-    for i in prange(p):
-        own = np.empty(m, dtype=np.int64)
-        n_own = 0
-        for a in range(m):
-            if member[a, i]:
-                own[n_own] = a
-                n_own += 1
-        for j in range(p):
-            first = m
-            for k in range(n_own):
-                if member[own[k], j]:
-                    first = own[k]
-                    break
-            for s in range(s_count):
-                t = thresholds[s]
-                out[s, i, j] = first < t or (tight[s, i] < m and tight[s, i] == tight[s, j])
-    return out
+def scale_correspondence_reference(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """``Corr_m`` for every pair of sampled pixels at every sampled scale, the obviously-correct way (SAGA's vectors).
 
-
-def scale_correspondence(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """``Corr_m`` for every pair of sampled pixels at every sampled scale (numba kernel).
+    At threshold t each coarse-enough mask (a >= t) keeps only the pixels no finer coarse-enough mask holds; finer
+    masks (a < t) stay whole; two pixels correspond when some kept mask holds both. The fused kernel
+    (:func:`fused_pair_loss`) computes the same through each pair's first shared mask.
 
     Args:
         member: Mask membership of the sampled pixels, masks finest first. [m, P] bool.
-        thresholds: Per sampled scale, the first coarse-enough mask t. [S] int.
+        thresholds: Per sampled scale, the first coarse-enough mask t (m: none). [S] int.
 
     Returns:
-        True where the two pixels share their tightest coarse-enough mask or any finer mask. [S, P, P] bool.
+        Corr_m. [S, P, P] bool.
     """
-    member = np.ascontiguousarray(member, dtype=np.bool_)
-    thresholds = np.asarray(thresholds, dtype=np.int64)
-    tight = tightest_masks(member, thresholds).astype(np.int64)
-    return _correspondence_kernel(member, tight, thresholds)
-
-
-def scale_correspondence_reference(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """Obviously-correct :func:`scale_correspondence`: SAGA's per-scale mask vectors and a shared-mask count."""
     m, p = member.shape
     out = np.zeros((len(thresholds), p, p), dtype=bool)
     for s, t in enumerate(thresholds):
@@ -473,7 +466,7 @@ def pair_weights(mean_mask_area: np.ndarray, max_weight: float) -> np.ndarray:
 def select_pairs(
     corr_m: torch.Tensor,
     corr_f: torch.Tensor,
-    generator: torch.Generator,
+    draw: torch.Tensor,
     hard_positive_below: float = 0.75,
     hard_negative_above: float = 0.5,
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -482,7 +475,7 @@ def select_pairs(
     Args:
         corr_m: Mask correspondence per scale (0/1). [S, P, P].
         corr_f: Feature similarity per scale (detached). [S, P, P].
-        generator: Torch random generator for the random share of consistent pairs.
+        draw: Uniform [0, 1) numbers per pair deciding the random share of consistent pairs. [P, P].
         hard_positive_below: A pair positive at some scale with similarity below this is kept for the positive term.
         hard_negative_above: A pair negative at some scale with similarity above this is kept for the negative term.
 
@@ -495,7 +488,6 @@ def select_pairs(
     consistent_positive = positive_scales == s_count
     inconsistent = ~(consistent_negative | consistent_positive)
     half_inconsistent = inconsistent.count_nonzero().item() / 2.0
-    draw = torch.rand((p, p), generator=generator)
     n_pos, n_neg = consistent_positive.count_nonzero().item(), consistent_negative.count_nonzero().item()
     random_positive = consistent_positive & (draw < half_inconsistent / max(n_pos, 1))
     random_negative = consistent_negative & (draw < half_inconsistent / max(n_neg, 1))
@@ -541,6 +533,218 @@ def correspondence_loss(
     relu_f = torch.relu(corr_f)
     positive_sim = relu_f if clamp_positive else corr_f
     return (neg_coeff * (1.0 - corr_m) * relu_f).sum() - (pos_coeff * corr_m * positive_sim).sum()
+
+
+# The fused kernels below compute Corr_m, SAGA's pair selection, the weighted loss and its gradient with respect to
+# Corr_f in three passes over the pairs (i < j), without materialising [S, P, P] masks in torch. They reproduce
+# scale_correspondence_reference + pair_weights + select_pairs + correspondence_loss (the reference, tested
+# against them).
+
+
+@njit(parallel=True, cache=True)
+def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above):  # pragma: no cover
+    m, p = member.shape
+    s_count = len(thresholds)
+    bits = np.zeros((p, p), dtype=np.int64)  # bit s set where the pair corresponds at scale s
+    # kind: 1 consistent negative, 2 consistent positive, 3 inconsistent; +4 hard positive, +8 hard negative
+    kind = np.zeros((p, p), dtype=np.uint8)
+    counts = np.zeros((p, 3), dtype=np.int64)
+    full = (1 << s_count) - 1
+    for i in prange(p):
+        own = np.empty(m, dtype=np.int64)
+        n_own = 0
+        for a in range(m):
+            if member[a, i]:
+                own[n_own] = a
+                n_own += 1
+        first = np.full(p, m, dtype=np.int64)  # first (finest) mask shared with pixel j
+        for j in range(i + 1, p):
+            for k in range(n_own):
+                if member[own[k], j]:
+                    first[j] = own[k]
+                    break
+        hard = np.zeros(p, dtype=np.uint8)
+        # scale-major inner loops keep corr_f reads contiguous
+        for s in range(s_count):
+            t = thresholds[s]
+            ti = tight[s, i]
+            for j in range(i + 1, p):
+                if first[j] < t or (ti < m and ti == tight[s, j]):
+                    bits[i, j] |= 1 << s
+                    if corr_f[s, i, j] < hard_pos_below:
+                        hard[j] |= 4
+                elif corr_f[s, i, j] > hard_neg_above:
+                    hard[j] |= 8
+        for j in range(i + 1, p):
+            b = bits[i, j]
+            if b == 0:
+                kind[i, j] = 1 | hard[j]
+                counts[i, 0] += 1
+            elif b == full:
+                kind[i, j] = 2 | hard[j]
+                counts[i, 1] += 1
+            else:
+                kind[i, j] = 3 | hard[j]
+                counts[i, 2] += 1
+    return bits, kind, counts.sum(axis=0)
+
+
+@njit(parallel=True, cache=True)
+def _select_kernel(kind, draw, p_pos, p_neg):  # pragma: no cover - compiled
+    p = kind.shape[0]
+    selected = np.zeros((p, p), dtype=np.uint8)  # bit 1 positive term, bit 2 negative term
+    counts = np.zeros((p, 2), dtype=np.int64)
+    for i in prange(p):
+        for j in range(i + 1, p):
+            k = kind[i, j]
+            base = k & 3
+            sel = 0
+            if base == 3 or (k & 4) or (base == 2 and draw[i, j] < p_pos):
+                sel |= 1
+                counts[i, 0] += 1
+            if base == 3 or (k & 8) or (base == 1 and draw[i, j] < p_neg):
+                sel |= 2
+                counts[i, 1] += 1
+            selected[i, j] = sel
+    return selected, counts.sum(axis=0)
+
+
+@njit(parallel=True, cache=True)
+def _loss_grad_kernel(bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
+    # writes every upper-triangle entry of grad (its other entries must be and stay 0)
+    s_count, p, _ = corr_f.shape
+    a_min, a_max = area.min(), area.max()
+    ratio_max = (a_max * a_max) / (a_min * a_min)
+    span = ratio_max - 1.0
+    rows = np.zeros(p)
+    for i in prange(p):
+        weight = np.empty(p)
+        for j in range(i + 1, p):
+            ratio = max((a_max * a_max) / (area[i] * area[j]), 1.0)
+            weight[j] = 1.0 + (ratio - 1.0) / span * (max_weight - 1.0) if span > 1e-12 else 1.0
+        total = 0.0
+        for s in range(s_count):
+            for j in range(i + 1, p):
+                grad[s, i, j] = 0.0
+                sel = selected[i, j]
+                if sel == 0:
+                    continue
+                c = corr_f[s, i, j]
+                if (bits[i, j] >> s) & 1:
+                    if (sel & 1) and (c > 0 or not clamp_positive):
+                        total -= weight[j] * pos_scale * c
+                        grad[s, i, j] = -weight[j] * pos_scale
+                elif (sel & 2) and c > 0:
+                    total += weight[j] * neg_scale * c
+                    grad[s, i, j] = weight[j] * neg_scale
+        rows[i] = total
+    return rows.sum()
+
+
+def fused_pair_loss(
+    member: np.ndarray,
+    thresholds: np.ndarray,
+    mean_mask_area: np.ndarray,
+    corr_f: np.ndarray,
+    draw: np.ndarray,
+    config: "DistillConfig",
+    grad_out: np.ndarray | None = None,
+) -> tuple[float, np.ndarray, dict[str, int]]:
+    """Loss and gradient w.r.t. Corr_f of SAGA's sampled, weighted pairs (numba; equals the torch reference).
+
+    Args:
+        member: Mask membership of the sampled pixels, masks finest first. [m, P] bool.
+        thresholds: Per sampled scale, the first coarse-enough mask. [S] int.
+        mean_mask_area: Per pixel, the mean area of the masks holding it (> 0). [P].
+        corr_f: Feature similarity per scale (detached values). [S, P, P] float32.
+        draw: Uniform [0, 1) numbers per pair for the random share of consistent pairs. [P, P].
+        config: Hard-pair thresholds, maximum pair weight and the positive clamp.
+        grad_out: Optional reusable [S, P, P] float32 buffer for the gradient, zero outside the upper triangle
+            (saves allocating and page-faulting 40 MB per iteration).
+
+    Returns:
+        ``(loss, grad, counts)``: the correspondence loss, d loss / d corr_f (non-zero for i < j only)
+        [S, P, P] float32, and pair counts.
+    """
+    member = np.ascontiguousarray(member, dtype=np.bool_)
+    thresholds = np.asarray(thresholds, dtype=np.int64)
+    tight = tightest_masks(member, thresholds).astype(np.int64)
+    corr_f = np.ascontiguousarray(corr_f, dtype=np.float32)
+    if len(thresholds) > 62:
+        raise ConfigError("config key distill.scales_per_iter must be <= 62")
+    bits, kind, classes = _classify_pairs_kernel(
+        member, tight, thresholds, corr_f, config.hard_positive_below, config.hard_negative_above
+    )
+    n_neg_c, n_pos_c, n_incons = (int(c) for c in classes)
+    p_pos = (n_incons / 2.0) / max(n_pos_c, 1)
+    p_neg = (n_incons / 2.0) / max(n_neg_c, 1)
+    selected, chosen = _select_kernel(kind, np.ascontiguousarray(draw, dtype=np.float32), p_pos, p_neg)
+    s_count = len(thresholds)
+    pos_scale = 1.0 / max(int(chosen[0]) * s_count, 1)
+    neg_scale = 1.0 / max(int(chosen[1]) * s_count, 1)
+    grad = np.zeros(corr_f.shape, np.float32) if grad_out is None else grad_out
+    loss = _loss_grad_kernel(
+        bits, selected, corr_f, np.asarray(mean_mask_area, dtype=np.float64), float(config.max_pair_weight),
+        pos_scale, neg_scale, bool(config.clamp_positive), grad,
+    )  # fmt: skip
+    counts = {"positive_pairs": int(chosen[0]), "negative_pairs": int(chosen[1]), "inconsistent": n_incons}
+    return float(loss), grad, counts
+
+
+class _Buffers:
+    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient (allocated once per shape)."""
+
+    def __init__(self):
+        self.shape: tuple[int, ...] | None = None
+
+    def get(self, shape: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.shape != shape:
+            self.shape = shape
+            self.corr = torch.empty(shape, dtype=torch.float32)
+            self.grad = torch.zeros(shape, dtype=torch.float32)
+        return self.corr, self.grad
+
+
+class PairLoss(torch.autograd.Function):
+    """The correspondence loss as a function of the gated, normalised rendered features G [S, P, D].
+
+    Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`. Backward:
+    with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G``.
+    """
+
+    @staticmethod
+    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers):  # noqa: D102
+        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]))
+        torch.bmm(gated.detach(), gated.detach().transpose(1, 2), out=corr)
+        loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
+        ctx.save_for_backward(gated.detach())
+        ctx.grad = grad
+        return gated.new_tensor(loss)
+
+    @staticmethod
+    def backward(ctx, grad_output):  # noqa: D102
+        (gated,) = ctx.saved_tensors
+        grad = ctx.grad
+        grad_gated = torch.bmm(grad, gated) + torch.bmm(grad.transpose(1, 2), gated)
+        return grad_gated * grad_output, None, None, None, None, None, None
+
+
+def reference_pair_loss(
+    member: np.ndarray,
+    thresholds: np.ndarray,
+    mean_mask_area: np.ndarray,
+    corr_f: torch.Tensor,
+    draw: np.ndarray,
+    config: "DistillConfig",
+) -> torch.Tensor:
+    """The same loss as :func:`fused_pair_loss` from the plain functions (torch autograd); for tests."""
+    corr_m = torch.from_numpy(scale_correspondence_reference(member, thresholds)).to(torch.float32)
+    weight = torch.from_numpy(pair_weights(mean_mask_area, config.max_pair_weight))
+    positive_pairs, negative_pairs = select_pairs(
+        corr_m, corr_f.detach(), torch.from_numpy(np.asarray(draw, np.float32)), config.hard_positive_below,
+        config.hard_negative_above,
+    )  # fmt: skip
+    return correspondence_loss(corr_f, corr_m, weight, positive_pairs, negative_pairs, config.clamp_positive)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -619,6 +823,7 @@ def train_features(
     if not usable:
         raise InputError("no view has a mask-covered pixel that any Gaussian reaches; nothing to distill")
     losses = np.zeros(config.iterations, np.float32)
+    buffers = _Buffers()
     progress = Progress(config.iterations, "distill iterations")
     view_order: list[int] = []
     train_start = time.perf_counter()
@@ -633,10 +838,8 @@ def train_features(
         pixels = vw.pixels[rows].astype(np.int64)
         member = membership(vm, pixels)
         thresholds, scales = sample_scales(vm.scales, config.scales_per_iter, rng)
-        corr_m = torch.from_numpy(scale_correspondence(member, thresholds)).to(torch.float32)
         covering = member.sum(axis=0)
-        mean_area = (member * vm.areas[:, None]).sum(axis=0) / np.maximum(covering, 1)
-        weight = torch.from_numpy(pair_weights(np.maximum(mean_area, 1.0), config.max_pair_weight))
+        mean_area = np.maximum((member * vm.areas[:, None]).sum(axis=0) / np.maximum(covering, 1), 1.0)
         quantiles = torch.from_numpy(scale_to_quantile(scales, table))
 
         out_row, gauss, w = gather_rows(vw, rows)
@@ -644,18 +847,18 @@ def train_features(
         columns = torch.randperm(k, generator=generator)[:k_train] if k_train < k else torch.arange(k)
         nbr = neighbours[torch.from_numpy(unique)][:, columns]
         flat_nbr, nbr_inverse = torch.unique(nbr.reshape(-1), return_inverse=True)
-        raw_rows = raw(flat_nbr)  # sparse gradient on just these rows
-        smooth = smoothed_features(raw_rows, nbr_inverse.reshape(nbr.shape))
-        contrib = smooth[torch.from_numpy(inverse)] * torch.from_numpy(w)[:, None]
-        rendered = torch.zeros((len(rows), dim)).index_add_(0, torch.from_numpy(out_row), contrib)
+        normed = unit_rows(raw(flat_nbr))  # sparse gradient on just these rows
+        # fused gather-mean (smoothing) and gather-weighted-sum (compositing); same maths as smoothed_features
+        smooth = unit_rows(torch.nn.functional.embedding_bag(nbr_inverse.reshape(nbr.shape), normed, mode="mean"))
+        bag_starts = torch.from_numpy(np.searchsorted(out_row, np.arange(len(rows))))
+        rendered = torch.nn.functional.embedding_bag(
+            torch.from_numpy(inverse), smooth, bag_starts, mode="sum", per_sample_weights=torch.from_numpy(w)
+        )
 
         gates = gate(quantiles)  # [S, D]
-        gated = torch.nn.functional.normalize(rendered[None, :, :] * gates[:, None, :], dim=-1)
-        corr_f = gated @ gated.transpose(1, 2)
-        positive_pairs, negative_pairs = select_pairs(
-            corr_m, corr_f.detach(), generator, config.hard_positive_below, config.hard_negative_above
-        )
-        loss = correspondence_loss(corr_f, corr_m, weight, positive_pairs, negative_pairs, config.clamp_positive)
+        gated = unit_rows(rendered[None, :, :] * gates[:, None, :])
+        draw = rng.random((len(rows), len(rows)), dtype=np.float32)
+        loss = PairLoss.apply(gated, member, thresholds, mean_area, draw, config, buffers)
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
         loss = loss + config.norm_weight * norm_reg
 
