@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -65,6 +66,8 @@ def main() -> int:
     start = time.perf_counter()
     subprocess.run(command, check=True, cwd=REPO)
     wall = time.perf_counter() - start
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_seconds = usage.ru_utime + usage.ru_stime
     m = json.loads(metrics.read_text())
     rows = [
         ("input points (part)", f"{m['n_input_points']:,}"),
@@ -73,6 +76,7 @@ def main() -> int:
         ("iterations/s", f"{m['iterations_per_second']:.2f}"),
         ("train time (s)", f"{m['train_seconds']:.1f}"),
         ("wall time, process (s)", f"{wall:.1f}"),
+        ("CPU time, process (s)", f"{cpu_seconds:.1f} (contention-independent; / threads = wall on idle cores)"),
         ("peak RSS (MiB)", f"{m['peak_rss_mb']:.0f}"),
         ("PSNR held-out (dB)", f"{m['psnr_heldout']:.2f}"),
         ("PSNR held-out, all pixels (dB)", f"{m['psnr_heldout_all_pixels']:.2f}"),

@@ -316,4 +316,4 @@ def test_sh_colour_matches_dc_for_degree_zero_coefficients():
     degree3 = GaussianModel({**model.params, "sh_rest": torch.zeros(3, 15, 3)})
     w2c = torch.eye(4)
     torch.testing.assert_close(degree3.colors(w2c), model.colors(w2c))
-    assert math.isclose(float(model.colors(w2c)[0, 0]), 0.5)
+    assert math.isclose(float(model.colors(w2c)[0, 0].detach()), 0.5)

@@ -58,9 +58,14 @@ log = logging.getLogger("pointgs.fit")
 
 @dataclass
 class FitConfig:
-    """Parameters of the fit stage. Defaults are the CPU configuration (a demo room of ~100k points and 150 views
-    of 256x256 in about 5 minutes on 2 cores); the paper's GPU run uses ``iterations=10000`` and the 3D-GS
-    schedule (densify 500..5000 every 100, reset every 3000).
+    """Parameters of the fit stage.
+
+    Defaults are the CPU configuration, sized for one part of a demo room (~100k points, 150 views of 256x256) in
+    about 5 minutes on 2 cores: 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
+    needs ~1000 iterations to recover from, more than the whole CPU run). The input point cloud is a far denser
+    initialisation than 3D-GS's SfM points, which is why so short a run suffices. The paper's GPU run is
+    ``iterations=10000, densify_from=500, densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and
+    ``max_gaussians`` large.
 
     Attributes:
         iterations: optimisation steps (one training view each).
@@ -99,7 +104,7 @@ class FitConfig:
         log_every: log the loss every this many iterations (and at least every ~10 s).
     """
 
-    iterations: int = 3000
+    iterations: int = 700
     max_init_gaussians: int = 60000
     sh_degree: int = 0
     init_opacity: float = 0.1
@@ -110,15 +115,15 @@ class FitConfig:
     lr_scales: float = 0.005
     lr_quats: float = 0.001
     ssim_weight: float = 0.2
-    densify_from: int = 300
-    densify_until: int = 2000
+    densify_from: int = 150
+    densify_until: int = 500
     densify_every: int = 100
     densify_grad_threshold: float = 0.0002
     densify_percent_dense: float = 0.01
-    max_gaussians: int = 150000
+    max_gaussians: int = 100000
     opacity_prune_threshold: float = 0.005
     prune_max_scale_fraction: float = 0.1
-    opacity_reset_every: int = 1000
+    opacity_reset_every: int = 0
     holdout_every: int = 8
     hole_close_px: int = 2
     consistency_check: bool = True
