@@ -3,8 +3,8 @@
 For every scene: partition (default ``auto``), then every part rendered with the default ProjectConfig
 (V = 150, 256x256) and, for comparison, with back-face culling switched on. Prints one row per scene and setting:
 points, parts, wall and CPU time of rendering (kNN + z-buffer, all parts), views/s, wall and CPU time of a full
-``project.run`` per part (read, render, gzip write of views.h5, contact sheet), and the coverage (fraction of points in >= 3 views) per
-part and over the scene (union over parts).
+``project.run`` per part (read, render, gzip write of views.h5, contact sheet), and the coverage (fraction of
+points in >= 3 views) per part and over the scene (union over parts).
 
     .venv/bin/python bench/project.py [--threads 2] [--width 256] [--synthetic 3] [--no-cull-compare]
 
@@ -39,9 +39,10 @@ def load_scenes(synthetic_rooms: int, synthetic_points: int) -> list[tuple[str, 
             scene = read_scene("s3dis", SHARED_ROOM, "Area_5_conferenceRoom_1")
             scenes.append(("s3dis Area_5_conferenceRoom_1", scene.xyz, scene.rgb))
         except ImportError:  # the dataset readers are another module; parse the files directly without them
-            tables = [np.loadtxt(p) for p in sorted((SHARED_ROOM / "Area_5/conferenceRoom_1/Annotations").glob("*.txt"))]
-            table = np.concatenate(tables)
-            scenes.append(("s3dis Area_5_conferenceRoom_1", table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)))
+            files = sorted((SHARED_ROOM / "Area_5/conferenceRoom_1/Annotations").glob("*.txt"))
+            table = np.concatenate([np.loadtxt(p) for p in files])
+            xyz, rgb = table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)
+            scenes.append(("s3dis Area_5_conferenceRoom_1", xyz, rgb))
     if synthetic_rooms:
         from pointgs_stages.datasets.synthetic import generate_room
 
@@ -81,12 +82,14 @@ def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
         for description in parts:
             part = description["name"]
             project_stage.run(config, threads, points=points_path, parts=parts_path, part=part,
-                              views=workdir / part / "views.h5", contact_sheet=workdir / part / "views.png")  # fmt: skip
+                              views=workdir / part / "views.h5",
+                              contact_sheet=workdir / part / "views.png")  # fmt: skip
         run_s, run_cpu_s = time.perf_counter() - start, time.process_time() - start_cpu
     views = config.num_views * len(parts)
     return {
         "scene": name, "points": len(xyz), "parts": len(parts), "wall_s": wall, "cpu_s": cpu,
-        "views_per_s": views / wall, "run_s": run_s, "run_cpu_s": run_cpu_s, "coverage": 100 * covered.mean(), "per_part": " ".join(per_part),
+        "views_per_s": views / wall, "run_s": run_s, "run_cpu_s": run_cpu_s, "coverage": 100 * covered.mean(),
+        "per_part": " ".join(per_part),
     }  # fmt: skip
 
 

@@ -60,7 +60,9 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     length = np.linalg.norm(view, axis=1)
     if not (np.isfinite(length).all() and (length > 1e-12).all()):
         bad = int(np.argmin(np.where(np.isfinite(length), length, -1.0)))
-        raise InputError(f"look_at view direction (target - eye) has zero length or is not finite: {view[bad].tolist()}")
+        raise InputError(
+            f"look_at view direction (target - eye) has zero length or is not finite: {view[bad].tolist()}"
+        )
     forward = view / length[:, None]
     right = np.cross(forward, up)
     parallel = np.linalg.norm(right, axis=1) < 1e-6
@@ -303,7 +305,8 @@ def check_points(xyz: np.ndarray, what: str) -> np.ndarray:
         raise InputError(f"{what}: the point cloud is empty")
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
-        raise InputError(f"{what}: {int(bad.sum())} points have NaN/inf coordinates (first at row {int(np.argmax(bad))})")
+        first = int(np.argmax(bad))
+        raise InputError(f"{what}: {int(bad.sum())} points have NaN/inf coordinates (first at row {first})")
     return xyz
 
 

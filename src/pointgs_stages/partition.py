@@ -74,9 +74,13 @@ class PartitionConfig:
         if not self.max_length_m > 0:
             raise ConfigError(f"config key partition.max_length_m: must be positive, got {self.max_length_m}")
         if not 0.0 < self.half_elevation_deg < 90.0:
-            raise ConfigError(f"config key partition.half_elevation_deg: must lie in (0, 90), got {self.half_elevation_deg}")
+            raise ConfigError(
+                f"config key partition.half_elevation_deg: must lie in (0, 90), got {self.half_elevation_deg}"
+            )
         if not 0.0 <= self.robust_percentile < 50.0:
-            raise ConfigError(f"config key partition.robust_percentile: must lie in [0, 50), got {self.robust_percentile}")
+            raise ConfigError(
+                f"config key partition.robust_percentile: must lie in [0, 50), got {self.robust_percentile}"
+            )
 
 
 def robust_bounds(xyz: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ views, union over parts): the real S3DIS room 91.8 % without vs 77.6 % with cull
 only from inside, from far away); the demo rooms (100k points) 95.7 / 91.5 / 94.0 % without vs 95.7 / 91.5 / 94.5 %
 with. Culled views are also inconsistent with one opaque scene (a wall shows from one side only), which 3D-GS cannot
 represent. At this resolution coverage is limited by points competing for pixels more than by occlusion (the S3DIS
-room reaches 98.4 % at 512x512).
+room reaches about 98 % at 512x512).
 
 The z-buffer kernel is numba (parallel over views, projection fused in); :func:`render_depth_index_reference` (numpy)
 is the plain version it is tested against.
@@ -444,7 +444,9 @@ def coverage(views_per_point: np.ndarray, min_views: int) -> float:
     return float(np.mean(views_per_point >= min_views)) if len(views_per_point) else 0.0
 
 
-def make_contact_sheet(rgb: np.ndarray, depth: np.ndarray, n_views: int, columns: int = 4, tile: int = 256) -> np.ndarray:
+def make_contact_sheet(
+    rgb: np.ndarray, depth: np.ndarray, n_views: int, columns: int = 4, tile: int = 256
+) -> np.ndarray:
     """A grid of ``n_views`` evenly spaced views, each as RGB beside its colour-mapped depth.
 
     Args:
@@ -565,8 +567,10 @@ def run(
         100 * foreground,
     )  # fmt: skip
     index = np.where(rendered.index >= 0, point_index[np.maximum(rendered.index, 0)], -1).astype(np.int32)
-    sheet = make_contact_sheet(rendered.rgb, rendered.depth, config.contact_sheet_views) if config.contact_sheet_views else (
-        np.zeros((1, 1, 3), np.uint8))  # fmt: skip
+    if config.contact_sheet_views:
+        sheet = make_contact_sheet(rendered.rgb, rendered.depth, config.contact_sheet_views)
+    else:  # an empty sheet keeps the declared output
+        sheet = np.zeros((1, 1, 3), np.uint8)
     ok, png = cv2.imencode(".png", sheet)
     if not ok:  # pragma: no cover - cv2 always encodes a uint8 image
         raise RuntimeError("could not encode the contact sheet")
