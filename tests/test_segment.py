@@ -25,13 +25,17 @@ from pointgs_stages.segment import (
     felzenszwalb_levels,
     felzenszwalb_levels_reference,
     graph_edges,
+    graph_partitions,
     graph_view_masks,
     load_view_masks,
     main,
     make_sam_generator,
     mask_scale,
+    merge_regions,
+    merge_regions_reference,
     partition_scales,
     partition_scales_fast,
+    region_boundaries,
     run,
     sam_view_masks,
     valid_pixels,
@@ -362,6 +366,30 @@ def test_union_find_matches_reference():
         pairs = np.unique(np.stack([level_fast, level_slow], 1), axis=0)
         assert len(pairs) == len(np.unique(level_fast)) == len(np.unique(level_slow))
     assert len(np.unique(fast[0])) > len(np.unique(fast[-1])) > 1
+
+
+def same_partition(a: np.ndarray, b: np.ndarray) -> bool:
+    pairs = np.unique(np.stack([a.ravel(), b.ravel()], 1), axis=0)
+    return len(pairs) == len(np.unique(a)) == len(np.unique(b))
+
+
+def test_region_merge_matches_reference():
+    view = room_view(size=96, seed=6)
+    config = SegmentConfig()
+    valid = valid_pixels(view["depth"], view["alpha"])
+    K = view["K"].astype(np.float64)
+    edge_a, edge_b, edge_w, barrier = graph_edges(view["rgb"], view["depth"], valid, K, config)
+    fine = graph_partitions(view["rgb"], view["depth"], view["alpha"], K, config)[0].ravel()
+    region_a, region_b, weight = region_boundaries(fine, edge_a, edge_b, edge_w, barrier)
+    assert np.all(np.diff(weight) >= 0) and np.all(region_a < region_b)
+    merged_counts = []
+    for k in (4.0, 64.0, 512.0):
+        fast = merge_regions(fine, edge_a, edge_b, edge_w, barrier, k * 96 * 96 / 65536)
+        slow = merge_regions_reference(fine, region_a, region_b, weight, k * 96 * 96 / 65536)
+        assert same_partition(fast, slow)
+        assert np.array_equal(fast >= 0, fine >= 0)
+        merged_counts.append(len(np.unique(fast[fast >= 0])))
+    assert merged_counts[0] >= merged_counts[-1] and merged_counts[-1] < len(np.unique(fine[fine >= 0]))
 
 
 # ------------------------------------------------------------------------------------------------------------

@@ -8,10 +8,10 @@ Two maskers (``segment.masker``):
 
 * ``graph`` (default, no weights): a Felzenszwalb-Huttenlocher graph segmentation of each render on 8-neighbour
   edges whose weight combines the colour difference (CIE Lab), a depth-discontinuity term and a normal-change term
-  computed from the rendered depth. Level 0 is the pixel-graph segmentation with the finest ``k``; each coarser
-  level applies Felzenszwalb's criterion with a larger ``k`` to the previous level's region adjacency graph (mean
-  edge weight along each boundary), so coarser masks are unions of finer ones (the masks of a view form a laminar
-  family: two masks are nested or disjoint). Pixels never merge across a strong depth discontinuity
+  computed from the rendered depth. Level 0 is the pixel-graph segmentation (union-find with the internal-difference
+  criterion) with the finest ``k``; each coarser level merges the previous level's regions on their adjacency graph
+  (mean edge weight along each boundary <= k / region size, see :func:`merge_regions`) with a larger ``k``, so
+  coarser masks are unions of finer ones (the masks of a view form a laminar family: nested or disjoint). Pixels never merge across a strong depth discontinuity
   (``depth_break``) and regions never merge across a boundary made mostly of such edges, so an object in front of
   a wall never joins the wall directly; a board on a wall (same plane, other colour) is cut by the colour term.
 * ``sam``: segment_anything's ``SamAutomaticMaskGenerator`` with SAGA's settings. SAM masks get level ``-1``
@@ -21,6 +21,13 @@ Two maskers (``segment.masker``):
 Mask scale (GARField / SAGA): erode the mask with a 3x3 kernel, back-project the remaining pixels with the rendered
 depth into world coordinates, ``s = 2 * sqrt(std(X)^2 + std(Y)^2 + std(Z)^2)``. A mask with no pixel of valid depth
 after erosion is dropped and counted (``dropped_no_depth``).
+
+masks.h5 (docs/ARTIFACTS.md): ``runs``/``offsets`` (RLE, io/masks.py), ``view``, ``level``, ``area``, ``scale`` per
+mask, masks in view order (each view one contiguous range). Graph masks: a region that does not grow from one level
+to the next is stored once, at its finest level (``keep_duplicates`` stores it again), so level ``l``'s partition is
+the maximal masks among those with level <= l. Every mask lies on surface pixels only (alpha >= 0.5, depth > 0).
+Attributes: ``width``, ``height``, ``n_views`` (of renders.h5), ``segmented_views`` (list), ``masker``,
+``dropped_no_depth``, ``levels`` (JSON list describing each level value).
 
 Readers: :func:`load_view_masks` (or :class:`MaskFile` for many views) give one view's masks as dense booleans.
 """
@@ -71,10 +78,10 @@ class SegmentConfig:
             (segment_anything's automatic mask generator; optional extra, see ``sam_checkpoint``).
         levels: graph masker: Felzenszwalb ``k`` of each granularity level, finest first, strictly increasing,
             in pixels of a 256x256 render (scaled by H*W / 256^2). ``levels[0]`` is the pixel-graph segmentation;
-            each further level merges the previous level's regions on the region adjacency graph (boundary weight
-            = mean edge weight along the boundary), so masks are nested across levels. Edge weights are about
-            "Lab distance / 100" plus the geometry terms: k = 128 lets a 1000-pixel region merge across a
-            boundary of mean weight 0.128 above its internal difference.
+            each further level merges adjacent regions of the previous level when the mean edge weight along their
+            boundary is <= k / (size of the larger one), so masks are nested across levels. Edge weights are about
+            "Lab distance / 100" plus the geometry terms: k = 256 merges two regions of up to 1000 pixels across
+            a boundary of mean weight 0.256.
         colour_weight: weight of the colour term (Euclidean CIE Lab distance / 100 of the pre-blurred render).
         depth_weight: weight of the geometry term: the relative depth difference of two neighbours after removing
             the local plane (point-to-plane distance / depth; a slanted wall gives ~0, an occlusion edge ~ the
@@ -773,22 +780,15 @@ def min_area_pixels(config: SegmentConfig, height: int, width: int) -> int:
     return max(1, int(round(config.min_area_fraction * height * width)))
 
 
-def merge_regions(
+def region_boundaries(
     labels: np.ndarray,
     edge_a: np.ndarray,
     edge_b: np.ndarray,
     edge_w: np.ndarray,
     barrier: np.ndarray,
-    region_internal: np.ndarray,
-    k: float,
     max_barrier_share: float = 0.5,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One coarser level: Felzenszwalb's criterion on the region adjacency graph of a partition.
-
-    Two adjacent regions are joined by one edge weighted with the MEAN weight of the pixel edges along their
-    common boundary (robust where a boundary has a few weak pixels, unlike the pixel-level minimum), visited in
-    ascending order; they merge when ``mean <= min(Int(A) + k/|A|, Int(B) + k/|B|)``, Int being the largest
-    boundary mean merged into a region so far. Boundaries made mostly of depth-break edges never merge.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Region adjacency graph of a partition, weighted by the mean pixel-edge weight along each boundary.
 
     Args:
         labels: region id per pixel (-1 none). [N] int32, ids 0..n-1.
@@ -796,37 +796,101 @@ def merge_regions(
         edge_b: second pixel of each edge. [E] int64.
         edge_w: edge weights. [E] float.
         barrier: depth-break flags. [E] bool.
-        region_internal: Int of each region. [n] float64.
-        k: Felzenszwalb k in pixels.
-        max_barrier_share: boundaries with a larger share of depth-break edges are never merged.
+        max_barrier_share: boundaries with a larger share of depth-break edges are left out (never merged).
 
     Returns:
-        ``(labels, region_internal)`` of the coarser partition (every new region a union of old ones).
+        ``(region_a, region_b, mean_weight)`` of the mergeable boundaries, ascending by weight. [B] each.
     """
-    n_regions = int(region_internal.shape[0])
-    if n_regions == 0:
-        return labels, region_internal
+    n_regions = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     la, lb = labels[edge_a], labels[edge_b]
     crossing = la != lb
     lo = np.minimum(la[crossing], lb[crossing]).astype(np.int64)
     hi = np.maximum(la[crossing], lb[crossing]).astype(np.int64)
-    pairs, pair_of_edge = np.unique(lo * n_regions + hi, return_inverse=True)
+    pairs, pair_of_edge = np.unique(lo * max(n_regions, 1) + hi, return_inverse=True)
     counts = np.bincount(pair_of_edge, minlength=len(pairs)).astype(np.float64)
-    means = np.bincount(pair_of_edge, weights=edge_w[crossing].astype(np.float64), minlength=len(pairs)) / counts
-    barrier_share = np.bincount(pair_of_edge, weights=barrier[crossing], minlength=len(pairs)) / counts
+    means = np.bincount(pair_of_edge, weights=edge_w[crossing].astype(np.float64), minlength=len(pairs))
+    means = means / np.maximum(counts, 1.0)
+    barrier_share = np.bincount(pair_of_edge, weights=barrier[crossing], minlength=len(pairs))
+    barrier_share = barrier_share / np.maximum(counts, 1.0)
     mergeable = barrier_share <= max_barrier_share
     order = np.flatnonzero(mergeable)[np.argsort(means[mergeable], kind="stable")]
+    return pairs[order] // max(n_regions, 1), pairs[order] % max(n_regions, 1), means[order]
+
+
+@njit(cache=True)
+def _merge_regions_pass(parent, size, region_a, region_b, weight, k):
+    """Region-level merge over boundaries sorted by mean weight: merge when w <= k / max(|A|, |B|)."""
+    for e in range(weight.shape[0]):
+        a = _find(parent, region_a[e])
+        b = _find(parent, region_b[e])
+        if a == b:
+            continue
+        if weight[e] * max(size[a], size[b]) <= k:
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+
+
+def merge_regions_reference(
+    labels: np.ndarray, region_a: np.ndarray, region_b: np.ndarray, weight: np.ndarray, k: float
+) -> np.ndarray:
+    """Pure-Python reference of the region merge in :func:`merge_regions` (same order, same rule)."""
+    n_regions = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    parent = list(range(n_regions))
+    size = np.bincount(labels[labels >= 0], minlength=n_regions).tolist()
+    for a0, b0, w in zip(region_a.tolist(), region_b.tolist(), weight.tolist()):
+        a, b = _find_reference(parent, a0), _find_reference(parent, b0)
+        if a != b and w * max(size[a], size[b]) <= k:
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+    roots = np.array([_find_reference(parent, r) for r in range(n_regions)], np.int64)
+    return np.where(labels >= 0, roots[np.maximum(labels, 0)], -1)
+
+
+def merge_regions(
+    labels: np.ndarray,
+    edge_a: np.ndarray,
+    edge_b: np.ndarray,
+    edge_w: np.ndarray,
+    barrier: np.ndarray,
+    k: float,
+    max_barrier_share: float = 0.5,
+) -> np.ndarray:
+    """One coarser level: merges adjacent regions of a partition whose boundary is weak for their size.
+
+    Boundaries are weighted with the MEAN weight of the pixel edges along them (robust where a boundary has a few
+    weak pixels, unlike the pixel level's minimum) and visited in ascending order; two regions merge when
+    ``mean <= k / max(|A|, |B|)``, Felzenszwalb's threshold tau = k/|C| on both sides. Unlike the pixel level,
+    no internal-difference term is added: raising a region's Int with every boundary it absorbs let merges chain
+    (wall -> strip -> floor) and cost about 0.1-0.2 of area-weighted purity at the coarse levels on real S3DIS
+    renders. Boundaries made mostly of depth-break edges never merge.
+
+    Args:
+        labels: region id per pixel (-1 none). [N] int32, ids 0..n-1.
+        edge_a: first pixel of each edge. [E] int64.
+        edge_b: second pixel of each edge. [E] int64.
+        edge_w: edge weights. [E] float.
+        barrier: depth-break flags. [E] bool.
+        k: Felzenszwalb k in pixels.
+        max_barrier_share: boundaries with a larger share of depth-break edges are never merged.
+
+    Returns:
+        Labels of the coarser partition (every new region a union of old ones), compact ids. [N] int32.
+    """
+    n_regions = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    if n_regions == 0:
+        return labels
+    region_a, region_b, weight = region_boundaries(labels, edge_a, edge_b, edge_w, barrier, max_barrier_share)
     parent = np.arange(n_regions, dtype=np.int64)
     size = np.bincount(labels[labels >= 0], minlength=n_regions).astype(np.int64)
-    internal = region_internal.astype(np.float64).copy()
-    _merge_pass(parent, size, internal, pairs[order] // n_regions, pairs[order] % n_regions, means[order], float(k))
+    _merge_regions_pass(parent, size, region_a, region_b, weight, float(k))
     roots = np.empty(n_regions, np.int64)
     _all_roots(parent, roots)
     new_of_old = _compact_labels(roots, np.ones(n_regions, np.bool_))
-    new_internal = np.zeros(int(new_of_old.max()) + 1 if n_regions else 0)
-    new_internal[new_of_old] = internal[roots]
-    new_labels = np.where(labels >= 0, new_of_old[np.maximum(labels, 0)], -1).astype(np.int32)
-    return new_labels, new_internal
+    return np.where(labels >= 0, new_of_old[np.maximum(labels, 0)], -1).astype(np.int32)
 
 
 def graph_partitions(
@@ -862,9 +926,8 @@ def graph_partitions(
     # Only edges between two regions matter for coarser levels.
     crossing = labels[edge_a] != labels[edge_b]
     edge_a, edge_b, edge_w, barrier = edge_a[crossing], edge_b[crossing], edge_w[crossing], barrier[crossing]
-    region_internal = np.zeros(int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0)
     for k in ks[1:]:
-        labels, region_internal = merge_regions(labels, edge_a, edge_b, edge_w, barrier, region_internal, k)
+        labels = merge_regions(labels, edge_a, edge_b, edge_w, barrier, k)
         partitions.append(labels)
     return [p.reshape(height, width) for p in partitions]
 
