@@ -178,6 +178,7 @@ def _run_cli(tmp_path, gts, classes, config="{}"):
     return evaluate.main(argv), out
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(tmp_path):
     gt_a, gt_b, classes = _cli_files(tmp_path)
     status, out = _run_cli(tmp_path, [gt_a, gt_b], classes)

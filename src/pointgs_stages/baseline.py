@@ -367,7 +367,7 @@ def weighted_standardise(features: np.ndarray, weights: np.ndarray) -> np.ndarra
 
 
 def cluster_superpoints(
-    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig
+    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig, threads: int = 1
 ) -> np.ndarray:
     """Dataset-level k-means of the pooled superpoints into ``num_classes`` classes.
 
@@ -376,11 +376,14 @@ def cluster_superpoints(
         sizes: point count of each superpoint (k-means sample weight). [S].
         groups: the feature group of each column. [F].
         config: the baseline parameters.
+        threads: OpenMP / BLAS threads of k-means; used only beyond 50,000 superpoints (below that, threads
+            only add synchronisation: 4.6 s instead of 0.2 s for 800 superpoints on a busy 2-core machine).
 
     Returns:
         Class per superpoint in ``0..num_classes-1``. [S] int64.
     """
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
     sizes = np.asarray(sizes, np.float64)
     scaled = weighted_standardise(features, sizes)
@@ -393,7 +396,8 @@ def cluster_superpoints(
     data = scaled[:, keep] * column_weight[keep]
     num_clusters = min(config.num_classes, len(data))
     kmeans = KMeans(num_clusters, n_init=config.kmeans_init, random_state=config.seed)
-    return kmeans.fit_predict(data, sample_weight=sizes).astype(np.int64)
+    with threadpool_limits(limits=max(1, threads) if len(data) > 50_000 else 1):
+        return kmeans.fit_predict(data, sample_weight=sizes).astype(np.int64)
 
 
 def segment_dataset(
@@ -421,7 +425,7 @@ def segment_dataset(
         geometries.append(geometry)
         features.append(scene_features)
         sizes.append(scene_sizes)
-    classes = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config)
+    classes = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config, threads)
     out, offset = [], 0
     for geometry in geometries:
         scene_classes = classes[offset : offset + geometry.num_superpoints]
