@@ -159,6 +159,7 @@ def test_denoise_removes_floaters_and_keeps_edges():
     assert clean.kept[: len(centres)][edges].all()
 
 
+@pytest.mark.slow
 def test_identity_stays_exact(tmp_path):
     rng = np.random.default_rng(0)
     xyz, labels = make_room(40000, 0)
@@ -207,6 +208,7 @@ def test_recovers_random_similarity_and_labels(tmp_path, seed, n_points, n_gauss
     assert (predicted == labels).mean() >= (0.99 if n_gaussians >= 60000 else 0.97)
 
 
+@pytest.mark.slow
 def test_external_frame_end_to_end_cli(tmp_path):
     """Through the CLI, with a 90-degree turn, scale 3 and a far translation."""
     rng = np.random.default_rng(9)

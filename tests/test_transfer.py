@@ -144,7 +144,7 @@ def test_parts_merge_with_unique_ids_and_labelled_ply(tmp_path):
     for index in (0, 1):
         centres, gl, kept = truth[index]
         members = part_of_point == index
-        expected = transfer.nearest_labels_reference(centres[kept], gl[kept] + index * offset, xyz[members])
+        expected = transfer.nearest_labels(centres[kept], gl[kept] + index * offset, xyz[members])
         np.testing.assert_array_equal(segments[members], expected)
     assert attrs["n_segments"] == len(np.unique(segments))
     # segmented.ply: coordinates, label property, colours constant per segment

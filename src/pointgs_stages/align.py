@@ -15,11 +15,14 @@ trainer's scene, in its own frame, scale and orientation). Either way the same t
    of its cloud (``diameter_samples`` points: farthest-point sampling picks the extremes first, so the sample's
    diameter is the cloud's up to the sampling's covering radius). The source is scaled about its centroid and moved
    onto the target's centroid (centroids of voxel-downsampled copies, so unevenly dense Gaussians do not pull them).
-3. **Two-step ICP** (Eq. 9-11). A coarse point-to-point ICP from that start, then the coarse result is turned by each
-   of the 24 proper rotations of the cube (6 axis directions x 4 spins of 0/90/180/270 degrees) about its centroid
-   and ICP runs again from each. The candidate with the lowest score wins and is refined on finer copies (optionally
-   also refining the scale). The untouched identity is scored too, and kept exactly when it is as good as the
-   refined winner within ``identity_tolerance``: an already aligned cloud stays put.
+3. **Two-step ICP** (Eq. 9-11), on voxel-downsampled copies (``icp_voxel``). A coarse point-to-point ICP from that
+   start (two rounds: correspondence distance ``icp_max_correspondence`` x diameter, then a third of it), then the
+   coarse result is turned by each of the 24 proper rotations of the cube (6 axis directions x 4 spins of
+   0/90/180/270 degrees) about its centroid and ICP runs again from each; the ``icp_finalists`` best of those get
+   the second, tighter round too. The candidate with the lowest score wins and is refined on finer copies
+   (``icp_refine_voxel``, optionally refining the scale too). The untouched identity is scored as well, and kept
+   exactly when its score on the fine copies is within ``identity_tolerance`` of the refined winner's: an already
+   aligned cloud stays put. alignment.json lists every candidate (identity, coarse, 24 orientations).
 
 The score of a candidate is a symmetric truncated RMSE: nearest-neighbour distances from every (downsampled)
 source point to the target and from every target point to the source, each clipped at the ICP correspondence
@@ -490,7 +493,7 @@ class Registration:
         diameter_target: diameter of the target.
         diameter_scale: ``diameter_target / diameter_source``.
         scores: the fine-level scores of the identity and of the refined winner.
-        timings: seconds spent per step (``diameters``, ``icp``).
+        timings: wall seconds per step (``diameters``, ``icp``) and process CPU seconds (``cpu_<step>``).
     """
 
     transform: np.ndarray
@@ -520,11 +523,11 @@ def register(source: np.ndarray, target: np.ndarray, config: AlignConfig, thread
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     source = np.asarray(source, np.float64)
     target = np.asarray(target, np.float64)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     diameter_target = sample_diameter(target, config.diameter_samples, config.seed, target_name)
     diameter_source = sample_diameter(source, config.diameter_samples, config.seed + 1, source_name)
     scale = diameter_target / diameter_source
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
 
     voxel = config.icp_voxel * diameter_target
     clip = config.icp_max_correspondence * diameter_target
@@ -578,13 +581,13 @@ def register(source: np.ndarray, target: np.ndarray, config: AlignConfig, thread
         transform, winner = np.eye(4), "identity"
     else:
         transform, winner = refined, best["name"]
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     return Registration(
         transform=transform, candidates=candidates, winner=winner, diameter_source=diameter_source,
         diameter_target=diameter_target, diameter_scale=scale,
         scores={"identity_fine": identity_score, "refined_fine": refined_score, "best_candidate": best["score"],
                 "best_candidate_name": best["name"]},
-        timings={"diameters": t1 - t0, "icp": t2 - t1},
+        timings={"diameters": t1 - t0, "icp": t2 - t1, "cpu_diameters": c1 - c0, "cpu_icp": c2 - c1},
     )  # fmt: skip
 
 
@@ -621,7 +624,7 @@ def part_points(points_path: Path, parts_path: Path, part: str) -> tuple[np.ndar
 def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Path, part: str, alignment: Path,
         aligned: Path) -> None:  # fmt: skip
     """Aligns one part's labelled Gaussian centres to its raw points; writes alignment.json and aligned.h5."""
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     data, _ = read_h5(labels, "cluster", names=["xyz", "labels"])
     centres = np.asarray(data["xyz"], np.float64)
     gaussian_labels = np.asarray(data["labels"], np.int32)
@@ -639,9 +642,9 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
     report: dict[str, Any] = {"part": part, "enabled": config.enabled, "n_gaussians": int(len(centres)),
                               "n_points": int(len(target)), "config": config_to_dict(config)}  # fmt: skip
     if config.enabled:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         clean = denoise(centres, config, threads, str(labels))
-        t_kde = time.perf_counter() - t0
+        t_kde, c_kde = time.perf_counter() - t0, time.process_time() - c0
         log.info("denoising: h=%.4g tau=%.4g keeps %d of %d (%.1f s)", clean.bandwidth, clean.threshold,
                  int(clean.kept.sum()), len(centres), t_kde)  # fmt: skip
         result = register(centres[clean.kept], target, config, threads, str(labels), str(points))
@@ -659,7 +662,7 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
             "score_definition": "sqrt((mean(min(d_st,c)^2) + mean(min(d_ts,c)^2)) / 2) over voxel-downsampled "
                                 "copies, c = icp_max_correspondence * diameter_points",
         })  # fmt: skip
-        timings = {"kde": t_kde, **result.timings}
+        timings = {"kde": t_kde, "cpu_kde": c_kde, **result.timings}
     else:
         kept, transform, scale = np.ones(len(centres), bool), np.eye(4), 1.0
         report.update({"winner": "disabled"})
@@ -677,6 +680,7 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
     timings["write"] = time.perf_counter() - t0
     timings["read"] = t_read
     timings["total"] = time.perf_counter() - start
+    timings["cpu_total"] = time.process_time() - cpu_start
     report["timings_s"] = timings
     with atomic_path(alignment) as tmp:
         tmp.write_text(json.dumps(report, indent=1))

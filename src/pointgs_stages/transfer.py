@@ -307,19 +307,20 @@ def _read_parts(parts_path: Path, aligned: list[Path], gaussians: list[Path], n_
 def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned: list[Path], gaussians: list[Path],
         point_labels: Path, segmented: Path, labelled_gaussians: Path) -> None:  # fmt: skip
     """Labels every raw point from its part's aligned Gaussians; writes point labels, a coloured PLY and labelled Gaussians."""
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     timings: dict[str, float] = {}
     data, _ = read_h5(points, "ingest", names=["xyz", "rgb"])
     xyz = np.asarray(data["xyz"])
     part_of_point, part_names, scene_parts = _read_parts(parts, aligned, gaussians, len(xyz))
     timings["read"] = time.perf_counter() - start
+    timings["cpu_read"] = time.process_time() - cpu_start
 
     # scene-unique ids: offset each part's labels past those of the parts before it
     offset = 0
     sources: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     gaussian_segments: dict[int, np.ndarray] = {}
     counts: dict[str, dict[str, Any]] = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for part in scene_parts:
         labelled = part.labels >= 0
         keep = labelled.copy()
@@ -342,8 +343,9 @@ def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned
     if not sources:
         raise InputError(f"no labelled Gaussians in {[str(p.aligned_path) for p in scene_parts]}: nothing to transfer")
     timings["filter"] = time.perf_counter() - t0
+    timings["cpu_filter"] = time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     segments = np.full(len(xyz), -1, np.int32)
     everything = None
     for index, name in enumerate(part_names):
@@ -361,10 +363,11 @@ def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned
         counts.setdefault(name, {})["points"] = int(len(members))
         counts[name]["segments"] = int(len(np.unique(segments[members])))
     timings["nearest_neighbour"] = time.perf_counter() - t0
+    timings["cpu_nearest_neighbour"] = time.process_time() - c0
     n_segments = int(len(np.unique(segments[segments >= 0])))
     log.info("%d points labelled with %d segments", len(xyz), n_segments)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     clouds = []
     for part in scene_parts:
         cloud = read_gaussians_ply(part.gaussians_path)
@@ -385,14 +388,17 @@ def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned
         clouds.append(moved)
     merged = merge_clouds(clouds)
     timings["transform_gaussians"] = time.perf_counter() - t0
+    timings["cpu_transform_gaussians"] = time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     write_points_ply(segmented, xyz, segment_colours(segments), segments)
     write_gaussians_ply(labelled_gaussians, merged, with_labels=True)
     if config.export_segments:
         _export_segments(Path(point_labels).parent / "segments", merged)
     timings["write_ply"] = time.perf_counter() - t0
+    timings["cpu_write_ply"] = time.process_time() - c0
     timings["total"] = time.perf_counter() - start
+    timings["cpu_total"] = time.process_time() - cpu_start
     write_h5(point_labels, "transfer", {"segments": segments}, params=config_to_dict(config),
              attrs={"n_segments": n_segments, "parts": counts, "timings_s": timings})  # fmt: skip
     log.info("transfer timings (s): %s", {k: round(v, 2) for k, v in timings.items()})
