@@ -47,6 +47,7 @@ def _run(paths, out, **config):
     return group.main(argv + ["--classes", str(out), "--config", json.dumps(config)])
 
 
+@pytest.mark.slow
 def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     rng = np.random.default_rng(0)
     xyz, rgb, segments = _box_room(rng)

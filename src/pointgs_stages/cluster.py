@@ -4,7 +4,8 @@
    on S3DIS and 0.3 on ScanNet; the workflow sets it per dataset) and L2-normalised again
    (:func:`pointgs_stages.distill.gated_features`).
 2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 10,
-   ``cluster_selection_epsilon`` 0.01, as SAGA) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
+   ``cluster_selection_epsilon`` 0.01, as SAGA; refitted with epsilon 0 where scikit-learn's epsilon code hits its
+   NumPy-2 bug, see :func:`run_hdbscan`) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
    at least ``min_samples_count`` (or all of them when fewer), at most ``max_samples_count``.
 3. Every Gaussian, sampled or not, takes the cluster whose mean (normalised) feature has the highest cosine
    similarity with its own.
@@ -115,6 +116,33 @@ def relabel_by_size(labels: np.ndarray) -> np.ndarray:
     return mapping[labels].astype(np.int32)
 
 
+def run_hdbscan(sample: np.ndarray, config: ClusterConfig) -> np.ndarray:
+    """HDBSCAN labels of the samples (-1 = noise).
+
+    scikit-learn <= 1.9.1 with NumPy 2 raises ``TypeError: only 0-dimensional arrays can be converted to Python
+    scalars`` in ``traverse_upwards`` whenever a non-zero ``cluster_selection_epsilon`` meets tied distances in
+    the condensed tree (scikit-learn issue #33219, fix pending). Then this refits with epsilon 0 and logs a
+    warning: epsilon 0.01 between unit vectors only merges clusters closer than 0.01, so the difference is small.
+    """
+    from sklearn.cluster import HDBSCAN
+
+    def fit(epsilon: float) -> np.ndarray:
+        model = HDBSCAN(min_cluster_size=config.min_cluster_size, cluster_selection_epsilon=epsilon, copy=True)
+        return model.fit_predict(sample)
+
+    if config.cluster_selection_epsilon > 0:
+        try:
+            return fit(config.cluster_selection_epsilon)
+        except TypeError as exc:
+            if "0-dimensional" not in str(exc):
+                raise
+            log.warning(
+                "scikit-learn HDBSCAN failed with cluster_selection_epsilon=%g (scikit-learn issue #33219); "
+                "refitting with epsilon 0", config.cluster_selection_epsilon,
+            )  # fmt: skip
+    return fit(0.0)
+
+
 def cluster_features(features: np.ndarray, config: ClusterConfig) -> tuple[np.ndarray, float, bool]:
     """HDBSCAN on a subset of unit features, then nearest-mean assignment of all.
 
@@ -126,8 +154,6 @@ def cluster_features(features: np.ndarray, config: ClusterConfig) -> tuple[np.nd
         ``(labels, noise_fraction, fallback)``: labels [G] int32 >= 0; fraction of samples HDBSCAN called noise;
         whether HDBSCAN found no cluster and everything went into one.
     """
-    from sklearn.cluster import HDBSCAN
-
     n = len(features)
     rng = np.random.default_rng(config.seed)
     count = sample_size(n, config)
@@ -136,12 +162,7 @@ def cluster_features(features: np.ndarray, config: ClusterConfig) -> tuple[np.nd
     if count < config.min_cluster_size:
         sample_labels = np.full(count, -1)
     else:
-        hdb = HDBSCAN(
-            min_cluster_size=config.min_cluster_size,
-            cluster_selection_epsilon=config.cluster_selection_epsilon,
-            copy=True,
-        )
-        sample_labels = hdb.fit_predict(sample)
+        sample_labels = run_hdbscan(sample, config)
     noise = float(np.mean(sample_labels < 0)) if count else 1.0
     if not np.any(sample_labels >= 0):
         log.warning(
