@@ -576,6 +576,10 @@ def register(source: np.ndarray, target: np.ndarray, config: AlignConfig, thread
     refined, _, _ = _icp(source_fine, fine_cloud, refined, fine_clip, config.icp_iterations, config.refine_scale)
     fine_tree = cKDTree(target_fine)
     refined_score = alignment_score(apply_transform(refined, source_fine), target_fine, fine_tree, clip, threads)
+    unrefined = np.asarray(best["transform"])
+    unrefined_score = alignment_score(apply_transform(unrefined, source_fine), target_fine, fine_tree, clip, threads)
+    if unrefined_score < refined_score:  # the refinement drifted (e.g. its scale); keep the candidate as it was
+        refined, refined_score = unrefined, unrefined_score
     identity_score = alignment_score(source_fine, target_fine, fine_tree, clip, threads)
     if identity_score <= (1.0 + config.identity_tolerance) * refined_score:
         transform, winner = np.eye(4), "identity"

@@ -309,7 +309,7 @@ def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned
     """Labels every raw point from its part's aligned Gaussians; writes point labels, a coloured PLY and labelled Gaussians."""
     start, cpu_start = time.perf_counter(), time.process_time()
     timings: dict[str, float] = {}
-    data, _ = read_h5(points, "ingest", names=["xyz", "rgb"])
+    data, _ = read_h5(points, "ingest", names=["xyz"])
     xyz = np.asarray(data["xyz"])
     part_of_point, part_names, scene_parts = _read_parts(parts, aligned, gaussians, len(xyz))
     timings["read"] = time.perf_counter() - start
