@@ -1,6 +1,6 @@
 """Rasteriser benchmark: reference vs cpu backend, forward and forward+backward, on Gaussians of a real room.
 
-Gaussians sit on the surfaces of the real S3DIS room in ../shared (Annotations txt files read with numpy,
+Gaussians sit on the surfaces of the real S3DIS room in ../shared (Annotations txt files read with numpy, ceiling left out,
 voxel-downsampled to N, isotropic scale = the 3-nearest-neighbour spacing as 3D-GS initialises it, opacity
 uniform in 0.1..0.9, colour from the points), seen by a camera outside the room, above and looking down into it.
 Without ../shared a random synthetic box room is used instead (the table says which).
@@ -26,7 +26,8 @@ ROOM = Path(__file__).resolve().parents[2] / "shared" / "data" / "s3dis_sample" 
 
 def load_room_points(seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
     """Points (xyz, rgb in [0,1]) of the real room, or a synthetic box room when the shared data is absent."""
-    files = sorted((ROOM / "Annotations").glob("*.txt")) if ROOM.exists() else []
+    # the ceiling is left out so the camera above the room sees into it (tables, chairs, walls, floor)
+    files = sorted(f for f in (ROOM / "Annotations").glob("*.txt") if not f.name.startswith("ceiling")) if ROOM.exists() else []
     if files:
         data = np.concatenate([np.loadtxt(f, dtype=np.float64, ndmin=2) for f in files])
         return data[:, :3], data[:, 3:6] / 255.0, f"S3DIS {ROOM.parent.name}/{ROOM.name} ({len(data):,} pts)"
@@ -34,8 +35,8 @@ def load_room_points(seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
     n = 250_000
     size = np.array([8.0, 6.0, 3.0])
     xyz = rng.uniform(0, 1, (n, 3)) * size
-    face = rng.integers(0, 6, n)
-    axis, side = face % 3, face // 3
+    face = rng.integers(0, 5, n)  # no ceiling
+    axis, side = np.array([0, 1, 2, 0, 1])[face], np.array([0, 0, 0, 1, 1])[face]
     xyz[np.arange(n), axis] = side * size[axis]
     return xyz, rng.uniform(0, 1, (n, 3)), "synthetic box room (../shared absent)"
 
@@ -79,7 +80,7 @@ def build_scene(n: int, seed: int = 0):
 
     centre = (xyz.min(0) + xyz.max(0)) / 2
     extent = np.ptp(xyz, axis=0)
-    eye = centre + np.array([-0.9 * extent[0], -0.9 * extent[1], 1.2 * extent[2] + 0.5 * extent.max()])
+    eye = centre + np.array([-0.45 * extent[0], -0.45 * extent[1], 0.5 * extent[2] + 0.45 * extent.max()])
     forward = (centre - eye) / np.linalg.norm(centre - eye)
     right = np.cross(forward, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
@@ -95,15 +96,15 @@ def build_scene(n: int, seed: int = 0):
     return (means, quats, log_scales, opacity_logits, colors), camera, source
 
 
-def measure(step, min_seconds: float, min_iterations: int) -> float:
-    """Seconds per call of ``step`` after two warm-up calls."""
+def measure(step, min_seconds: float, min_iterations: int) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds summed over threads) per call of ``step`` after two warm-up calls."""
     step()
     step()
-    count, start = 0, time.perf_counter()
+    count, start, start_cpu = 0, time.perf_counter(), time.process_time()
     while count < min_iterations or time.perf_counter() - start < min_seconds:
         step()
         count += 1
-    return (time.perf_counter() - start) / count
+    return (time.perf_counter() - start) / count, (time.process_time() - start_cpu) / count
 
 
 def main(argv=None) -> int:
@@ -147,38 +148,45 @@ def main(argv=None) -> int:
                 continue
             with torch.no_grad():
                 raster = forward(backend)
-                fwd = measure(lambda: forward(backend), args.min_seconds, 5)
+                fwd, fwd_cpu = measure(lambda: forward(backend), args.min_seconds, 5)
 
             def train_step(backend=backend):
                 out = forward(backend)
                 loss = out.color.square().mean() + out.depth.mean() + out.alpha.mean()
                 torch.autograd.grad(loss, params)
 
-            both = measure(train_step, args.min_seconds, 20 if backend == "cpu" else 3)
+            both, both_cpu = measure(train_step, args.min_seconds, 20 if backend == "cpu" else 3)
             rows.append(
-                dict(size=size, n=n, channels=channels, backend=backend, fwd=fwd, both=both,
+                dict(size=size, n=n, channels=channels, backend=backend, fwd=fwd, both=both, fwd_cpu=fwd_cpu,
+                     both_cpu=both_cpu,
                      visited=raster.n_visited / (size * size), coverage=float(raster.alpha.mean()))
             )  # fmt: skip
             print(f"  measured {size}x{size} N={n} D={channels} {backend}: fwd {fwd * 1e3:.1f} ms, "
-                  f"fwd+bwd {both * 1e3:.1f} ms", file=sys.stderr, flush=True)  # fmt: skip
+                  f"fwd+bwd {both * 1e3:.1f} ms (CPU {fwd_cpu * 1e3:.1f} / {both_cpu * 1e3:.1f} ms)", file=sys.stderr, flush=True)  # fmt: skip
 
     def find(size, n, channels, backend):
         return next((r for r in rows if (r["size"], r["n"], r["channels"], r["backend"]) == (size, n, channels, backend)), None)
 
-    print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} threads; "
-          f"{os.cpu_count()} cores visible; times per image")  # fmt: skip
-    header = (f"| image | Gaussians | D | backend | fwd ms | fwd+bwd ms | fwd+bwd it/s | vs reference | "
-              f"vs D=3 | pairs/pixel | mean alpha |")  # fmt: skip
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} threads, {os.cpu_count()} cores visible, "
+          f"load average {load:.1f} at the end. Times per image; 'CPU' = process CPU time summed over threads "
+          f"(what an idle machine's threads would spend), it/s from wall time.")  # fmt: skip
+    header = ("| image | Gaussians | D | backend | fwd ms | fwd CPU ms | fwd+bwd ms | fwd+bwd CPU ms | fwd+bwd it/s "
+              "| vs reference (wall / CPU) | vs D=3 (wall / CPU) | pairs/pixel | mean alpha |")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     for r in rows:
         ref = find(r["size"], r["n"], r["channels"], "reference")
         rgb_row = find(r["size"], r["n"], 3, r["backend"])
-        speedup = f"{ref['both'] / r['both']:.0f}x" if ref is not None and r["backend"] != "reference" else ""
-        vs_rgb = f"{r['both'] / rgb_row['both']:.2f}x" if r["channels"] != 3 and rgb_row is not None else ""
+        speedup = ""
+        if ref is not None and r["backend"] != "reference":
+            speedup = f"{ref['both'] / r['both']:.0f}x / {ref['both_cpu'] / r['both_cpu']:.0f}x"
+        vs_rgb = ""
+        if r["channels"] != 3 and rgb_row is not None:
+            vs_rgb = f"{r['both'] / rgb_row['both']:.2f}x / {r['both_cpu'] / rgb_row['both_cpu']:.2f}x"
         print(f"| {r['size']}x{r['size']} | {r['n']:,} | {r['channels']} | {r['backend']} | {r['fwd'] * 1e3:.1f} | "
-              f"{r['both'] * 1e3:.1f} | {1 / r['both']:.1f} | {speedup} | {vs_rgb} | {r['visited']:.1f} | "
-              f"{r['coverage']:.2f} |")  # fmt: skip
+              f"{r['fwd_cpu'] * 1e3:.1f} | {r['both'] * 1e3:.1f} | {r['both_cpu'] * 1e3:.1f} | {1 / r['both']:.1f} | "
+              f"{speedup} | {vs_rgb} | {r['visited']:.1f} | {r['coverage']:.2f} |")  # fmt: skip
     return 0
 
 

@@ -4,7 +4,7 @@ Screen-space Gaussians of an indoor room are small (a few pixels), so the kernel
 16x16 tile: the tile's depth-sorted list is walked once and each Gaussian touches only the pixels of its own
 footprint (the exact box of the ellipse where alpha can reach 1/255), clipped to the tile, skipping saturated
 pixels. A pixel-major loop would instead make every pixel test every Gaussian of its tile, ~60x more work on a
-real room. Tiles run in parallel (``prange``, dynamic chunks of one tile because the load is very uneven).
+real room. Tiles run in parallel (``prange`` over tiles dealt to the threads by cost, see _balanced_tile_order).
 
 The backward walks the same lists back to front and recovers each contribution's transmittance by division, as
 3D-GS does, from the per-pixel final transmittance and index of the last contribution saved by the forward; the
@@ -54,8 +54,14 @@ def _bin_tiles(order, ranges, tiles_x, n_tiles):  # pragma: no cover - numba
     return offsets, entries
 
 
-def _footprints(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Inclusive pixel box (col0, col1, row0, row1) of the region where alpha >= 1/255 can hold. [N, 4] int64.
+def _footprints(
+    means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where alpha >= 1/255 can hold: the ellipse q <= level and its inclusive pixel box.
+
+    Returns:
+        box (col0, col1, row0, row1) [N, 4] int64, level 2 ln(255 o) [N] float64, and whether the conic is
+        positive definite (else the box is the whole image and every pixel is tested) [N] bool.
 
     alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse whose bounding box
     has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy). Gaussians that can never reach
@@ -78,12 +84,31 @@ def _footprints(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, 
     box[:, 0:2] = np.clip(box[:, 0:2], -1, width)
     box[:, 2:4] = np.clip(box[:, 2:4], -1, height)
     box[~np.isfinite(box).all(axis=1) | (level < 0)] = (0, -1, 0, -1)
-    return box.astype(np.int64)
+    return box.astype(np.int64), np.where(positive, level, 0.0), positive
+
+
+@njit(cache=True, fastmath=False)
+def _row_span(dy, mx, ca, cb, cc, level, elliptic, c0, c1):  # pragma: no cover - numba
+    """Columns c0..c1 of one pixel row that lie inside the ellipse q <= level (where alpha >= 1/255 can hold).
+
+    Solves a dx^2 + 2 b dx dy + c dy^2 = level for dx; widened by the footprint margin so that only pixels the
+    exact per-pixel test would reject are left out. Non-elliptic conics keep the whole row.
+    """
+    if not elliptic:
+        return c0, c1
+    disc = (cb * dy) * (cb * dy) - ca * (cc * dy * dy - level)
+    if disc < 0.0:
+        return 0, -1
+    half = math.sqrt(disc) / ca
+    centre = mx - cb * dy / ca
+    lo = int(math.ceil(centre - half - 0.5 - _FOOTPRINT_MARGIN))
+    hi = int(math.floor(centre + half - 0.5 + _FOOTPRINT_MARGIN))
+    return max(c0, lo), min(c1, hi)
 
 
 @njit(parallel=True, cache=True, fastmath=False)
 def _forward_kernel(
-    offsets, entries, boxes, means2d, conics, opacities, colors, depths, background, width, height, tiles_x
+    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x
 ):  # pragma: no cover - numba
     n_tiles = offsets.shape[0] - 1
     channels = colors.shape[1]
@@ -94,7 +119,8 @@ def _forward_kernel(
     out_last = np.empty(n_pixels, dtype=np.int64)
     entry_weight = np.zeros(entries.shape[0])
     visited = np.zeros(n_tiles, dtype=np.int64)
-    for tile in prange(n_tiles):
+    for tile_rank in prange(n_tiles):
+        tile = tile_order[tile_rank]
         tx0 = (tile % tiles_x) * TILE_SIZE
         ty0 = (tile // tiles_x) * TILE_SIZE
         tx1 = min(tx0 + TILE_SIZE, width) - 1
@@ -125,9 +151,12 @@ def _forward_kernel(
             opacity = opacities[g]
             z = depths[g]
             weight_sum = 0.0
+            level = levels[g]
+            is_elliptic = elliptic[g]
             for row in range(r0, r1 + 1):
                 dy = row + 0.5 - my
-                for col in range(c0, c1 + 1):
+                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
+                for col in range(col0, col1 + 1):
                     li = (row - ty0) * TILE_SIZE + (col - tx0)
                     if done[li]:
                         continue
@@ -169,7 +198,7 @@ def _forward_kernel(
 
 @njit(parallel=True, cache=True, fastmath=False)
 def _backward_kernel(
-    offsets, entries, boxes, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
+    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
     final_transmittance, last_entry, grad_color, grad_alpha, grad_depth,
 ):  # pragma: no cover - numba
     n_tiles = offsets.shape[0] - 1
@@ -178,7 +207,8 @@ def _backward_kernel(
     # per entry: d/d(mx, my, a, b, c, opacity, depth)
     entry_grad = np.zeros((n_entries, 7))
     entry_grad_color = np.zeros((n_entries, channels))
-    for tile in prange(n_tiles):
+    for tile_rank in prange(n_tiles):
+        tile = tile_order[tile_rank]
         start = offsets[tile]
         tx0 = (tile % tiles_x) * TILE_SIZE
         ty0 = (tile // tiles_x) * TILE_SIZE
@@ -231,9 +261,12 @@ def _backward_kernel(
             g_c = 0.0
             g_opacity = 0.0
             g_z = 0.0
+            level = levels[g]
+            is_elliptic = elliptic[g]
             for row in range(r0, r1 + 1):
                 dy = row + 0.5 - my
-                for col in range(c0, c1 + 1):
+                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
+                for col in range(col0, col1 + 1):
                     li = (row - ty0) * TILE_SIZE + (col - tx0)
                     if k > last[li]:
                         continue
@@ -293,13 +326,14 @@ def _sum_by_gaussian(entries, values, n):  # pragma: no cover - numba
 
 @njit(parallel=True, cache=True, fastmath=False)
 def _weights_kernel(
-    offsets, entries, boxes, means2d, conics, opacities, width, height, tiles_x, min_weight, tile_start,
+    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, width, height, tiles_x, min_weight, tile_start,
     out_pixel, out_gaussian, out_weight, write,
 ):  # pragma: no cover - numba
     """The forward's compositing loop emitting (pixel, Gaussian, w) for w >= min_weight; counts when not ``write``."""
     n_tiles = offsets.shape[0] - 1
     counts = np.zeros(n_tiles, dtype=np.int64)
-    for tile in prange(n_tiles):
+    for tile_rank in prange(n_tiles):
+        tile = tile_order[tile_rank]
         tx0 = (tile % tiles_x) * TILE_SIZE
         ty0 = (tile // tiles_x) * TILE_SIZE
         tx1 = min(tx0 + TILE_SIZE, width) - 1
@@ -317,14 +351,22 @@ def _weights_kernel(
             c1 = min(boxes[g, 1], tx1)
             r0 = max(boxes[g, 2], ty0)
             r1 = min(boxes[g, 3], ty1)
+            mx = means2d[g, 0]
+            my = means2d[g, 1]
+            ca = conics[g, 0]
+            cb = conics[g, 1]
+            cc = conics[g, 2]
+            level = levels[g]
+            is_elliptic = elliptic[g]
             for row in range(r0, r1 + 1):
-                dy = row + 0.5 - means2d[g, 1]
-                for col in range(c0, c1 + 1):
+                dy = row + 0.5 - my
+                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
+                for col in range(col0, col1 + 1):
                     li = (row - ty0) * TILE_SIZE + (col - tx0)
                     if done[li]:
                         continue
-                    dx = col + 0.5 - means2d[g, 0]
-                    power = -0.5 * (conics[g, 0] * dx * dx + conics[g, 2] * dy * dy) - conics[g, 1] * dx * dy
+                    dx = col + 0.5 - mx
+                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0:
                         continue
                     alpha = min(ALPHA_MAX, opacities[g] * math.exp(power))
@@ -355,15 +397,26 @@ PARALLEL_MIN_ENTRIES = 4096
 
 @contextlib.contextmanager
 def _threads_for(prepared):
-    """Dynamic one-tile chunks (tile costs are very uneven); a single thread for small workloads."""
+    """A single thread for small workloads (restored afterwards)."""
     previous = numba.get_num_threads()
     if len(prepared.entries) < PARALLEL_MIN_ENTRIES:
         numba.set_num_threads(1)
     try:
-        with numba.parallel_chunksize(1):
-            yield
+        yield
     finally:
         numba.set_num_threads(previous)
+
+
+def _balanced_tile_order(offsets: np.ndarray) -> np.ndarray:
+    """Tiles permuted so that numba's static split of the prange (one contiguous block per thread) is balanced.
+
+    Tile costs are very uneven (walls vs. empty sky), and numba's dynamic chunking also chunks the array
+    allocations inside the loop body, which is far slower; so tiles are dealt round-robin, costliest first, to the
+    thread blocks instead (cost ~ list length).
+    """
+    threads = max(1, numba.get_num_threads())
+    by_cost = np.argsort(-np.diff(offsets), kind="stable")
+    return np.concatenate([by_cost[t::threads] for t in range(threads)]).astype(np.int64)
 
 
 class _Prepared:
@@ -379,7 +432,8 @@ class _Prepared:
         ranges = tile_ranges(means2d, radii, width, height)
         order = np.argsort(self.depths, kind="stable")
         self.offsets, self.entries = _bin_tiles(order, ranges, self.tiles_x, self.tiles_x * tiles_y)
-        self.boxes = _footprints(self.means2d, self.conics, self.opacities, width, height)
+        self.tile_order = _balanced_tile_order(self.offsets)
+        self.boxes, self.levels, self.elliptic = _footprints(self.means2d, self.conics, self.opacities, width, height)
 
 
 class _RasterizeFunction(torch.autograd.Function):
@@ -394,7 +448,7 @@ class _RasterizeFunction(torch.autograd.Function):
         )
         with _threads_for(prepared):
             color, transmittance, depth, last, entry_weight, visited = _forward_kernel(
-                prepared.offsets, prepared.entries, prepared.boxes, prepared.means2d, prepared.conics,
+                prepared.tile_order, prepared.offsets, prepared.entries, prepared.boxes, prepared.levels, prepared.elliptic, prepared.means2d, prepared.conics,
                 prepared.opacities, colors64, prepared.depths, background64, width, height, prepared.tiles_x,
             )  # fmt: skip
         contrib = np.bincount(prepared.entries, weights=entry_weight, minlength=len(prepared.depths))
@@ -424,7 +478,7 @@ class _RasterizeFunction(torch.autograd.Function):
         g_depth = as64(grad_depth, (n_pixels,))
         with _threads_for(p):
             entry_grad, entry_grad_color = _backward_kernel(
-                p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, ctx.colors64, p.depths,
+                p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, ctx.colors64, p.depths,
                 ctx.background64, p.width, p.height, p.tiles_x, ctx.transmittance, ctx.last, g_color, g_alpha,
                 g_depth,
             )  # fmt: skip
@@ -458,14 +512,14 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     n_tiles = len(p.offsets) - 1
     with _threads_for(p):
         counts = _weights_kernel(
-            p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
             min_weight, np.zeros(n_tiles, dtype=np.int64), empty_i, empty_i, np.zeros(0), False,
         )  # fmt: skip
         tile_start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         total = int(counts.sum())
         pixel, gaussian, weight = np.empty(total, np.int64), np.empty(total, np.int64), np.empty(total)
         _weights_kernel(
-            p.offsets, p.entries, p.boxes, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
             min_weight, tile_start, pixel, gaussian, weight, True,
         )  # fmt: skip
     return torch.from_numpy(pixel), torch.from_numpy(gaussian), torch.from_numpy(weight.astype(np.float32))
