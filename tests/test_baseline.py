@@ -222,3 +222,13 @@ def test_beats_the_kmeans_yardstick_on_the_shared_room(shared_room):
     assert metrics["miou"] >= 48.0
     assert metrics["num_classes_present"] == 9
     assert len(np.unique(superpoints)) > 13
+
+
+def test_up_axis_option():
+    xyz, rgb, gt = box_room(seed=7)
+    y_up = xyz[:, [0, 2, 1]]
+    [(pred, _)] = baseline.segment_dataset([(y_up, rgb)], _config(up_axis=1))
+    metrics = evaluate.evaluate_labels(gt, pred, BOX_CLASSES, 4)
+    assert metrics["per_class_iou"]["floor"] > 90 and metrics["per_class_iou"]["ceiling"] > 90
+    with pytest.raises(ValueError):
+        baseline.BaselineConfig(up_axis=3)

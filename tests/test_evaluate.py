@@ -241,3 +241,10 @@ def test_cli_refuses_other_stage_and_mismatched_class_lists(tmp_path, capsys):
     other_names = _write_gt(tmp_path / "e" / "gt.h5", "room_b", [0, 1, 0, 1], ["x", "y"])
     assert _run_cli(tmp_path, [gt_a, other_names], classes)[0] == 2
     assert "class_names" in capsys.readouterr().err
+
+
+def test_no_labelled_point_gives_nan_and_json_null(tmp_path):
+    m = evaluate.evaluate_labels(np.full(3, -1), np.array([0, 1, 2]), NAMES3, 3)
+    assert math.isnan(m["miou"]) and math.isnan(m["oacc"]) and m["num_points"] == 0
+    evaluate.write_json(tmp_path / "m.json", m)
+    assert json.loads((tmp_path / "m.json").read_text())["miou"] is None

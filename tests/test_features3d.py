@@ -150,3 +150,17 @@ def test_segment_shape_of_a_floor_a_wall_and_a_pole():
     # a single point: no shape, an up normal
     np.testing.assert_array_equal(shape["eigenvalues"][3], 0.0)
     np.testing.assert_array_equal(shape["normal"][3], [0.0, 0.0, 1.0])
+
+
+def test_point_features_of_a_floor_and_a_ceiling():
+    rng = np.random.default_rng(8)
+    xyz = np.concatenate([_plane(rng, 3000, z=0.2), _plane(rng, 3000, z=2.9)])
+    rgb = np.concatenate([np.full((3000, 3), 40, np.uint8), np.full((3000, 3), 250, np.uint8)])
+    features = features3d.point_features(xyz, rgb, k=12)
+    assert float(features["floor"]) == pytest.approx(0.2, abs=0.02)
+    assert float(features["ceiling"]) == pytest.approx(2.9, abs=0.02)
+    assert np.median(features["verticality"]) > 0.99
+    assert np.median(features["height"][:3000]) == pytest.approx(0.0, abs=0.01)
+    assert np.median(features["height"][3000:]) == pytest.approx(1.0, abs=0.01)
+    assert features["lab"][0, 0] < features["lab"][-1, 0]
+    assert features["planarity"].shape == (6000,)

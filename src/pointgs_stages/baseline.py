@@ -71,10 +71,12 @@ class BaselineConfig:
         feature_weights: multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``):
             ``verticality`` (|n_z| of the superpoint normal and of its voxels), ``height`` (normalised centroid
             height), ``extent_up`` (normalised bottom and top), ``colour`` (Lab), ``planarity``, ``size`` (log
-            extents). A weight of 0 drops the group; groups not named keep their default weight. The defaults were chosen on the real S3DIS room and two
-            synthetic datasets together (planarity and size hurt on both, so they are off).
+            extents). A weight of 0 drops the group; groups not named keep their default weight. The defaults
+            were chosen on the real S3DIS room and two synthetic datasets together (planarity and size hurt on
+            all three, so they are off).
         kmeans_init: k-means restarts (the best inertia wins).
         seed: random seed of k-means.
+        up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
     """
 
     num_classes: int = 13
@@ -88,6 +90,7 @@ class BaselineConfig:
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
     kmeans_init: int = 10
     seed: int = 0
+    up_axis: int = 2
 
     def __post_init__(self) -> None:
         if self.num_classes < 1:
@@ -104,6 +107,8 @@ class BaselineConfig:
                 raise ValueError(f"feature_weights.{name} must be a number >= 0, got {weight!r}")
         if not any({**DEFAULT_FEATURE_WEIGHTS, **self.feature_weights}.values()):
             raise ValueError("feature_weights: every group has weight 0, nothing to cluster on")
+        if self.up_axis not in (0, 1, 2):
+            raise ValueError("up_axis must be 0, 1 or 2")
         if self.kmeans_init < 1:
             raise ValueError("kmeans_init must be >= 1")
 
@@ -305,7 +310,7 @@ def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: BaselineConfig, 
     if num_voxels >= 3:
         voxel_normals = features3d.local_pca(voxel_xyz, config.normal_k, threads)[0].astype(np.float64)
     else:
-        voxel_normals = np.tile(np.array([0.0, 0.0, 1.0]), (num_voxels, 1))
+        voxel_normals = np.tile(np.eye(3)[config.up_axis], (num_voxels, 1))
     edges = knn_graph(voxel_xyz, config.graph_k, config.max_edge_length, threads)
     normal_change = 1.0 - np.abs(np.einsum("ij,ij->i", voxel_normals[edges[:, 0]], voxel_normals[edges[:, 1]]))
     colour_change = np.linalg.norm(voxel_lab[edges[:, 0]] - voxel_lab[edges[:, 1]], axis=1) / 100.0
@@ -314,7 +319,8 @@ def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: BaselineConfig, 
         num_voxels, edges, weights, config.threshold, config.min_superpoint_voxels
     )
     normals = voxel_normals[voxel_of_point].astype(np.float32)
-    floor, ceiling = features3d.estimate_floor_ceiling(xyz[:, 2], np.abs(normals[:, 2]))
+    up = config.up_axis
+    floor, ceiling = features3d.estimate_floor_ceiling(xyz[:, up], np.abs(normals[:, up]))
     superpoint_of_point = voxel_superpoint[voxel_of_point]
     return SceneGeometry(
         superpoint_of_point=superpoint_of_point,
@@ -326,25 +332,28 @@ def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: BaselineConfig, 
     )
 
 
-def superpoint_features(xyz: np.ndarray, geometry: SceneGeometry) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def superpoint_features(
+    xyz: np.ndarray, geometry: SceneGeometry, up_axis: int = 2
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Raw (unstandardised) handcrafted features of each superpoint of a scene.
 
     Args:
         xyz: points. [N, 3].
         geometry: the scene's superpoints, normals, colours and floor/ceiling.
+        up_axis: index of the up coordinate.
 
     Returns:
         ``(features [S, F], point counts [S], group of each column [F])``.
     """
     segments, count = geometry.superpoint_of_point, geometry.num_superpoints
-    shape = features3d.segment_shape(xyz, segments, count)
+    shape = features3d.segment_shape(xyz, segments, count, up_axis)
     height = lambda z: features3d.normalised_height(z, geometry.floor, geometry.ceiling)  # noqa: E731
-    mean_verticality = features3d.segment_mean(segments, np.abs(geometry.normals[:, 2]), count)
+    mean_verticality = features3d.segment_mean(segments, np.abs(geometry.normals[:, up_axis]), count)
     lab = features3d.segment_mean(segments, geometry.lab, count)
     columns = [
         ("verticality", shape["verticality"]),
         ("verticality", mean_verticality),
-        ("height", height(shape["centroid"][:, 2])),
+        ("height", height(shape["centroid"][:, up_axis])),
         ("extent_up", height(shape["up_min"])),
         ("extent_up", height(shape["up_max"])),
         ("colour", lab[:, 0] / 100.0),
@@ -421,7 +430,7 @@ def segment_dataset(
         if len(xyz) == 0:
             raise ValueError(f"scene {index} has no points")
         geometry = scene_superpoints(xyz, rgb, config, threads)
-        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry)
+        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
         geometries.append(geometry)
         features.append(scene_features)
         sizes.append(scene_sizes)
@@ -489,7 +498,9 @@ def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path)
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m pointgs_stages.baseline``."""
-    return run_stage("baseline", run, BaselineConfig, inputs=["points"], outputs=["classes"], multi=["points"], argv=argv)
+    return run_stage(
+        "baseline", run, BaselineConfig, inputs=["points"], outputs=["classes"], multi=["points"], argv=argv
+    )
 
 
 if __name__ == "__main__":

@@ -461,6 +461,8 @@ def run(
         elif names != class_names:
             raise InputError(f"{path}: class_names {names} differ from those of {gt[0]}: {class_names}")
         gt_by_scene[scene], source[scene] = labels, path
+        if not (labels >= 0).any():
+            log.warning("%s: scene %s has no labelled point (has_labels false?); it adds nothing", path, scene)
     assert class_names is not None
     pred_by_scene, segments_by_scene, num_pred = read_classes(classes, list(gt_by_scene))
     for scene, labels in gt_by_scene.items():

@@ -8,6 +8,7 @@ Library functions shared by the geometric ``baseline`` and by the ``group`` stag
 * room height: a robust floor and ceiling estimate from the histogram of the up coordinate
   (:func:`estimate_floor_ceiling`) and the height normalised between them (:func:`normalised_height`);
 * colour: sRGB -> CIE Lab (D65) (:func:`rgb_to_lab`);
+* all per-point features at once: :func:`point_features`;
 * per-segment statistics: means and standard deviations of any per-point values (:func:`segment_mean`,
   :func:`segment_std`) and the shape of each segment from its own covariance (:func:`segment_shape`: centroid,
   normal, extents, planarity, vertical range, size).
@@ -298,4 +299,33 @@ def segment_shape(
         "up_max": up_max,
     }
     out.update({k: v.astype(np.float64) for k, v in eigen_features(eigenvalues).items()})
+    return out
+
+
+def point_features(
+    xyz: np.ndarray, rgb: np.ndarray, k: int = 16, up_axis: int = 2, threads: int = 1
+) -> dict[str, np.ndarray]:
+    """The usual per-point features in one call (PCA normals, eigen features, floor/ceiling height, Lab colour).
+
+    Args:
+        xyz: points (metres). [N, 3].
+        rgb: colours, uint8 or float in [0, 1]. [N, 3].
+        k: PCA neighbourhood size.
+        up_axis: index of the up coordinate.
+        threads: kd-tree query threads.
+
+    Returns:
+        name -> array: ``normal`` [N, 3], ``verticality`` [N] (``|n_up|``), ``linearity`` / ``planarity`` /
+        ``scattering`` / ``curvature`` [N], ``height`` [N] (0 at the estimated floor, 1 at the ceiling), ``lab``
+        [N, 3]; plus ``floor`` and ``ceiling`` as 0-d arrays.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    normals, eigenvalues = local_pca(xyz, k, threads)
+    verticality = np.abs(normals[:, up_axis])
+    floor, ceiling = estimate_floor_ceiling(xyz[:, up_axis], verticality)
+    out = {"normal": normals, "verticality": verticality}
+    out.update(eigen_features(eigenvalues))
+    out["height"] = normalised_height(xyz[:, up_axis], floor, ceiling)
+    out["lab"] = rgb_to_lab(rgb)
+    out["floor"], out["ceiling"] = np.asarray(floor), np.asarray(ceiling)
     return out
