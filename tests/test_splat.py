@@ -69,8 +69,10 @@ def assert_backends_agree(params, camera, background=None, isotropic=False):
         )
     names = ("means", "quats", "log_scales", "opacity_logits", "colors")
     for name, got, want in zip(names, cpu_grads, ref_grads):
-        if not (isotropic and name == "quats"):  # rotating an isotropic Gaussian changes nothing
-            assert want.abs().max() > 0, f"reference gradient of {name} is zero: the scene does not test it"
+        if isotropic and name == "quats":  # rotating an isotropic Gaussian changes nothing: both are rounding noise
+            assert got.abs().max() < 1e-5 and want.abs().max() < 1e-5
+            continue
+        assert want.abs().max() > 0, f"reference gradient of {name} is zero: the scene does not test it"
         assert relative_error(got, want) <= 1e-3, f"{name}: relative error {relative_error(got, want):.2e}"
     assert cpu.n_visited > 0
     return ref, cpu

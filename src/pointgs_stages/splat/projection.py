@@ -149,15 +149,17 @@ def project_gaussians(
     tx = z_safe * torch.minimum(torch.maximum(x * inv_z, -lim_x_neg), lim_x_pos)
     ty = z_safe * torch.minimum(torch.maximum(y * inv_z, -lim_y_neg), lim_y_pos)
 
-    zeros = torch.zeros_like(z)
-    jacobian = torch.stack(
-        [fx * inv_z, zeros, -fx * tx * inv_z * inv_z, zeros, fy * inv_z, -fy * ty * inv_z * inv_z], dim=-1
-    ).reshape(-1, 2, 3)
-    cov_cam = rotation @ covariance_3d(quats, log_scales) @ rotation.T
-    cov2d = jacobian @ cov_cam @ jacobian.transpose(-1, -2)
-    cov_a = cov2d[:, 0, 0] + eps2d
-    cov_b = cov2d[:, 0, 1]
-    cov_c = cov2d[:, 1, 1] + eps2d
+    # cov2d = J W Sigma W^T J^T = B B^T with B = J W R diag(s); written out elementwise because batched 3x3
+    # matmuls (bmm) dominate the cost on CPU. W R is one plain GEMM: (R^T W^T)^T.
+    world_to_cam_rotation = (quaternion_to_rotation(quats).transpose(1, 2) @ rotation.T).transpose(1, 2)
+    axes = world_to_cam_rotation * torch.exp(log_scales)[:, None, :]  # [N, 3, 3], columns = scaled axes
+    j_xz = (-fx * tx * inv_z * inv_z)[:, None]
+    j_yz = (-fy * ty * inv_z * inv_z)[:, None]
+    row_u = (fx * inv_z)[:, None] * axes[:, 0, :] + j_xz * axes[:, 2, :]
+    row_v = (fy * inv_z)[:, None] * axes[:, 1, :] + j_yz * axes[:, 2, :]
+    cov_a = (row_u * row_u).sum(-1) + eps2d
+    cov_b = (row_u * row_v).sum(-1)
+    cov_c = (row_v * row_v).sum(-1) + eps2d
 
     det = cov_a * cov_c - cov_b * cov_b
     positive = det > 0
