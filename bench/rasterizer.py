@@ -96,10 +96,10 @@ def build_scene(n: int, seed: int = 0):
     return (means, quats, log_scales, opacity_logits, colors), camera, source
 
 
-def measure(step, min_seconds: float, min_iterations: int) -> tuple[float, float]:
-    """(wall seconds, process CPU seconds summed over threads) per call of ``step`` after two warm-up calls."""
-    step()
-    step()
+def measure(step, min_seconds: float, min_iterations: int, warmup: int = 2) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds summed over threads) per call of ``step`` after ``warmup`` calls."""
+    for _ in range(warmup):
+        step()
     count, start, start_cpu = 0, time.perf_counter(), time.process_time()
     while count < min_iterations or time.perf_counter() - start < min_seconds:
         step()
@@ -148,14 +148,15 @@ def main(argv=None) -> int:
                 continue
             with torch.no_grad():
                 raster = forward(backend)
-                fwd, fwd_cpu = measure(lambda: forward(backend), args.min_seconds, 5)
+                slow = backend == "reference"
+                fwd, fwd_cpu = measure(lambda: forward(backend), 0 if slow else args.min_seconds, 2 if slow else 5, 1)
 
             def train_step(backend=backend):
                 out = forward(backend)
                 loss = out.color.square().mean() + out.depth.mean() + out.alpha.mean()
                 torch.autograd.grad(loss, params)
 
-            both, both_cpu = measure(train_step, args.min_seconds, 20 if backend == "cpu" else 3)
+            both, both_cpu = measure(train_step, 0 if slow else args.min_seconds, 2 if slow else 20, 1 if slow else 2)
             rows.append(
                 dict(size=size, n=n, channels=channels, backend=backend, fwd=fwd, both=both, fwd_cpu=fwd_cpu,
                      both_cpu=both_cpu,
