@@ -76,8 +76,8 @@ def test_l1_psnr_and_loss_mix():
 
 def test_loss_gradient_matches_finite_differences():
     rng = np.random.default_rng(3)
-    x = torch.from_numpy(rng.random((8, 8, 3))).requires_grad_(True)
-    y = torch.from_numpy(rng.random((8, 8, 3)))
+    x = torch.from_numpy(rng.random((6, 7, 2))).requires_grad_(True)
+    y = torch.from_numpy(rng.random((6, 7, 2)))
     assert torch.autograd.gradcheck(lambda a: losses.d_ssim(a, y), (x,), eps=1e-6, atol=1e-5)
 
 
