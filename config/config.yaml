@@ -10,3 +10,20 @@ datasets_dir: config/datasets
 # Roots referenced by the dataset files as "{s3dis_root}" and "{scannet_root}".
 s3dis_root: data/s3dis/Stanford3dDataset_v1.2_Aligned_Version
 scannet_root: data/scannet
+
+# The paper's main parameters, at their defaults (the schema documents every key of every stage).
+project:
+  trajectory: surround      # spiral orbit; or tiled
+  num_views: 150            # V
+  elevation_step_deg: 0.5   # Δelev per view
+  azimuth_step_deg: 7.5     # Δazim per view
+  width: 256                # paper: 770 x 770; 256 keeps fit and distill affordable on a CPU
+  height: 256
+fit:
+  consistency_check: true   # multi-view consistency pruning (an ablation row of the paper)
+segment:
+  masker: graph             # weight-free default; sam with segment.sam_checkpoint for the paper's masks
+cluster:
+  scale_gate: 0.4           # S3DIS 0.4, ScanNet 0.3 (set in config/datasets/*.yaml)
+  min_cluster_size: 10
+  cluster_selection_epsilon: 0.01

@@ -191,7 +191,11 @@ def run_stage(
     parser = argparse.ArgumentParser(prog=f"python -m pointgs_stages.{stage}", description=run.__doc__)
     for name in list(inputs) + list(outputs) + list(optional_inputs):
         flag = "--" + name.replace("_", "-")
-        parser.add_argument(flag, dest=name, action="append", required=name not in optional_inputs, type=Path)
+        required = name not in optional_inputs
+        if name in multi:  # `--points a.h5 b.h5` and `--points a.h5 --points b.h5` alike
+            parser.add_argument(flag, dest=name, action="extend", nargs="+", required=required, type=Path)
+        else:
+            parser.add_argument(flag, dest=name, action="append", required=required, type=Path)
     for name in options:
         parser.add_argument("--" + name.replace("_", "-"), dest=name, required=True)
     parser.add_argument("--config", default="{}", help="the stage's config section as JSON")

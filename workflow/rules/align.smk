@@ -46,8 +46,6 @@ rule transfer:
         labelled_gaussians="results/{ds}/{sc}/gaussians_labelled.ply",
     params:
         cfg=lambda w: stage_json(w.ds, "transfer"),
-        aligned=lambda w, input: " ".join(f"--aligned {p}" for p in input.aligned),
-        gaussians=lambda w, input: " ".join(f"--gaussians {p}" for p in input.gaussians),
         code=code("transfer"),
     log:
         log_path("transfer"),
@@ -57,7 +55,12 @@ rule transfer:
     resources:
         mem_mb=6000,
         runtime=20,
-    shell:
-        "{PY}.transfer --points {input.points} --parts {input.parts} {params.aligned} {params.gaussians}"
-        " --point-labels {output.point_labels} --segmented {output.segmented}"
-        " --labelled-gaussians {output.labelled_gaussians} --config {params.cfg:q} --threads {threads} --log {log}"
+    # run: rather than shell: the part list comes from the partition checkpoint, and a dry run cannot format a
+    # shell command whose inputs are not known yet
+    run:
+        shell(
+            "{PY}.transfer --points {input.points} --parts {input.parts} --aligned {input.aligned}"
+            " --gaussians {input.gaussians} --point-labels {output.point_labels} --segmented {output.segmented}"
+            " --labelled-gaussians {output.labelled_gaussians} --config {params.cfg:q} --threads {threads}"
+            " --log {log}"
+        )

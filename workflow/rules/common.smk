@@ -12,6 +12,8 @@ import copy
 import glob
 import json
 import os
+import shlex
+import sys
 from pathlib import Path
 
 import h5py
@@ -106,7 +108,7 @@ def parse_variant(ds):
         section, _, name = key.partition(".")
         if not sep or not name or (section not in STAGE_ORDER and section not in SIDE_STAGES):
             raise ValueError(f"variant {ds!r}: {item!r} is not <stage>.<key>=<value> with a known stage")
-        if name not in config.get(section, {}):
+        if name not in _SECTION_SCHEMAS[section]["properties"]:
             raise ValueError(f"variant {ds!r}: unknown config key {section}.{name}")
         overrides[(section, name)] = yaml.safe_load(value)
         check_section(section, {**config[section], name: overrides[(section, name)]}, f"variant {ds!r}")
@@ -183,7 +185,8 @@ def scenes(ds):
         if settings["format"] == "synthetic":
             from pointgs_stages.datasets.synthetic import scene_ids
 
-            _SCENES[base] = scene_ids(**settings.get("synthetic", {}))
+            synthetic = settings.get("synthetic", {})
+            _SCENES[base] = scene_ids(synthetic.get("rooms"), synthetic.get("preset", "default"))
         else:
             from pointgs_stages.datasets import discover_scenes
 
@@ -239,7 +242,8 @@ def bench_path(rule, per_part=False):
     return f"benchmarks/{{ds}}/{rule}/{{sc}}/{{p}}.tsv" if per_part else f"benchmarks/{{ds}}/{rule}/{{sc}}.tsv"
 
 
-PY = "python -m pointgs_stages"
+# The interpreter running Snakemake runs the stages too: no reliance on which `python` comes first on PATH.
+PY = f"{shlex.quote(sys.executable)} -m pointgs_stages"
 
 
 _CUDA = None

@@ -62,8 +62,6 @@ rule group:
         classes="results/{ds}/classes.h5",
     params:
         cfg=lambda w: stage_json(w.ds, "group"),
-        points=lambda w, input: " ".join(f"--points {p}" for p in input.points),
-        point_labels=lambda w, input: " ".join(f"--point-labels {p}" for p in input.point_labels),
         code=code("group"),
     log:
         "logs/{ds}/group.log",
@@ -74,5 +72,5 @@ rule group:
         mem_mb=8000,
         runtime=30,
     shell:
-        "{PY}.group {params.points} {params.point_labels} --classes {output.classes}"
+        "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
         " --config {params.cfg:q} --threads {threads} --log {log}"

@@ -7,7 +7,7 @@ def gt_files(w):
 
 
 EVALUATE_SHELL = (
-    "{PY}.evaluate --classes {input.classes} {params.gt} --metrics {output.metrics}"
+    "{PY}.evaluate --classes {input.classes} --gt {input.gt} --metrics {output.metrics}"
     " --per-scene {output.per_scene} --confusion {output.confusion} --config {params.cfg:q} --log {log}"
 )
 
@@ -28,7 +28,6 @@ rule evaluate:
         ),
     params:
         cfg=lambda w: stage_json(w.ds, "evaluate"),
-        gt=lambda w, input: " ".join(f"--gt {p}" for p in input.gt),
         code=code("evaluate"),
     log:
         "logs/{ds}/evaluate.log",
@@ -49,7 +48,6 @@ rule baseline:
         classes="results/{ds}/baseline/classes.h5",
     params:
         cfg=lambda w: stage_json(w.ds, "baseline"),
-        points=lambda w, input: " ".join(f"--points {p}" for p in input.points),
         code=code("baseline"),
     log:
         "logs/{ds}/baseline.log",
@@ -60,7 +58,7 @@ rule baseline:
         mem_mb=8000,
         runtime=30,
     shell:
-        "{PY}.baseline {params.points} --classes {output.classes} --config {params.cfg:q}"
+        "{PY}.baseline --points {input.points} --classes {output.classes} --config {params.cfg:q}"
         " --threads {threads} --log {log}"
 
 
@@ -80,7 +78,6 @@ rule evaluate_baseline:
         ),
     params:
         cfg=lambda w: stage_json(w.ds, "evaluate"),
-        gt=lambda w, input: " ".join(f"--gt {p}" for p in input.gt),
         code=code("evaluate"),
     log:
         "logs/{ds}/evaluate_baseline.log",

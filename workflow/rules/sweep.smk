@@ -17,7 +17,7 @@ def _read_yaml(relpath):
 
 def _split_key(key, where):
     section, _, name = key.partition(".")
-    if section not in STAGE_ORDER + SIDE_STAGES or name not in config.get(section, {}):
+    if section not in STAGE_ORDER + SIDE_STAGES or name not in _SECTION_SCHEMAS[section]["properties"]:
         raise ValueError(f"{where}: unknown parameter {key!r} (expected <stage>.<key> of config.yaml)")
     return section, name
 
@@ -73,7 +73,6 @@ rule sweep:
                 "rows": [{"label": r["label"], "values": r["values"]} for r in sweep_rows(w.ds, w.name)[1]],
             }
         ),
-        metrics=lambda w, input: " ".join(f"--metrics {p}" for p in input.metrics),
         code=code("sweep"),
     log:
         "logs/{ds}/sweep/{name}.log",
@@ -84,4 +83,4 @@ rule sweep:
         mem_mb=1000,
         runtime=5,
     shell:
-        "{PY}.sweep {params.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+        "{PY}.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"

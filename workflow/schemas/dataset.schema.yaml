@@ -41,10 +41,10 @@ properties:
       preset: {type: string, enum: [default, tiny]}
   gaussians_ply:
     type: object
-    description: scene id -> a 3D-GS PLY trained elsewhere; project/fit are skipped for that scene, align registers it
+    description: "scene id -> a 3D-GS PLY trained elsewhere; project/fit are skipped for that scene, align registers it"
     additionalProperties: {type: string}
   overrides:
     type: object
-    description: per-dataset stage parameters, e.g. {cluster: {scale_gate: 0.3}}
+    description: "per-dataset stage parameters, e.g. {cluster: {scale_gate: 0.3}}"
     additionalProperties: {type: object}
 required: [format, classes]

@@ -1,0 +1,809 @@
+$schema: https://json-schema.org/draft/2020-12/schema
+description: PointGS workflow configuration (config/config.yaml). Stage sections mirror the stages' Config dataclasses;
+  tests/test_workflow.py checks that keys and defaults agree.
+type: object
+additionalProperties: false
+properties:
+  default_dataset:
+    type: string
+    default: demo
+    description: dataset run by `snakemake` with no target
+  datasets_dir:
+    type: string
+    default: config/datasets
+    description: folder of dataset declarations, one <name>.yaml each
+  s3dis_root:
+    type: string
+    default: data/s3dis/Stanford3dDataset_v1.2_Aligned_Version
+    description: S3DIS root, referenced by config/datasets/s3dis_area5.yaml as {s3dis_root}
+  scannet_root:
+    type: string
+    default: data/scannet
+    description: ScanNet v2 root (holding scans/ and scannetv2_val.txt), referenced as {scannet_root}
+  datasets:
+    type: object
+    default: {}
+    description: dataset declarations (merged from datasets_dir; entries given here win); each validated against dataset.schema.yaml
+    additionalProperties:
+      type: object
+  partition:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the partition stage.
+    properties:
+      mode:
+        enum:
+        - auto
+        - halves
+        - none
+        default: auto
+        description: '``auto`` (pieces along the longest axis, then halves), ``halves`` (median split of the shortest axis
+          only) or ``none`` (one part).'
+      max_length_m:
+        type: number
+        default: 7.0
+        description: rooms longer than this (longest axis) are cut into pieces (auto mode).
+      min_piece_m:
+        type: number
+        default: 4.0
+        description: shortest allowed piece.
+      max_piece_m:
+        type: number
+        default: 7.0
+        description: longest allowed piece.
+      half_elevation_deg:
+        type: number
+        default: 45.0
+        description: 'elevation range of the halves: the lower part is viewed from 0 to +this, the upper part from 0 to
+          -this.'
+      robust_percentile:
+        type: number
+        default: 0.1
+        description: extents are measured between this percentile and its complement, so a few stray points do not change
+          the number of pieces or the split axis.
+  project:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the project stage (also used by ``render`` to place its cameras via ``make_trajectory``).
+    properties:
+      trajectory:
+        enum:
+        - surround
+        - tiled
+        default: surround
+        description: '``surround`` (spiral orbit, paper default) or ``tiled`` (grid of cameras over the part).'
+      num_views:
+        type: integer
+        default: 150
+        description: 'number of views V (paper: 150).'
+      elevation_step_deg:
+        type: number
+        default: 0.5
+        description: 'elevation change per view (paper: 0.5).'
+      azimuth_step_deg:
+        type: number
+        default: 7.5
+        description: 'azimuth change per view (paper: 7.5).'
+      elevation_start_deg:
+        type: number
+        default: 0.0
+        description: first elevation when the part has none (partition mode ``none``).
+      elevation_end_deg:
+        type:
+        - number
+        - 'null'
+        default: 45.0
+        description: elevation bound when the part has none; the sweep ping-pongs inside [start, end]; null = unbounded.
+      up_axis:
+        type: string
+        default: auto
+        description: 'up direction for parts without a split axis: ``auto`` (shortest extent), ``x``, ``y`` or ``z``.'
+      width:
+        type: integer
+        default: 256
+        description: 'image width in pixels (paper: 770; CPU default 256).'
+      height:
+        type: integer
+        default: 256
+        description: image height in pixels.
+      fov_deg:
+        type: number
+        default: 60.0
+        description: field of view across the smaller image side, degrees.
+      fill_fraction:
+        type: number
+        default: 0.95
+        description: the part's bounding sphere spans this fraction of the field of view.
+      radius_scale:
+        type: number
+        default: 1.0
+        description: extra factor on the orbit radius.
+      tiled_tilt_deg:
+        type: number
+        default: 30.0
+        description: outward tilt of the tiled cameras at the grid border.
+      tiled_overlap:
+        type: number
+        default: 1.5
+        description: footprint of one tiled camera on the far bound, in grid cells.
+      splat_knn:
+        type: integer
+        default: 8
+        description: the point spacing is the distance to this neighbour.
+      splat_scale:
+        type: number
+        default: 0.6
+        description: disc radius in units of the point spacing.
+      max_splat_px:
+        type: number
+        default: 6.0
+        description: cap on the disc radius in pixels.
+      near_m:
+        type: number
+        default: 0.05
+        description: points closer to the camera than this are not drawn.
+      backface_cull:
+        type: boolean
+        default: false
+        description: cull points whose interior-oriented normal faces away from the camera.
+      normal_knn:
+        type: integer
+        default: 16
+        description: neighbours for the PCA normals (backface culling only).
+      coverage_min_views:
+        type: integer
+        default: 3
+        description: a point counts as covered when visible in at least this many views.
+      views_per_chunk:
+        type: integer
+        default: 16
+        description: views rendered together (z-buffer memory 12 bytes x pixels x chunk).
+      contact_sheet_views:
+        type: integer
+        default: 12
+        description: views shown on the contact sheet.
+  fit:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the fit stage.
+    properties:
+      iterations:
+        type: integer
+        default: 700
+        description: optimisation steps (one training view each).
+      max_init_gaussians:
+        type: integer
+        default: 60000
+        description: budget of initial Gaussians; more input points are voxel-downsampled to it.
+      sh_degree:
+        type: integer
+        default: 0
+        description: 'degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from the
+          start (no progressive degree schedule).'
+      init_opacity:
+        type: number
+        default: 0.1
+        description: opacity of every initial Gaussian.
+      lr_means:
+        type: number
+        default: 0.00016
+        description: 'initial learning rate of the positions, times the scene extent (3D-GS: 1.6e-4).'
+      lr_means_final:
+        type: number
+        default: 1.6e-06
+        description: final position rate, times the scene extent, reached exponentially at the last iteration.
+      lr_sh:
+        type: number
+        default: 0.0025
+        description: learning rate of the degree-0 SH coefficient (higher degrees use lr_sh / 20 as 3D-GS).
+      lr_opacity:
+        type: number
+        default: 0.05
+        description: learning rate of the opacity logits.
+      lr_scales:
+        type: number
+        default: 0.005
+        description: learning rate of the log scales.
+      lr_quats:
+        type: number
+        default: 0.001
+        description: learning rate of the rotations.
+      ssim_weight:
+        type: number
+        default: 0.2
+        description: weight lambda of D-SSIM in the loss.
+      densify_from:
+        type: integer
+        default: 150
+        description: first iteration at which densification runs.
+      densify_until:
+        type: integer
+        default: 500
+        description: last iteration at which densification runs.
+      densify_every:
+        type: integer
+        default: 100
+        description: densification interval in iterations.
+      densify_grad_threshold:
+        type: number
+        default: 0.0002
+        description: mean view-space positional gradient, in 3D-GS's NDC units (pixel gradient times half the image size),
+          above which a Gaussian is cloned or split.
+      densify_percent_dense:
+        type: number
+        default: 0.01
+        description: Gaussians whose largest scale is above this fraction of the scene extent are split, the others cloned.
+      max_gaussians:
+        type: integer
+        default: 100000
+        description: cap on the number of Gaussians; densification takes the largest gradients first.
+      opacity_prune_threshold:
+        type: number
+        default: 0.005
+        description: Gaussians below this opacity are removed at each densification step.
+      prune_max_scale_fraction:
+        type: number
+        default: 0.1
+        description: after the first opacity reset, Gaussians larger than this fraction of the scene extent are removed
+          (3D-GS's big-point pruning in world space).
+      opacity_reset_every:
+        type: integer
+        default: 0
+        description: interval of the opacity reset (to at most 0.01); 0 disables it.
+      holdout_every:
+        type: integer
+        default: 8
+        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none.
+      hole_close_px:
+        type: integer
+        default: 2
+        description: radius in pixels of the closing that tells holes (ignored) from background (fitted).
+      consistency_check:
+        type: boolean
+        default: true
+        description: run the multi-view consistency pruning (an ablation of the paper).
+      consistency_window:
+        type: integer
+        default: 3
+        description: number of consecutive views of the trajectory a Gaussian must contribute to.
+      consistency_min_contrib:
+        type: number
+        default: 0.0
+        description: a Gaussian takes part in a view when its summed compositing weight there exceeds this (in pixels).
+      backend:
+        type: string
+        default: auto
+        description: rasterizer backend ("auto", "cpu", "reference", "gsplat").
+      seed:
+        type: integer
+        default: 0
+        description: random seed (view order, split sampling).
+      background:
+        type: array
+        items:
+          type: number
+        default:
+        - 0.0
+        - 0.0
+        - 0.0
+        description: background colour RGB in [0, 1].
+      log_every:
+        type: integer
+        default: 100
+        description: log the loss every this many iterations (and at least every ~10 s).
+  render:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the render stage.
+    properties:
+      backend:
+        type: string
+        default: auto
+        description: rasterizer backend ("auto", "cpu", "reference", "gsplat").
+      background:
+        type: array
+        items:
+          type: number
+        default:
+        - 0.0
+        - 0.0
+        - 0.0
+        description: background colour RGB in [0, 1] (use the fit stage's).
+      sh_degree:
+        type:
+        - integer
+        - 'null'
+        default: null
+        description: SH degree to evaluate; None = the file's degree (view-dependent colour), 0 = base colour only.
+      depth_alpha_threshold:
+        type: number
+        default: 0.5
+        description: pixels with accumulated alpha below this get depth 0 (no surface).
+      contact_sheet_views:
+        type: integer
+        default: 8
+        description: number of views (evenly spread over the trajectory) on the contact sheet.
+      trajectory:
+        type: object
+        default: {}
+        description: the project stage's config, used to place cameras when no views.h5 is given.
+  segment:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Configuration of the segment stage (config section ``segment``).
+    properties:
+      masker:
+        enum:
+        - graph
+        - sam
+        default: graph
+        description: '``"graph"`` (built-in graph segmentation on colour + geometry, no weights) or ``"sam"`` (segment_anything''s
+          automatic mask generator; optional extra, see ``sam_checkpoint``).'
+      levels:
+        type: array
+        items:
+          type: number
+        default:
+        - 0.5
+        - 16.0
+        - 64.0
+        - 256.0
+        - 512.0
+        - 1024.0
+        description: 'graph masker: Felzenszwalb ``k`` of each granularity level, finest first, strictly increasing, in
+          pixels of a 256x256 render (scaled by H*W / 256^2). ``levels[0]`` is the pixel-graph segmentation; each further
+          level merges adjacent regions of the previous level when the mean edge weight along their boundary is <= k / (size
+          of the larger one), so masks are nested across levels. Edge weights are about "Lab distance / 100" plus the geometry
+          terms: k = 256 merges two regions of up to 1000 pixels across a boundary of mean weight 0.256.'
+      colour_weight:
+        type: number
+        default: 1.0
+        description: weight of the colour term (Euclidean CIE Lab distance / 100 of the pre-blurred render).
+      depth_weight:
+        type: number
+        default: 4.0
+        description: 'weight of the geometry term: the relative depth difference of two neighbours after removing the local
+          plane (point-to-plane distance / depth; a slanted wall gives ~0, an occlusion edge ~ the relative depth gap),
+          capped at 1.'
+      normal_weight:
+        type: number
+        default: 0.2
+        description: weight of the normal term ``1 - n_i . n_j`` (normals from back-projected depth gradients).
+      depth_break:
+        type:
+        - number
+        - 'null'
+        default: 0.1
+        description: geometry term above which an edge is cut for good (never merged at any level), e.g. 0.1 = a 10 % depth
+          gap not explained by the local plane. None disables the hard cut.
+      min_area_fraction:
+        type: number
+        default: 0.0009765625
+        description: regions smaller than this share of the image are merged into a neighbour, and masks smaller than it
+          are dropped (64 px at 256x256 = 1/1024).
+      sigma:
+        type: number
+        default: 0.8
+        description: Gaussian pre-blur (pixels, at 256x256; scaled with resolution) of the render before the colour term.
+      normal_sigma:
+        type: number
+        default: 1.0
+        description: spatial sigma (pixels at 256x256) of the bilateral smoothing of the depth before computing normals,
+          which keeps rendering noise in the depth from turning into normal noise. 0 = raw depth.
+      normal_depth_tolerance:
+        type: number
+        default: 0.02
+        description: 'range sigma of that bilateral filter, in log depth (0.02 = 2 % relative depth): pixels across a larger
+          depth gap do not smooth each other.'
+      keep_duplicates:
+        type: boolean
+        default: false
+        description: 'graph masker: also write a coarse-level mask identical to a finer one (a region that did not grow).
+          False writes each distinct region once, at the finest level where it appears.'
+      sam_checkpoint:
+        type:
+        - string
+        - 'null'
+        default: null
+        description: 'path of the SAM checkpoint (``.pth``); required for ``masker: sam``.'
+      sam_model_type:
+        type: string
+        default: vit_h
+        description: 'SAM backbone matching the checkpoint: ``vit_h``, ``vit_l`` or ``vit_b``.'
+      sam_points_per_side:
+        type: integer
+        default: 32
+        description: 'SamAutomaticMaskGenerator ``points_per_side`` (SAGA: 32).'
+      sam_pred_iou_thresh:
+        type: number
+        default: 0.88
+        description: '``pred_iou_thresh`` (SAGA: 0.88).'
+      sam_box_nms_thresh:
+        type: number
+        default: 0.7
+        description: '``box_nms_thresh`` (SAGA: 0.7).'
+      sam_stability_score_thresh:
+        type: number
+        default: 0.95
+        description: '``stability_score_thresh`` (SAGA: 0.95).'
+      sam_min_mask_region_area:
+        type: integer
+        default: 100
+        description: '``min_mask_region_area`` (SAGA: 100).'
+      sam_device:
+        type: string
+        default: auto
+        description: torch device for SAM; ``"auto"`` = CUDA when available, else CPU.
+      max_views:
+        type:
+        - integer
+        - 'null'
+        default: null
+        description: segment only this many views, evenly spaced over the renders (None = all). Masks keep the renders'
+          view indices.
+      contact_sheet_views:
+        type: integer
+        default: 4
+        description: number of views shown in the contact sheet PNG.
+  distill:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the distill stage.
+    properties:
+      feature_dim:
+        type: integer
+        default: 32
+        description: 'D, the affinity feature''s dimension (paper and SAGA: 32).'
+      iterations:
+        type: integer
+        default: 2000
+        description: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default of 2,000 keeps
+          a 100k-Gaussian room within about 5 minutes on 2 cores (bench/distill.py).
+      lr:
+        type: number
+        default: 0.0025
+        description: 'Adam learning rate of the features and the gate (SAGA: 0.0025).'
+      pixels_per_iter:
+        type: integer
+        default: 1000
+        description: Mask-covered pixels sampled per iteration (their pairs form the loss).
+      scales_per_iter:
+        type: integer
+        default: 10
+        description: Scales per iteration, including the smallest mask's and one above the largest.
+      knn_smooth:
+        type: integer
+        default: 16
+        description: 'Neighbours (including itself) over which each Gaussian''s feature is averaged (SAGA: 16). 1 disables
+          smoothing.'
+      smooth_dropout:
+        type: number
+        default: 0.5
+        description: 'Fraction of the neighbours used per training iteration (SAGA: 0.5); the output uses all.'
+      norm_weight:
+        type: number
+        default: 1.0
+        description: Weight of the rendered-feature norm regulariser (1 - mean ||F(u)||)^2.
+      seed:
+        type: integer
+        default: 0
+        description: Seed of every random choice (initial features, views, pixels, scales, pair sampling).
+      backend:
+        type: string
+        default: auto
+        description: 'Rasterizer backend for the compositing weights (``splat`` backends: "auto", "cpu", ...).'
+      quantile_bins:
+        type: integer
+        default: 1001
+        description: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
+      pixel_pool_per_view:
+        type: integer
+        default: 16384
+        description: 'Mask-covered pixels per view whose compositing weights are kept (a random subset; all covered pixels
+          when fewer). Bounds memory: about pool x entries x 8 bytes per view.'
+      max_entries_per_pixel:
+        type: integer
+        default: 16
+        description: The heaviest compositing entries kept per pixel (the rest carry little weight).
+      min_weight:
+        type: number
+        default: 0.00392156862745098
+        description: Compositing weights below this are dropped by the rasterizer (1/255 as 3D-GS).
+      init_std:
+        type: number
+        default: 0.1
+        description: Standard deviation of the initial random features.
+      clamp_positive:
+        type: boolean
+        default: true
+        description: The paper's Eq. 4 uses max(Corr_f, 0) for positive pairs too; False uses Corr_f for positives as SAGA's
+          released code does (gradient also for positive pairs with negative similarity).
+      hard_positive_below:
+        type: number
+        default: 0.75
+        description: Positive pairs with similarity below this at some scale are always kept (SAGA 0.75).
+      hard_negative_above:
+        type: number
+        default: 0.5
+        description: Negative pairs with similarity above this at some scale are always kept (SAGA 0.5).
+      max_pair_weight:
+        type: number
+        default: 10.0
+        description: 'Pair weights range over [1, max_pair_weight] (SAGA: 10); 1 disables the small-mask emphasis.'
+  cluster:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the cluster stage.
+    properties:
+      scale_gate:
+        type: number
+        default: 0.4
+        description: 'Scale quantile in [0, 1] at which features are gated (paper: 0.4 S3DIS, 0.3 ScanNet).'
+      min_cluster_size:
+        type: integer
+        default: 10
+        description: 'HDBSCAN''s smallest cluster (SAGA: 10).'
+      cluster_selection_epsilon:
+        type: number
+        default: 0.01
+        description: 'HDBSCAN''s merge distance (SAGA: 0.01).'
+      sample_fraction:
+        type: number
+        default: 0.02
+        description: 'Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).'
+      min_samples_count:
+        type: integer
+        default: 3000
+        description: At least this many samples (or all Gaussians when fewer).
+      max_samples_count:
+        type:
+        - integer
+        - 'null'
+        default: 50000
+        description: 'At most this many samples (None: no cap); bounds HDBSCAN''s time on huge scenes.'
+      seed:
+        type: integer
+        default: 0
+        description: Seed of the subset.
+  align:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the alignment of labelled Gaussians to the raw points.
+    properties:
+      enabled:
+        type: boolean
+        default: true
+        description: run the alignment. False writes the identity transform and keeps every Gaussian (the ablation row "3D-GS
+          without alignment").
+      kde_bandwidth:
+        type:
+        - number
+        - 'null'
+        default: null
+        description: kernel bandwidth ``h`` of the density (Eq. 7) in the Gaussians' own units; None = auto, ``kde_bandwidth_factor``
+          x the median nearest-neighbour spacing of the centres.
+      kde_bandwidth_factor:
+        type: number
+        default: 2.0
+        description: the auto bandwidth in median nearest-neighbour spacings.
+      density_threshold:
+        type:
+        - number
+        - 'null'
+        default: null
+        description: absolute density threshold ``tau``; None = auto, ``density_threshold_factor`` x the median density.
+      density_threshold_factor:
+        type: number
+        default: 0.1
+        description: the auto threshold as a fraction of the median density. Edges have about half and corners a quarter
+          of the median; lone floaters nearly zero.
+      diameter_samples:
+        type: integer
+        default: 1024
+        description: farthest-point samples per cloud for the diameters (Eq. 8).
+      icp_voxel:
+        type: number
+        default: 0.02
+        description: voxel size of the copies used for the coarse ICP and the 24 orientation candidates, as a fraction of
+          the target's diameter.
+      icp_refine_voxel:
+        type: number
+        default: 0.005
+        description: voxel size of the copies used to refine the winner, as a fraction of the diameter.
+      icp_max_correspondence:
+        type: number
+        default: 0.1
+        description: ICP correspondence distance of the candidates, as a fraction of the diameter; also the clip distance
+          of the score. A second ICP round runs at a third of it.
+      icp_refine_max_correspondence:
+        type: number
+        default: 0.015
+        description: correspondence distance of the refinement, as a fraction of the diameter.
+      icp_iterations:
+        type: integer
+        default: 30
+        description: ICP iterations per round.
+      orientations:
+        type: integer
+        default: 24
+        description: how many of the 24 cube rotations to try (1 = only the coarse ICP's own orientation).
+      icp_finalists:
+        type: integer
+        default: 4
+        description: orientations (best first-round scores) that get the second ICP round at a third of the correspondence
+          distance; the others keep their first-round result and score.
+      refine_scale:
+        type: boolean
+        default: true
+        description: let the refinement adjust the scale too (point-to-point ICP with scaling), correcting the diameter
+          ratio where the two clouds' extents differ slightly.
+      identity_tolerance:
+        type: number
+        default: 0.05
+        description: keep the exact identity when its score is at most ``(1 + identity_tolerance)`` x the refined winner's.
+      seed:
+        type: integer
+        default: 0
+        description: seed of the farthest-point samples' start points.
+  transfer:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the label transfer from Gaussians to points.
+    properties:
+      filter:
+        type: boolean
+        default: true
+        description: run the label-consistency filter before the transfer.
+      filter_knn:
+        type: integer
+        default: 20
+        description: neighbours whose labels are compared with a Gaussian's own.
+      filter_min_agreement:
+        type: number
+        default: 0.8
+        description: fraction of those neighbours that must share its label for it to stay.
+      component_knn:
+        type: integer
+        default: 50
+        description: neighbours per Gaussian in the graph whose same-label components are measured.
+      min_component_size:
+        type: integer
+        default: 30
+        description: Gaussians in a same-label component for it to stay.
+      export_segments:
+        type: boolean
+        default: false
+        description: also write one 3D-GS PLY per segment, ``<point_labels dir>/segments/segment_<id>.ply``.
+  group:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the group stage.
+    properties:
+      num_classes:
+        type: integer
+        default: 13
+        description: K, the dataset's number of classes (13 for S3DIS, 20 for ScanNet).
+      seed:
+        type: integer
+        default: 0
+        description: k-means random state.
+      feature_weights:
+        type: object
+        default:
+          verticality: 2.0
+          normals: 1.0
+          height: 2.0
+          extent_up: 2.0
+          colour: 0.5
+          planarity: 0.0
+          size: 0.0
+        description: Multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``); 0 drops a group; groups
+          not named keep their default weight.
+      kmeans_init:
+        type: integer
+        default: 10
+        description: k-means restarts (the lowest inertia wins).
+      voxel_size:
+        type: number
+        default: 0.05
+        description: Voxel edge (metres) of the grid the point normals are estimated on.
+      normal_k:
+        type: integer
+        default: 16
+        description: Voxels in each voxel normal's PCA neighbourhood.
+      up_axis:
+        type: integer
+        default: 2
+        description: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
+  evaluate:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the evaluation.
+    properties:
+      drop_clutter:
+        type: boolean
+        default: false
+        description: 'evaluate without the class named ``clutter_class``: its points become the ignore label and the remaining
+          classes are renumbered (12 S3DIS classes, as GrowSP and LogoSP report).'
+      clutter_class:
+        type: string
+        default: clutter
+        description: the name of the class dropped by ``drop_clutter``.
+  baseline:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of the geometric baseline.
+    properties:
+      num_classes:
+        type: integer
+        default: 13
+        description: 'classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).'
+      voxel_size:
+        type: number
+        default: 0.05
+        description: voxel edge (metres) of the grid the superpoints are grown on.
+      normal_k:
+        type: integer
+        default: 16
+        description: voxels in the PCA neighbourhood of a voxel normal.
+      graph_k:
+        type: integer
+        default: 10
+        description: nearest voxels each voxel is linked to in the superpoint graph.
+      colour_weight:
+        type: number
+        default: 1.0
+        description: weight of the Lab colour difference (per 100 Lab units) against the normal change ``1 - |cos|`` in
+          an edge weight.
+      threshold:
+        type: number
+        default: 1.0
+        description: 'Felzenszwalb-Huttenlocher constant k: larger gives larger superpoints.'
+      min_superpoint_voxels:
+        type: integer
+        default: 8
+        description: superpoints smaller than this (in voxels) are merged into a neighbour.
+      max_edge_length:
+        type: number
+        default: 0.15
+        description: graph edges longer than this (metres) are dropped, so separate objects are not linked.
+      feature_weights:
+        type: object
+        default:
+          verticality: 2.0
+          height: 2.0
+          extent_up: 2.0
+          colour: 0.5
+          planarity: 0.0
+          size: 0.0
+        description: 'multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``): ``verticality`` (|n_z|
+          of the superpoint normal and of its voxels), ``height`` (normalised centroid height), ``extent_up`` (normalised
+          bottom and top), ``colour`` (Lab), ``planarity``, ``size`` (log extents). A weight of 0 drops the group; groups
+          not named keep their default weight. The defaults were chosen on the real S3DIS room and two synthetic datasets
+          together (planarity and size hurt on all three, so they are off).'
+      kmeans_init:
+        type: integer
+        default: 10
+        description: k-means restarts (the best inertia wins).
+      seed:
+        type: integer
+        default: 0
+        description: random seed of k-means.
+      up_axis:
+        type: integer
+        default: 2
+        description: 'index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).'
+required:
+- default_dataset
