@@ -109,7 +109,12 @@ def measure(step, min_seconds: float, min_iterations: int, warmup: int = 2) -> t
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--threads", type=int, default=2, help="torch and numba threads")
+    parser.add_argument("--threads", type=int, default=2, help="numba threads (the rasteriser kernels)")
+    parser.add_argument(
+        "--torch-threads", type=int, default=1,
+        help="torch intra-op threads (projection; its [N]-sized ops gain little from threads, and idle OpenMP "
+        "workers spin, which inflates CPU time)",
+    )  # fmt: skip
     parser.add_argument("--min-seconds", type=float, default=3.0, help="time each cell at least this long")
     parser.add_argument("--skip-reference", action="store_true", help="cpu rows only")
     args = parser.parse_args(argv)
@@ -119,7 +124,7 @@ def main(argv=None) -> int:
 
     from pointgs_stages.splat import project_gaussians, rasterize
 
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.torch_threads)
     numba.set_num_threads(args.threads)
 
     cases = [  # (image size, Gaussians, channels, backends)
@@ -169,7 +174,7 @@ def main(argv=None) -> int:
         return next((r for r in rows if (r["size"], r["n"], r["channels"], r["backend"]) == (size, n, channels, backend)), None)
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} threads, {os.cpu_count()} cores visible, "
+    print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} numba threads, {args.torch_threads} torch threads, {os.cpu_count()} cores visible, "
           f"load average {load:.1f} at the end. Times per image; 'CPU' = process CPU time summed over threads "
           f"(what an idle machine's threads would spend), it/s from wall time.")  # fmt: skip
     header = ("| image | Gaussians | D | backend | fwd ms | fwd CPU ms | fwd+bwd ms | fwd+bwd CPU ms | fwd+bwd it/s "

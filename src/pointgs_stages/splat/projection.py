@@ -105,6 +105,33 @@ def covariance_3d(quats: torch.Tensor, log_scales: torch.Tensor) -> torch.Tensor
     return m @ m.transpose(-1, -2)
 
 
+def _projected_covariance(quats, log_scales, rotation, fx, fy, inv_z, tx, ty):
+    """Upper triangle of J W Sigma W^T J^T (before the low-pass), with Sigma = R S S^T R^T.
+
+    It is B B^T with B = J W R diag(s), two rows of three; everything is written out on [N] component tensors
+    because batched 3x3 matmuls (bmm) and [N, 3, 3] temporaries dominate the cost of CPU autograd.
+    """
+    q = quats / quats.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w, x, y, z = q.unbind(-1)
+    r = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    s = torch.exp(log_scales).unbind(-1)
+    cam = rotation if rotation.requires_grad else rotation.tolist()
+    # axes[i][k] = s_k (W R)_ik: the Gaussian's k-th scaled axis in camera coordinates
+    axes = [[s[k] * (cam[i][0] * r[0][k] + cam[i][1] * r[1][k] + cam[i][2] * r[2][k]) for k in range(3)] for i in range(3)]
+    j_u, j_v = fx * inv_z, fy * inv_z
+    j_uz, j_vz = -fx * tx * inv_z * inv_z, -fy * ty * inv_z * inv_z
+    row_u = [j_u * axes[0][k] + j_uz * axes[2][k] for k in range(3)]
+    row_v = [j_v * axes[1][k] + j_vz * axes[2][k] for k in range(3)]
+    cov_a = row_u[0] * row_u[0] + row_u[1] * row_u[1] + row_u[2] * row_u[2]
+    cov_b = row_u[0] * row_v[0] + row_u[1] * row_v[1] + row_u[2] * row_v[2]
+    cov_c = row_v[0] * row_v[0] + row_v[1] * row_v[1] + row_v[2] * row_v[2]
+    return cov_a, cov_b, cov_c
+
+
 def project_gaussians(
     means: torch.Tensor,
     quats: torch.Tensor,
@@ -149,17 +176,9 @@ def project_gaussians(
     tx = z_safe * torch.minimum(torch.maximum(x * inv_z, -lim_x_neg), lim_x_pos)
     ty = z_safe * torch.minimum(torch.maximum(y * inv_z, -lim_y_neg), lim_y_pos)
 
-    # cov2d = J W Sigma W^T J^T = B B^T with B = J W R diag(s); written out elementwise because batched 3x3
-    # matmuls (bmm) dominate the cost on CPU. W R is one plain GEMM: (R^T W^T)^T.
-    world_to_cam_rotation = (quaternion_to_rotation(quats).transpose(1, 2) @ rotation.T).transpose(1, 2)
-    axes = world_to_cam_rotation * torch.exp(log_scales)[:, None, :]  # [N, 3, 3], columns = scaled axes
-    j_xz = (-fx * tx * inv_z * inv_z)[:, None]
-    j_yz = (-fy * ty * inv_z * inv_z)[:, None]
-    row_u = (fx * inv_z)[:, None] * axes[:, 0, :] + j_xz * axes[:, 2, :]
-    row_v = (fy * inv_z)[:, None] * axes[:, 1, :] + j_yz * axes[:, 2, :]
-    cov_a = (row_u * row_u).sum(-1) + eps2d
-    cov_b = (row_u * row_v).sum(-1)
-    cov_c = (row_v * row_v).sum(-1) + eps2d
+    cov_a, cov_b, cov_c = _projected_covariance(quats, log_scales, rotation, fx, fy, inv_z, tx, ty)
+    cov_a = cov_a + eps2d
+    cov_c = cov_c + eps2d
 
     det = cov_a * cov_c - cov_b * cov_b
     positive = det > 0
