@@ -28,6 +28,11 @@ left out of the loss (their target is replaced by the detached render), depth-0 
 and are fitted to the fixed ``background`` colour. PSNR is measured on the same pixels (foreground + background,
 holes excluded); ``fit.json`` also reports it over all pixels.
 
+Known limitation: the project stage back-face culls the near walls per view (a "dollhouse" view), which no single
+set of 3D Gaussians can reproduce: a wall must be opaque seen from inside and absent seen from outside. The fit
+settles on half-transparent near walls (visible in renders.png). Culling Gaussians by an oriented normal in fit and
+render, as the project stage culls points, would remove the conflict; it needs normals stored in the PLY.
+
 Held-out views: every ``holdout_every``-th view of the trajectory (indices 0, 8, 16, ... as 3D-GS's ``llffhold``)
 is never trained on; its PSNR is reported as ``psnr_heldout``.
 """
