@@ -176,6 +176,7 @@ def test_select_pairs_keeps_hard_and_inconsistent_pairs():
     assert not pos.tril().any() and not neg.tril().any()
 
 
+@pytest.mark.slow  # the first run compiles the numba kernels (cached afterwards)
 @pytest.mark.parametrize("clamp_positive", [True, False])
 def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
     rng = np.random.default_rng(5)
@@ -360,3 +361,5 @@ def test_bad_config_key_is_refused(tmp_path, capsys):
     assert "distill.iteratons" in capsys.readouterr().err
     with pytest.raises(Exception, match="pixels_per_iter"):
         DistillConfig(pixels_per_iter=0)
+    with pytest.raises(Exception, match="backend"):
+        DistillConfig(backend="opengl")

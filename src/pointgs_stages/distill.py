@@ -37,7 +37,7 @@ Gaussians that reached a sampled pixel (and their smoothing neighbours) move in 
 CLI::
 
     python -m pointgs_stages.distill --gaussians p0/gaussians.ply --renders p0/renders.h5 --masks p0/masks.h5 \
-        --features p0/features.h5 --config '{"iterations": 2000}'
+        --features p0/features.h5 --config '{"iterations": 1000}'
 """
 
 from __future__ import annotations
@@ -67,8 +67,9 @@ class DistillConfig:
 
     Attributes:
         feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
-        iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default of 2,000
-            keeps a 100k-Gaussian room within about 5 minutes on 2 cores (bench/distill.py).
+        iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
+            (bench/distill.py, 100k Gaussians x 150 views on a shared 2-core machine: 0.93 s/iteration plus 405 s
+            of compositing-weight setup: the 5-minute goal for such a room is not met on that machine).
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
@@ -92,7 +93,7 @@ class DistillConfig:
     """
 
     feature_dim: int = 32
-    iterations: int = 2000
+    iterations: int = 1000
     lr: float = 0.0025
     pixels_per_iter: int = 1000
     scales_per_iter: int = 10
@@ -127,6 +128,10 @@ class DistillConfig:
             raise ConfigError(f"config key distill.lr must be > 0, got {self.lr}")
         if self.max_pair_weight < 1:
             raise ConfigError(f"config key distill.max_pair_weight must be >= 1, got {self.max_pair_weight}")
+        from pointgs_stages.splat import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"config key distill.backend: {self.backend!r} is not one of {list(BACKENDS)}")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -911,6 +916,7 @@ def prepare_views(
     height: int,
     config: DistillConfig,
     composite=composite_view_weights,
+    source: str = "masks.h5",
 ) -> tuple[list[ViewWeights], list[ViewMasks]]:
     """Per view with masks: the pool of mask-covered pixels, their compositing weights, and the view's masks.
 
@@ -922,6 +928,7 @@ def prepare_views(
         height: Image height.
         config: The stage configuration.
         composite: ``(cloud_tensors, camera, backend, min_weight) -> (pixel, gaussian, weight)`` (the rasterizer).
+        source: The masks file's name, for error messages.
 
     Returns:
         Per view that has masks: its weights and masks, in view order.
@@ -938,7 +945,10 @@ def prepare_views(
         vm = view_masks(runs, offsets, ids, scales, areas)
         covered = np.zeros(width * height, bool)
         for i in ids:
-            covered |= unpack_mask(runs, offsets, int(i), height, width).ravel()
+            try:
+                covered |= unpack_mask(runs, offsets, int(i), height, width).ravel()
+            except ValueError as exc:
+                raise InputError(f"{source}: mask {int(i)} of view {v} is not a {width}x{height} RLE mask ({exc})") from exc
         pool = _select_pool(covered, config.pixel_pool_per_view, rng)
         if len(pool) == 0:
             continue
@@ -981,7 +991,9 @@ def run(config: DistillConfig, threads: int, gaussians: Path, renders: Path, mas
     }
     cameras = [splat.Camera(torch.from_numpy(w2c), torch.from_numpy(K), width, height) for w2c in world_to_camera]
     with torch.no_grad():
-        view_weights, masks_per_view = prepare_views(tensors, cameras, mask_data, width, height, config)
+        view_weights, masks_per_view = prepare_views(
+            tensors, cameras, mask_data, width, height, config, source=str(masks)
+        )
     if not view_weights:
         raise InputError(f"{masks}: no view has a mask with at least one pixel")
     weights_mb = sum(vw.nbytes for vw in view_weights) / 2**20
