@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 
 import numba
 import numpy as np
@@ -27,6 +28,12 @@ from numba import njit, prange
 
 from pointgs_stages.splat.projection import TILE_SIZE, tile_ranges
 from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_MIN
+
+# numba's default (OpenMP) layer wakes its workers with spin-then-sleep barriers: a parallel launch measured 11-27 ms
+# on this oversubscribed 2-core machine against 0.2 ms for the workqueue layer. Prefer workqueue unless the user chose
+# a layer (it only takes effect if no parallel numba function has run yet in this process).
+if "NUMBA_THREADING_LAYER" not in os.environ and numba.config.THREADING_LAYER == "default":
+    numba.config.THREADING_LAYER = "workqueue"
 
 # Footprint boxes are widened by this many pixels so float rounding can never cut off a pixel the alpha test keeps.
 _FOOTPRINT_MARGIN = 1e-3
@@ -482,14 +489,14 @@ class _RasterizeFunction(torch.autograd.Function):
                 ctx.background64, p.width, p.height, p.tiles_x, ctx.transmittance, ctx.last, g_color, g_alpha,
                 g_depth,
             )  # fmt: skip
-        grads = _sum_by_gaussian(p.entries, np.concatenate([entry_grad, entry_grad_color], axis=1), n)
         dtype, device = ctx.out_dtype, ctx.out_device
-        grads_t = torch.from_numpy(grads).to(dtype=dtype, device=device)
+        grads_t = torch.from_numpy(_sum_by_gaussian(p.entries, entry_grad, n)).to(dtype=dtype, device=device)
+        grad_colors = torch.from_numpy(_sum_by_gaussian(p.entries, entry_grad_color, n)).to(dtype=dtype, device=device)
         grad_background = None
         if ctx.has_background:
             grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=dtype, device=device)
         return (
-            grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grads_t[:, 7:], grads_t[:, 6], grad_background,
+            grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grad_colors, grads_t[:, 6], grad_background,
             None, None, None,
         )  # fmt: skip
 
