@@ -462,9 +462,10 @@ properties:
         description: 'D, the affinity feature''s dimension (paper and SAGA: 32).'
       iterations:
         type: integer
-        default: 2000
-        description: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default of 2,000 keeps
-          a 100k-Gaussian room within about 5 minutes on 2 cores (bench/distill.py).
+        default: 1000
+        description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 (bench/distill.py,
+          100k Gaussians x 150 views on a shared 2-core machine: 0.93 s/iteration plus 405 s of compositing-weight setup:
+          the 5-minute goal for such a room is not met on that machine).'
       lr:
         type: number
         default: 0.0025
