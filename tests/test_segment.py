@@ -598,11 +598,37 @@ def test_depth_shape_mismatch_and_wrong_stage(tmp_path):
     })  # fmt: skip
     with pytest.raises(InputError, match="depth has shape"):
         run(SegmentConfig(), renders=path, masks=tmp_path / "m.h5", contact_sheet=None)
-    write_h5(tmp_path / "fit.h5", "project", {"K": view["K"]})
+    write_h5(tmp_path / "features.h5", "distill", {"K": view["K"]})
     from pointgs_stages.errors import ArtifactError
 
-    with pytest.raises(ArtifactError, match="expected 'render'"):
-        run(SegmentConfig(), renders=tmp_path / "fit.h5", masks=tmp_path / "m.h5", contact_sheet=None)
+    with pytest.raises(ArtifactError, match="expected 'render' or 'project'"):
+        run(SegmentConfig(), renders=tmp_path / "features.h5", masks=tmp_path / "m.h5", contact_sheet=None)
+    write_h5(tmp_path / "views.h5", "project", {"K": view["K"]})
+    with pytest.raises(InputError, match="'world_to_camera' missing .*project"):
+        run(SegmentConfig(), renders=tmp_path / "views.h5", masks=tmp_path / "m.h5", contact_sheet=None)
+
+
+def test_projected_views_are_segmented_like_renders_with_alpha_from_depth(tmp_path):
+    """views.h5 (stage project: no alpha, an index map) is read with alpha = depth > 0 (projection-only ablation)."""
+    views = [room_view(yaw_deg=yaw, size=64, seed=i) for i, yaw in enumerate((0.0, 20.0))]
+    for view in views:
+        view["alpha"] = (view["depth"] > 0).astype(np.float32)
+    renders = write_renders(tmp_path / "renders.h5", views)
+    write_h5(tmp_path / "views.h5", "project", {
+        "K": views[0]["K"], "world_to_camera": np.stack([v["world_to_camera"] for v in views]),
+        "rgb": np.stack([v["rgb"] for v in views]), "depth": np.stack([v["depth"] for v in views]),
+        "index": np.where(np.stack([v["depth"] for v in views]) > 0, 0, -1).astype(np.int32),
+    }, attrs={"width": 64, "height": 64})  # fmt: skip
+    run(SegmentConfig(), renders=renders, masks=tmp_path / "from_renders.h5", contact_sheet=None)
+    run(SegmentConfig(), renders=tmp_path / "views.h5", masks=tmp_path / "from_views.h5",
+        contact_sheet=tmp_path / "m.png")  # fmt: skip
+    for v in range(len(views)):
+        expected, expected_scales, _ = load_view_masks(tmp_path / "from_renders.h5", v)
+        masks, scales, _ = load_view_masks(tmp_path / "from_views.h5", v)
+        assert len(masks) > 3
+        np.testing.assert_array_equal(masks, expected)
+        np.testing.assert_allclose(scales, expected_scales)
+        assert not (masks & (views[v]["depth"] <= 0)).any()
 
 
 @pytest.mark.parametrize(

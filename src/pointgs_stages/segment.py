@@ -1213,18 +1213,23 @@ class RenderInfo:
 
 
 def read_render_info(path: Path) -> RenderInfo:
-    """Reads and checks the cameras and image shapes of renders.h5 (images stay on disk).
+    """Reads and checks the cameras and image shapes of renders.h5 or views.h5 (images stay on disk).
+
+    The projected point images of views.h5 (stage ``project``) are accepted too, for the ablation that segments
+    them without any 3D-GS: they have no ``alpha``, a pixel is surface where its depth is > 0.
 
     Raises:
         InputError: datasets missing or of inconsistent shapes (e.g. render and camera counts differ).
     """
-    with open_h5(path, "render") as f:
-        for name in ("K", "world_to_camera", "rgb", "depth", "alpha"):
+    with open_h5(path, IMAGE_STAGES) as f:
+        needed = ("K", "world_to_camera", "rgb", "depth") + (("alpha",) if _stage_of(f) == "render" else ())
+        for name in needed:
             if name not in f:
-                raise InputError(f"{path}: dataset {name!r} missing (expected the render stage's layout)")
+                raise InputError(f"{path}: dataset {name!r} missing (expected the {_stage_of(f)} stage's layout)")
         K = f["K"][()].astype(np.float64)
         world_to_camera = f["world_to_camera"][()].astype(np.float64)
-        rgb_shape, depth_shape, alpha_shape = f["rgb"].shape, f["depth"].shape, f["alpha"].shape
+        rgb_shape, depth_shape = f["rgb"].shape, f["depth"].shape
+        alpha_shape = f["alpha"].shape if "alpha" in f else depth_shape
         attr_w, attr_h = f.attrs.get("width"), f.attrs.get("height")
     if K.shape != (3, 3):
         raise InputError(f"{path}: K has shape {K.shape}, expected (3, 3)")
@@ -1252,9 +1257,21 @@ def selected_views(n_views: int, max_views: int | None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n_views - 1, max_views)).astype(np.int64))
 
 
+#: Stages whose images the segment stage reads: dense 3D-GS renders, or the projected point images (ablation).
+IMAGE_STAGES = ("render", "project")
+
+
+def _stage_of(f: Any) -> str:
+    stage = f.attrs.get("stage", "")
+    return stage.decode() if isinstance(stage, bytes) else str(stage)
+
+
 def _read_view(path: Path, view: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    with open_h5(path, "render") as f:
-        return f["rgb"][view], f["depth"][view], f["alpha"][view]
+    with open_h5(path, IMAGE_STAGES) as f:
+        depth = f["depth"][view]
+        # views.h5 has no alpha: a projected point covers its pixel fully, background has depth 0
+        alpha = f["alpha"][view] if "alpha" in f else (depth > 0).astype(np.float32)
+        return f["rgb"][view], depth, alpha
 
 
 @dataclass
@@ -1399,7 +1416,7 @@ def run(
     Args:
         config: the stage config.
         threads: worker processes for the graph masker (views are independent).
-        renders: renders.h5 of the render stage.
+        renders: renders.h5 of the render stage, or views.h5 of the project stage (projection-only ablation).
         masks: masks.h5 to write.
         contact_sheet: PNG to write (a few views with mask boundaries per level); None skips it.
         generator: SAM mask generator to use instead of building one from the config (tests inject stubs).
@@ -1464,6 +1481,7 @@ def run(
             "n_views": info.n_views,
             "segmented_views": [int(v) for v in views],
             "masker": config.masker,
+            "source": str(renders),
             "dropped_no_depth": dropped,
             "levels": level_description(config),
         },
