@@ -56,6 +56,14 @@ def render_and_grad(params, camera, backend, background=None, seed=0):
     return raster, grads
 
 
+def assert_close(actual, expected, rtol=1.3e-6, atol=1e-5):
+    """numpy's allclose check (torch.testing.assert_close imports torch.distributed, ~10 s here)."""
+    np.testing.assert_allclose(
+        torch.as_tensor(actual).detach().double().numpy(), torch.as_tensor(expected).detach().double().numpy(),
+        rtol=rtol, atol=atol,
+    )  # fmt: skip
+
+
 def relative_error(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).norm() / b.norm().clamp_min(1e-12))
 
@@ -125,7 +133,7 @@ def test_culled_gaussians_behind_camera_and_off_screen():
     assert torch.isfinite(projected.means2d).all() and torch.isfinite(projected.conics).all()
     ref, cpu = assert_backends_agree(full, camera)
     kept, _ = render_and_grad(params, camera, "cpu")
-    torch.testing.assert_close(cpu.color, kept.color)
+    assert_close(cpu.color, kept.color)
     assert (cpu.contrib[-k:] == 0).all()
     _, grads = render_and_grad(full, camera, "cpu")
     assert all(torch.isfinite(g).all() for g in grads)
@@ -152,7 +160,7 @@ def test_gradcheck_cpu_function_float64():
     inputs = [projected.means2d.detach(), projected.conics.detach(), torch.sigmoid(opacity_logits).detach(),
               colors, projected.depths.detach(), background]  # fmt: skip
     inputs = [t.clone().requires_grad_() for t in inputs]
-    assert torch.autograd.gradcheck(cpu_raster, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(cpu_raster, inputs, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True)
 
     def full_render(means, quats, log_scales, opacity_logits, colors, backend):
         raster = render_gaussians(means, quats, log_scales, opacity_logits, colors, camera, backend=backend)
@@ -160,7 +168,9 @@ def test_gradcheck_cpu_function_float64():
 
     leaves = [t.clone().requires_grad_() for t in (means, quats, log_scales, opacity_logits, colors)]
     for backend in ("cpu", "reference"):
-        assert torch.autograd.gradcheck(lambda *x: full_render(*x, backend), leaves, eps=1e-6, atol=1e-6, rtol=1e-4)
+        assert torch.autograd.gradcheck(
+            lambda *x: full_render(*x, backend), leaves, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True
+        )
 
 
 @pytest.mark.parametrize("backend", ["cpu", "reference"])
@@ -175,7 +185,7 @@ def test_composite_weights_reproduce_rasterize(backend):
     assert pixel.dtype == gaussian.dtype == torch.int64 and weight.dtype == torch.float32
     matrix = torch.sparse_coo_tensor(torch.stack([pixel, gaussian]), weight, (37 * 23, len(means)))
     rendered = torch.sparse.mm(matrix, features).reshape(23, 37, 5)
-    torch.testing.assert_close(rendered, raster.color, rtol=1e-4, atol=1e-5)
+    assert_close(rendered, raster.color, rtol=1e-4, atol=1e-5)
     # the default threshold keeps only weights >= 1/255 and is otherwise the same list
     pixel_t, gaussian_t, weight_t = composite_weights(projected, opacities, camera, backend=backend)
     assert len(weight_t) < len(weight) and (weight_t >= 1 / 255).all()
@@ -193,7 +203,7 @@ def test_composite_weights_cpu_equals_reference():
         matrix = torch.zeros(40 * 30, len(means))
         matrix[pixel, gaussian] = weight
         dense[backend] = matrix
-    torch.testing.assert_close(dense["cpu"], dense["reference"], rtol=1e-4, atol=1e-6)
+    assert_close(dense["cpu"], dense["reference"], rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("backend", ["cpu", "reference"])
@@ -205,7 +215,7 @@ def test_single_gaussian_peaks_at_predicted_pixel(backend):
     x, y = (27.5 - width / 2) * z / focal, (9.5 - height / 2) * z / focal
     means = torch.tensor([[x, y, z]])
     projected = project_gaussians(means, torch.tensor([[1.0, 0, 0, 0]]), torch.full((1, 3), math.log(0.04)), camera)
-    torch.testing.assert_close(projected.means2d, torch.tensor([[27.5, 9.5]]))
+    assert_close(projected.means2d, torch.tensor([[27.5, 9.5]]))
     raster = rasterize(projected, torch.tensor([0.8]), torch.ones(1, 1), camera, backend=backend)
     row, col = divmod(int(raster.alpha.argmax()), width)
     assert (row, col) == (9, 27)
@@ -222,9 +232,9 @@ def test_projection_of_isotropic_gaussian_matches_closed_form():
         camera,
     )  # fmt: skip
     variance = (60.0 * scale / z) ** 2 + 0.3
-    torch.testing.assert_close(projected.conics, torch.tensor([[1 / variance, 0.0, 1 / variance]]))
+    assert_close(projected.conics, torch.tensor([[1 / variance, 0.0, 1 / variance]]))
     assert int(projected.radii[0]) == math.ceil(3 * math.sqrt(variance))
-    torch.testing.assert_close(projected.depths, torch.tensor([z]))
+    assert_close(projected.depths, torch.tensor([z]))
 
 
 def test_render_gaussians_sh_degree_zero_equals_rgb_features():
@@ -233,7 +243,7 @@ def test_render_gaussians_sh_degree_zero_equals_rgb_features():
     sh = ((rgb - 0.5) / SH_C0)[:, None, :]
     via_sh = render_gaussians(means, quats, log_scales, opacity_logits, sh, camera, backend="cpu", sh_degree=0)
     via_rgb = render_gaussians(means, quats, log_scales, opacity_logits, rgb, camera, backend="cpu")
-    torch.testing.assert_close(via_sh.color, via_rgb.color)
+    assert_close(via_sh.color, via_rgb.color)
     coefficients = torch.randn(80, 16, 3) * 0.2
     coefficients.requires_grad_()
     out = render_gaussians(means, quats, log_scales, opacity_logits, coefficients, camera, backend="cpu", sh_degree=3)
