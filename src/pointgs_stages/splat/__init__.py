@@ -204,8 +204,9 @@ def composite_weights(
         min_weight: Weights below this are dropped from the list (they still attenuate what lies behind).
 
     Returns:
-        pixel_index (row * W + col) [E] int64, gaussian_index [E] int64, weight [E] float32, sorted by pixel then
-        Gaussian, on the device of ``opacities``.
+        pixel_index (row * W + col) [E] int64, gaussian_index [E] int64, weight [E] float32, on the device of
+        ``opacities``. Each (pixel, Gaussian) pair appears at most once; the order is deterministic but unspecified
+        (the cpu backend groups by tile, front to back within a pixel).
     """
     name = resolve_backend(backend)
     width, height = int(camera.width), int(camera.height)
