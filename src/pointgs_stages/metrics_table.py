@@ -1,0 +1,164 @@
+"""Stage ``metrics_table``: the report's summary of one dataset, as an HTML page and a TSV.
+
+Three tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent), the
+IoU of every class for both, and the fit quality of every scene part (held-out and training PSNR, Gaussians, fit
+time) read from ``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no scene or part name, so both are taken from
+its path (``.../<scene>/<part>/fit.json``, the layout of docs/ARTIFACTS.md). Scenes whose Gaussians were trained
+elsewhere have no fit.json; pass none for them.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import logging
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pointgs_stages.cli import run_stage
+from pointgs_stages.errors import InputError
+from pointgs_stages.io import atomic_path
+
+log = logging.getLogger("pointgs.metrics_table")
+
+SUMMARY_KEYS = (("miou", "mIoU"), ("oacc", "oAcc"), ("macc", "mAcc"))
+FIT_KEYS = (
+    ("psnr_heldout", "PSNR held-out (dB)"), ("psnr_train", "PSNR train (dB)"), ("n_views", "views"),
+    ("n_initial", "Gaussians (initial)"), ("n_final", "Gaussians (final)"), ("iterations", "iterations"),
+    ("seconds", "fit time (s)"), ("backend", "backend"),
+)  # fmt: skip
+
+
+@dataclass
+class MetricsTableConfig:
+    """Parameters of the metrics_table stage.
+
+    Attributes:
+        dataset: dataset name shown in the page title.
+        digits: decimals of percentages and PSNR.
+    """
+
+    dataset: str = ""
+    digits: int = 1
+
+
+def read_json(path: Path, what: str, required: tuple[str, ...]) -> dict[str, Any]:
+    """Reads a JSON object and checks that it holds ``required`` keys (InputError naming the file otherwise)."""
+    try:
+        content = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found (expected {what})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(content, dict):
+        raise InputError(f"{path}: expected a JSON object ({what})")
+    missing = [k for k in required if k not in content]
+    if missing:
+        raise InputError(f"{path}: key {missing[0]!r} missing ({what})")
+    return content
+
+
+def fmt(value: Any, digits: int) -> str:
+    """A table cell: floats rounded, None / NaN as an en dash."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def build_tables(pointgs: dict, baseline: dict, fits: list[tuple[str, str, dict]], digits: int) -> dict:
+    """The three tables as lists of rows (first row = header), cells already formatted.
+
+    Args:
+        pointgs: PointGS ``miou.json``.
+        baseline: baseline ``miou.json``.
+        fits: ``(scene, part, fit.json content)`` per part.
+        digits: decimals.
+
+    Returns:
+        ``{"summary": rows, "per_class": rows, "fit": rows}``.
+    """
+    methods = (("PointGS", pointgs), ("geometric baseline", baseline))
+    summary = [["method"] + [label for _, label in SUMMARY_KEYS] + ["predicted classes", "points"]]
+    for name, metrics in methods:
+        summary.append([name] + [fmt(metrics[key], digits) for key, _ in SUMMARY_KEYS]
+                       + [fmt(metrics.get("num_pred"), digits), fmt(metrics.get("num_points"), digits)])  # fmt: skip
+    classes = list(pointgs["per_class_iou"])
+    per_class = [["class", "IoU PointGS", "IoU baseline", "acc PointGS", "acc baseline"]]
+    for name in classes:
+        per_class.append([
+            name, fmt(pointgs["per_class_iou"].get(name), digits), fmt(baseline["per_class_iou"].get(name), digits),
+            fmt(pointgs.get("per_class_acc", {}).get(name), digits),
+            fmt(baseline.get("per_class_acc", {}).get(name), digits),
+        ])  # fmt: skip
+    fit = [["scene", "part"] + [label for _, label in FIT_KEYS]]
+    for scene, part, content in sorted(fits, key=lambda item: (item[0], item[1])):
+        fit.append([scene, part] + [fmt(content.get(key), digits) for key, _ in FIT_KEYS])
+    return {"summary": summary, "per_class": per_class, "fit": fit}
+
+
+def html_table(rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows[1:])
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def render_html(tables: dict, dataset: str, protocol: str) -> str:
+    """A self-contained HTML page of the tables."""
+    style = (
+        "body{font-family:sans-serif;margin:1em}table{border-collapse:collapse;margin-bottom:1.5em}"
+        "th,td{border:1px solid #bbb;padding:3px 8px;text-align:right}th{background:#eee}"
+        "td:first-child,th:first-child{text-align:left}"
+    )
+    title = f"Metrics of dataset {dataset}" if dataset else "Metrics"
+    fit = html_table(tables["fit"]) if len(tables["fit"]) > 1 else "<p>No part was fitted here (external 3D-GS).</p>"
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{style}</style></head><body><h2>{html.escape(title)}</h2>"
+        f"<p>Percent, one Hungarian match over the dataset ({html.escape(protocol)}).</p>"
+        f"<h3>PointGS vs geometric baseline</h3>{html_table(tables['summary'])}"
+        f"<h3>Per class</h3>{html_table(tables['per_class'])}"
+        f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
+    )
+
+
+def run(
+    config: MetricsTableConfig, threads: int = 1, *, metrics: Path, baseline: Path, fit: list[Path], table: Path,
+    summary: Path,
+) -> dict:
+    """Writes the HTML page ``table`` and the TSV ``summary`` (method, mIoU, oAcc, mAcc) of one dataset."""
+    required = ("miou", "oacc", "macc", "per_class_iou")
+    pointgs = read_json(metrics, "the PointGS miou.json of stage evaluate", required)
+    base = read_json(baseline, "the baseline miou.json of stage evaluate", required)
+    fits = []
+    for path in fit:
+        path = Path(path)
+        if path.name != "fit.json" or len(path.parts) < 3:
+            raise InputError(f"{path}: expected a path .../<scene>/<part>/fit.json (scene and part come from it)")
+        fits.append((path.parent.parent.name, path.parent.name, read_json(path, "the output of stage fit", ())))
+    tables = build_tables(pointgs, base, fits, config.digits)
+    protocol = str(pointgs.get("protocol", "")) if not isinstance(pointgs.get("protocol"), dict) else json.dumps(
+        pointgs["protocol"], sort_keys=True
+    )
+    with atomic_path(table) as tmp:
+        tmp.write_text(render_html(tables, config.dataset, protocol))
+    with atomic_path(summary) as tmp:
+        tmp.write_text("\n".join("\t".join(row) for row in tables["summary"]) + "\n")
+    log.info("metrics table of %s: PointGS mIoU %.2f, baseline %.2f, %d classes, %d fitted parts",
+             config.dataset or "?", pointgs["miou"], base["miou"], len(tables["per_class"]) - 1, len(fits))  # fmt: skip
+    return tables
+
+
+def main(argv=None) -> int:
+    return run_stage(
+        "metrics_table", run, MetricsTableConfig, inputs=["metrics", "baseline"], outputs=["table", "summary"],
+        optional_inputs=["fit"], multi=["fit"], argv=argv,
+    )  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())

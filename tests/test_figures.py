@@ -1,0 +1,159 @@
+"""Tests of the figures and metrics_table stages on a tiny synthetic room."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pointgs_stages import figures, metrics_table
+from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.io import write_h5
+
+CLASS_NAMES = ["ceiling", "floor", "wall", "table"]
+
+
+def synthetic_room(seed: int = 0):
+    """A 4 x 3 x 2.5 m box room (floor, ceiling, two walls) with a table; labels per surface."""
+    rng = np.random.default_rng(seed)
+    parts, labels = [], []
+
+    def add(points, label):
+        parts.append(points)
+        labels.append(np.full(len(points), label))
+
+    n = 1500
+    add(np.c_[rng.uniform(0, 4, n), rng.uniform(0, 3, n), np.zeros(n)], 1)
+    add(np.c_[rng.uniform(0, 4, n), rng.uniform(0, 3, n), np.full(n, 2.5)], 0)
+    add(np.c_[np.zeros(n), rng.uniform(0, 3, n), rng.uniform(0, 2.5, n)], 2)
+    add(np.c_[rng.uniform(0, 4, n), np.full(n, 3.0), rng.uniform(0, 2.5, n)], 2)
+    add(np.c_[rng.uniform(1.5, 2.5, 600), rng.uniform(1, 2, 600), np.full(600, 0.75)], 3)
+    xyz = np.concatenate(parts).astype(np.float32)
+    gt = np.concatenate(labels).astype(np.int32)
+    gt[:50] = -1  # some unlabelled points
+    rgb = (rng.uniform(0, 255, (len(xyz), 3))).astype(np.uint8)
+    return xyz, rgb, gt
+
+
+@pytest.fixture()
+def scene(tmp_path):
+    xyz, rgb, gt = synthetic_room()
+    # predicted ids: a permutation of the classes plus one unmatched id (7) on the table's half
+    pred = np.array([2, 0, 3, 1])[np.maximum(gt, 0)].astype(np.int32)
+    pred[gt < 0] = 0  # unlabelled floor points predicted as floor
+    pred[gt == 3] = np.where(np.arange((gt == 3).sum()) % 2 == 0, 1, 7)
+    points = write_h5(tmp_path / "points.h5", "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"scene": "room"})
+    gt_path = write_h5(tmp_path / "gt.h5", "ingest_gt", {"labels": gt},
+                       attrs={"scene": "room", "class_names": CLASS_NAMES, "has_labels": True})  # fmt: skip
+    classes = write_h5(tmp_path / "classes.h5", "group", {"scenes/room/pred": pred, "scenes/room/segments": pred},
+                       attrs={"scenes": ["room"], "num_classes": 4})  # fmt: skip
+    metrics = tmp_path / "miou.json"
+    metrics.write_text(json.dumps({"miou": 61.5, "matching": {"2": "ceiling", "0": "floor", "3": "wall",
+                                                              "1": "table"}}))  # fmt: skip
+    return {"points": points, "gt": gt_path, "classes": classes, "metrics": metrics}
+
+
+def read_png(path):
+    import matplotlib.image
+
+    image = matplotlib.image.imread(str(path))
+    return (image[..., :3] * 255).round().astype(np.uint8)
+
+
+def test_sheet_size_panels_and_legend(scene, tmp_path):
+    config = figures.FiguresConfig(panel_width=120, panel_height=90)
+    out = tmp_path / "figure.png"
+    result = figures.run(config, **scene, figure=out)
+    image = read_png(out)
+    labels = [label for label, _ in result["legend"]]
+    # ceiling cut away; matched ids take their class's colour; id 7 unmatched; 50 unlabelled points
+    assert labels == ["floor", "wall", "table", "unmatched prediction", "unlabelled"]
+    assert (image.shape[1], image.shape[0]) == figures.sheet_size(config, len(labels)) == result["size"]
+    palette = figures.class_palette(len(CLASS_NAMES))
+    for row in range(2):
+        for column in range(3):
+            x, y = figures.panel_origin(config, row, column)
+            panel = image[y + 2 : y + config.panel_height - 2, x + 2 : x + config.panel_width - 2]
+            drawn = (panel != 255).any(axis=-1).mean()
+            assert 0.05 < drawn < 0.99, (row, column, drawn)
+            if column == 1:  # ground truth: floor colour present, ceiling colour absent (cut)
+                assert (panel == palette[1]).all(axis=-1).any()
+                assert not (panel == palette[0]).all(axis=-1).any()
+            if column == 2:  # predictions in matched colours: floor's colour, and the unmatched grey
+                assert (panel == palette[1]).all(axis=-1).any()
+                assert (panel == figures.UNMATCHED_COLOUR).all(axis=-1).any()
+    legend_top = figures.panel_origin(config, 2, 0)[1]
+    legend = image[legend_top:]
+    for _, colour in result["legend"]:
+        assert (legend == colour).all(axis=-1).sum() >= 25  # a solid swatch per entry
+
+
+def test_top_view_sees_floor_not_ceiling(scene):
+    xyz, _, gt = synthetic_room()
+    config = figures.FiguresConfig(panel_width=80, panel_height=60, cut_height_fraction=1.0)
+    index = figures.render_index(xyz.astype(np.float64), np.array([0.0, 0.0, 1.0]), config)
+    top = gt[index[0][index[0] >= 0]]
+    assert (top == 0).mean() > 0.9  # nothing cut: the top view shows the ceiling
+    keep = figures.keep_below_ceiling(xyz, np.array([0.0, 0.0, 1.0]), 0.8)
+    assert not keep[gt == 0].any() and keep[gt == 1].all() and keep[gt == 3].all()
+
+
+def test_colour_pred_matches_gt_colours():
+    palette = figures.class_palette(3)
+    matched = figures.matched_class_of_pred({"1": "b", 0: "c"}, ["a", "b", "c"], 3)
+    assert matched.tolist() == [2, 1, -1]
+    colours = figures.colour_pred(np.array([0, 1, 2, -1]), matched, palette)
+    assert (colours[0] == palette[2]).all() and (colours[1] == palette[1]).all()
+    assert (colours[2:] == figures.UNMATCHED_COLOUR).all()
+
+
+def test_bad_inputs(scene, tmp_path):
+    out = tmp_path / "bad.png"
+    config = figures.FiguresConfig(panel_width=60, panel_height=40)
+    short = write_h5(tmp_path / "short.h5", "group", {"scenes/room/pred": np.zeros(10, np.int32)},
+                     attrs={"scenes": ["room"], "num_classes": 4})  # fmt: skip
+    with pytest.raises(InputError, match="point counts differ"):
+        figures.run(config, **{**scene, "classes": short}, figure=out)
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text(json.dumps({"miou": 1.0, "matching": {"0": "sofa"}}))
+    with pytest.raises(InputError, match="sofa"):
+        figures.run(config, **{**scene, "metrics": bad_json}, figure=out)
+    bad_json.write_text("{}")
+    with pytest.raises(InputError, match="matching"):
+        figures.run(config, **{**scene, "metrics": bad_json}, figure=out)
+    with pytest.raises(ConfigError, match="figures.cut_height_fraction"):
+        figures.run(figures.FiguresConfig(cut_height_fraction=0.0), **scene, figure=out)
+    assert not out.exists()
+
+
+def test_cli_exit_status(scene, tmp_path):
+    out = tmp_path / "cli.png"
+    argv = [f"--{k}={v}" for k, v in scene.items()] + [f"--figure={out}", '--config={"panel_width": 50}']
+    assert figures.main(argv) == 0 and out.is_file()
+    assert figures.main(argv[:-1] + ['--config={"panel_widht": 50}']) == 2
+
+
+def test_metrics_table(tmp_path):
+    def metrics(miou):
+        return {"miou": miou, "oacc": 80.0, "macc": 55.5, "num_pred": 5, "num_points": 100, "protocol": "p",
+                "per_class_iou": {"floor": 90.0, "wall": float("nan")}, "per_class_acc": {"floor": 95.0}}  # fmt: skip
+
+    (tmp_path / "m.json").write_text(json.dumps(metrics(42.25)))
+    (tmp_path / "b.json").write_text(json.dumps(metrics(12.0)))
+    fit = tmp_path / "results" / "room_1" / "p0" / "fit.json"
+    fit.parent.mkdir(parents=True)
+    fit.write_text(json.dumps({"psnr_heldout": 24.56, "psnr_train": 26.0, "n_final": 900}))
+    table, summary = tmp_path / "t.html", tmp_path / "s.tsv"
+    tables = metrics_table.run(metrics_table.MetricsTableConfig(dataset="tiny"), metrics=tmp_path / "m.json",
+                               baseline=tmp_path / "b.json", fit=[fit], table=table, summary=summary)  # fmt: skip
+    assert tables["summary"][1][:2] == ["PointGS", "42.2"] and tables["summary"][2][1] == "12.0"
+    assert tables["per_class"][2] == ["wall", "–", "–", "–", "–"]
+    assert tables["fit"][1][:4] == ["room_1", "p0", "24.6", "26.0"]
+    page = table.read_text()
+    assert "<table>" in page and "room_1" in page and "geometric baseline" in page
+    assert summary.read_text().splitlines()[0].split("\t")[:4] == ["method", "mIoU", "oAcc", "mAcc"]
+    (tmp_path / "b.json").write_text(json.dumps({"miou": 1.0}))
+    with pytest.raises(InputError, match="b.json.*oacc"):
+        metrics_table.run(metrics_table.MetricsTableConfig(), metrics=tmp_path / "m.json",
+                          baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
