@@ -34,6 +34,8 @@ include: "workflow/rules/segment.smk"
 include: "workflow/rules/distill.smk"
 include: "workflow/rules/align.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/sweep.smk"
+include: "workflow/rules/ablation.smk"
 
 
 rule all:

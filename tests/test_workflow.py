@@ -26,6 +26,7 @@ STAGE_CONFIGS = {
     "segment": ("segment", "SegmentConfig"),
     "distill": ("distill", "DistillConfig"),
     "cluster": ("cluster", "ClusterConfig"),
+    "vote": ("vote", "VoteConfig"),
     "align": ("align", "AlignConfig"),
     "transfer": ("transfer", "TransferConfig"),
     "group": ("group", "GroupConfig"),

@@ -55,6 +55,9 @@ class ClusterConfig:
         min_samples_count: At least this many samples (or all Gaussians when fewer).
         max_samples_count: At most this many samples (None: no cap); bounds HDBSCAN's time on huge scenes.
         seed: Seed of the subset.
+        method: Which labeller the workflow's cluster rule runs: ``affinity`` (this module: HDBSCAN on the distilled
+            features) or ``vote`` (:mod:`pointgs_stages.vote`, direct multi-view mask voting without features, the
+            ablation rows before "+ affinity features"; its parameters are the ``vote`` section).
     """
 
     scale_gate: float = 0.4
@@ -64,8 +67,11 @@ class ClusterConfig:
     min_samples_count: int = 3000
     max_samples_count: int | None = 50000
     seed: int = 0
+    method: str = "affinity"
 
     def __post_init__(self) -> None:
+        if self.method not in ("affinity", "vote"):
+            raise ConfigError(f"config key cluster.method must be affinity or vote, got {self.method!r}")
         if not 0.0 <= self.scale_gate <= 1.0:
             raise ConfigError(f"config key cluster.scale_gate must be a quantile in [0, 1], got {self.scale_gate}")
         if self.min_cluster_size < 2:
@@ -175,6 +181,8 @@ def cluster_features(features: np.ndarray, config: ClusterConfig) -> tuple[np.nd
 
 def run(config: ClusterConfig, threads: int, features: Path, gaussians: Path, labels: Path) -> None:
     """Clusters Gaussians by their scale-gated affinity features with HDBSCAN; writes one segment id each."""
+    if config.method != "affinity":
+        raise ConfigError("config key cluster.method: vote is run by pointgs_stages.vote, not by the cluster module")
     start = time.perf_counter()
     data, _ = read_h5(features, "distill", ["features", "gate_weight", "gate_bias"])
     cloud = read_gaussians_ply(gaussians)

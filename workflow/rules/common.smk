@@ -23,8 +23,9 @@ from snakemake.utils import validate
 from pointgs_stages.provenance import module_hash
 
 # The stages in data-flow order. An override of a stage's section affects that stage and every later one.
+# `vote` (direct mask voting, cluster.method=vote) sits before cluster: its parameters change the cluster labels.
 STAGE_ORDER = [
-    "partition", "project", "fit", "render", "segment", "distill", "cluster", "align", "transfer", "group",
+    "partition", "project", "fit", "render", "segment", "distill", "vote", "cluster", "align", "transfer", "group",
     "evaluate",
 ]
 # Sections that form no part of the PointGS chain: baseline depends on ingest only.

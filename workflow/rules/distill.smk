@@ -1,5 +1,6 @@
 # gaussians + renders + masks -> features.h5 (SAGA's scale-aware contrastive affinity features)
-# features -> gaussian_labels.h5 (HDBSCAN at a scale gate); all scenes' point labels -> dataset classes (group).
+# features -> gaussian_labels.h5 (HDBSCAN at a scale gate; cluster.method=vote: masks -> labels directly, no
+# features); all scenes' point labels -> dataset classes (group).
 
 
 rule distill:
@@ -26,15 +27,29 @@ rule distill:
         " --features {output.features} --config {params.cfg:q} --threads {threads} --log {log}"
 
 
+def cluster_method(w):
+    return stage_config(w.ds, "cluster").get("method", "affinity")
+
+
+def cluster_inputs(w):
+    # cluster.method=vote (ablation): labels from the masks directly, so distill is not run for such variants
+    inputs = {"gaussians": gaussians_ply(w.ds, w.sc, w.p)}
+    if cluster_method(w) == "vote":
+        inputs["renders"] = part_path(w.ds, "render", w.sc, w.p, "renders.h5")
+        inputs["masks"] = part_path(w.ds, "segment", w.sc, w.p, "masks.h5")
+    else:
+        inputs["features"] = part_path(w.ds, "distill", w.sc, w.p, "features.h5")
+    return inputs
+
+
 rule cluster:
     input:
-        features=lambda w: part_path(w.ds, "distill", w.sc, w.p, "features.h5"),
-        gaussians=lambda w: gaussians_ply(w.ds, w.sc, w.p),
+        unpack(cluster_inputs),
     output:
         labels="results/{ds}/{sc}/{p}/gaussian_labels.h5",
     params:
-        cfg=lambda w: stage_json(w.ds, "cluster"),
-        code=code("cluster"),
+        cfg=lambda w: stage_json(w.ds, "vote" if cluster_method(w) == "vote" else "cluster"),
+        code=lambda w: code("vote" if cluster_method(w) == "vote" else "cluster"),
     log:
         log_path("cluster", per_part=True),
     benchmark:
@@ -43,9 +58,17 @@ rule cluster:
     resources:
         mem_mb=6000,
         runtime=30,
-    shell:
-        "{PY}.cluster --features {input.features} --gaussians {input.gaussians} --labels {output.labels}"
-        " --config {params.cfg:q} --threads {threads} --log {log}"
+    run:
+        if "features" in input.keys():
+            shell(
+                "{PY}.cluster --features {input.features} --gaussians {input.gaussians} --labels {output.labels}"
+                " --config {params.cfg:q} --threads {threads} --log {log}"
+            )
+        else:
+            shell(
+                "{PY}.vote --gaussians {input.gaussians} --renders {input.renders} --masks {input.masks}"
+                " --labels {output.labels} --config {params.cfg:q} --threads {threads} --log {log}"
+            )
 
 
 def group_inputs(w):

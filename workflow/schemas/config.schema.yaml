@@ -573,6 +573,54 @@ properties:
         type: integer
         default: 0
         description: Seed of the subset.
+      method:
+        type: string
+        enum: [affinity, vote]
+        default: affinity
+        description: 'labeller of the cluster rule: affinity (HDBSCAN on the distilled features, PointGS) or vote (direct
+          multi-view mask voting, pointgs_stages.vote, no distill; the ablation rows before "+ affinity features"; its
+          parameters are the vote section).'
+  vote:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Direct multi-view mask voting (pointgs_stages.vote), used by cluster.method=vote and by the projection-only
+      ablation path (pointgs_stages.project_labels).
+    properties:
+      level:
+        type: integer
+        minimum: 0
+        default: 3
+        description: mask granularity level whose per-view partition votes (graph masker, 0 = finest; a pixel takes the
+          largest mask of level <= level). SAM masks (level -1) are used whatever the value.
+      overlap_threshold:
+        type: number
+        default: 0.5
+        description: two masks of different views merge when their shared elements are at least this share of each mask's
+          elements seen by the other view (bidirectional overlap ratio).
+      min_overlap:
+        type: integer
+        default: 5
+        description: '... and when they share at least this many elements.'
+      min_view_weight:
+        type: number
+        default: 0.5
+        description: an element votes in a view when its dominant mask holds at least this much of its compositing weight
+          there (pixel units; a projected point weighs 1 per pixel where it is visible).
+      min_segment_size:
+        type: integer
+        default: 10
+        description: segments with fewer elements are dissolved; their elements take their nearest labelled neighbour's
+          label.
+      backend:
+        type: string
+        enum: [auto, cpu, reference, gsplat]
+        default: auto
+        description: rasterizer backend for the Gaussians' compositing weights.
+      min_weight:
+        type: number
+        default: 0.00392156862745098
+        description: compositing weights below this are ignored (1/255, as 3D-GS).
   align:
     type: object
     additionalProperties: false

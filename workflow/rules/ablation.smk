@@ -1,0 +1,192 @@
+# The paper's ablation (Table 6): config/ablation.yaml lists the rows, each a variant (common.smk) of the dataset.
+#   snakemake -j2 results/tiny/ablation.tsv
+# Needs sweep.smk (variant_of, _read_yaml, _split_key; the table is written by pointgs_stages.sweep).
+#
+# The projection-only row has no 3D-GS: views.h5 -> view_masks.h5 (the segment stage on the projected point images)
+# -> projection_labels.h5 (pointgs_stages.project_labels: labels through the visible-point index, merged across views
+# by the vote stage's rule) -> results/{ds}/projection/classes.h5 (group) -> results/{ds}/projection/miou.json.
+# Its artifacts live in the canonical directory of that chain: only overrides of its own stages count.
+
+PROJECTION_CHAIN = ["partition", "project", "segment", "vote", "group", "evaluate"]
+ABLATION_PATHS = ("gaussians", "projection")
+
+
+def projection_dir(ds, stage):
+    """The directory of `stage`'s artifacts on the projection-only path: the base dataset plus the overrides of
+    the stages of that path up to `stage` (fit, render, distill, cluster, align... do not touch it)."""
+    base, overrides = parse_variant(ds)
+    allowed = PROJECTION_CHAIN[: PROJECTION_CHAIN.index(stage) + 1]
+    return f"results/{variant_name(base, {k: v for k, v in overrides.items() if k[0] in allowed})}"
+
+
+def ablation_rows(ds):
+    """(spec, rows): per row of config/ablation.yaml its label, the metrics file, and one value per override key
+    (the same columns for every row; '' where the key is no part of the row's path)."""
+    spec, path = _read_yaml("config/ablation.yaml")
+    if not spec.get("rows"):
+        raise ValueError(f"{path}: no rows")
+    parsed = []
+    for i, row in enumerate(spec["rows"]):
+        if "label" not in row:
+            raise ValueError(f"{path}: row {i + 1} has no label")
+        kind = row.get("path", "gaussians")
+        if kind not in ABLATION_PATHS:
+            raise ValueError(f"{path}: row {row['label']!r}: path must be one of {ABLATION_PATHS}, got {kind!r}")
+        overrides = {_split_key(k, str(path)): v for k, v in (row.get("overrides") or {}).items()}
+        parsed.append((row["label"], kind, overrides))
+    keys = []
+    for _, _, overrides in parsed:
+        keys += [k for k in overrides if k not in keys]
+    rows = []
+    for label, kind, overrides in parsed:
+        variant = variant_of(ds, overrides)
+        metrics = f"results/{variant}/projection/miou.json" if kind == "projection" else f"results/{variant}/miou.json"
+        values = {"path": kind}
+        for section, name in keys:
+            relevant = kind == "gaussians" or section in PROJECTION_CHAIN
+            current = stage_config(ds, section).get(name)
+            values[f"{section}.{name}"] = overrides.get((section, name), current) if relevant else ""
+        rows.append({"label": label, "values": values, "metrics": metrics})
+    return spec, rows
+
+
+rule ablation:
+    input:
+        metrics=lambda w: [row["metrics"] for row in ablation_rows(w.ds)[1]],
+    output:
+        table="results/{ds}/ablation.tsv",
+        plot=report(
+            "results/{ds}/ablation.png",
+            category="Sweeps",
+            subcategory="{ds}",
+            caption="../report/sweep.rst",
+            labels={"dataset": "{ds}", "sweep": "ablation"},
+        ),
+    params:
+        cfg=lambda w: json.dumps(
+            {
+                "name": ablation_rows(w.ds)[0].get("name", "ablation"),
+                "description": ablation_rows(w.ds)[0].get("description", ""),
+                "rows": [{"label": r["label"], "values": r["values"]} for r in ablation_rows(w.ds)[1]],
+            }
+        ),
+        code=code("sweep"),
+    log:
+        "logs/{ds}/ablation.log",
+    benchmark:
+        "benchmarks/{ds}/ablation.tsv"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    shell:
+        "{PY}.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+
+
+# ---------------------------------------------------------------- the projection-only path
+
+
+rule segment_views:
+    input:
+        views=lambda w: part_path(w.ds, "project", w.sc, w.p, "views.h5"),
+    output:
+        masks="results/{ds}/{sc}/{p}/view_masks.h5",
+        sheet="results/{ds}/{sc}/{p}/view_masks.png",
+    params:
+        cfg=lambda w: stage_json(w.ds, "segment"),
+        code=code("segment"),
+    log:
+        log_path("segment_views", per_part=True),
+    benchmark:
+        bench_path("segment_views", per_part=True)
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=30,
+    shell:
+        "{PY}.segment --renders {input.views} --masks {output.masks} --contact-sheet {output.sheet}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+def projection_label_inputs(w):
+    names = parts(w.ds, w.sc)
+    return {
+        "points": scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        "views": [part_path(w.ds, "project", w.sc, p, "views.h5") for p in names],
+        "masks": [f"{projection_dir(w.ds, 'segment')}/{w.sc}/{p}/view_masks.h5" for p in names],
+    }
+
+
+rule project_labels:
+    input:
+        unpack(projection_label_inputs),
+    output:
+        point_labels="results/{ds}/{sc}/projection_labels.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "vote"),
+        code=code("project_labels"),
+    log:
+        log_path("project_labels"),
+    benchmark:
+        bench_path("project_labels")
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=20,
+    # run: as transfer, because the part list comes from the partition checkpoint
+    run:
+        shell(
+            "{PY}.project_labels --points {input.points} --views {input.views} --masks {input.masks}"
+            " --point-labels {output.point_labels} --config {params.cfg:q} --threads {threads} --log {log}"
+        )
+
+
+rule group_projection:
+    input:
+        points=lambda w: [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
+        point_labels=lambda w: [f"{projection_dir(w.ds, 'vote')}/{sc}/projection_labels.h5" for sc in scenes(w.ds)],
+    output:
+        classes="results/{ds}/projection/classes.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "group"),
+        code=code("group"),
+    log:
+        "logs/{ds}/group_projection.log",
+    benchmark:
+        "benchmarks/{ds}/group_projection.tsv"
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=30,
+    shell:
+        "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+rule evaluate_projection:
+    input:
+        classes=lambda w: f"{projection_dir(w.ds, 'group')}/projection/classes.h5",
+        gt=gt_files,
+    output:
+        metrics="results/{ds}/projection/miou.json",
+        per_scene="results/{ds}/projection/per_scene.json",
+        confusion=report(
+            "results/{ds}/projection/confusion.png",
+            category="Metrics",
+            subcategory="{ds}",
+            caption="../report/confusion.rst",
+            labels={"dataset": "{ds}", "method": "projection only (ablation)", "figure": "confusion matrix"},
+        ),
+    params:
+        cfg=lambda w: stage_json(w.ds, "evaluate"),
+        code=code("evaluate"),
+    log:
+        "logs/{ds}/evaluate_projection.log",
+    benchmark:
+        "benchmarks/{ds}/evaluate_projection.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    shell:
+        EVALUATE_SHELL
