@@ -36,10 +36,12 @@ include: "workflow/rules/align.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/sweep.smk"
 include: "workflow/rules/ablation.smk"
+include: "workflow/rules/report.smk"
 
 
 rule all:
     input:
         f"results/{config['default_dataset']}/miou.json",
         f"results/{config['default_dataset']}/baseline/miou.json",
+        f"results/{config['default_dataset']}/figures.done",
     default_target: True

@@ -1,0 +1,126 @@
+# Figures and tables for `snakemake --report`: pictures of the segmented clouds (PointGS and the baseline next to
+# ground truth), a metrics page per dataset, and a target that gathers every report item of a dataset:
+#   snakemake -j2 results/demo/figures.done
+#   snakemake --report report.html results/demo/figures.done
+
+
+FIGURE_METHODS = {"pointgs": "PointGS", "baseline": "geometric baseline"}
+
+
+def figure_inputs(w):
+    inputs = {
+        "points": scene_path(w.ds, "ingest", w.sc, "points.h5"),
+        "gt": scene_path(w.ds, "ingest", w.sc, "gt.h5"),
+    }
+    if w.method == "pointgs":
+        inputs.update(classes=f"{stage_dir(w.ds, 'group')}/classes.h5", metrics=f"results/{w.ds}/miou.json")
+    else:
+        inputs.update(
+            classes=f"{stage_dir(w.ds, 'baseline')}/baseline/classes.h5",
+            metrics=f"results/{w.ds}/baseline/miou.json",
+        )
+    return inputs
+
+
+rule figures_scene:
+    input:
+        unpack(figure_inputs),
+    output:
+        figure=report(
+            "results/{ds}/figures/{method}/{sc}.png",
+            category="Segmented clouds",
+            subcategory="{ds}",
+            caption="../report/figures.rst",
+            labels={"dataset": "{ds}", "scene": "{sc}", "method": "{method}", "figure": "segmented cloud"},
+        ),
+    params:
+        cfg=lambda w: json.dumps({**config.get("figures", {}), "method": FIGURE_METHODS[w.method]}, sort_keys=True),
+        code=code("figures"),
+    wildcard_constraints:
+        method="pointgs|baseline",
+    log:
+        "logs/{ds}/figures/{method}/{sc}.log",
+    benchmark:
+        "benchmarks/{ds}/figures/{method}/{sc}.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=10,
+    shell:
+        "{PY}.figures --points {input.points} --gt {input.gt} --classes {input.classes} --metrics {input.metrics}"
+        " --figure {output.figure} --config {params.cfg:q} --threads {threads} --log {log}"
+
+
+def fit_metrics(w):
+    """fit.json of every part fitted here (scenes with external 3D-GS have none)."""
+    return [
+        part_path(w.ds, "fit", sc, p, "fit.json")
+        for sc in scenes(w.ds)
+        if not external_gaussians(w.ds, sc)
+        for p in parts(w.ds, sc)
+    ]
+
+
+rule metrics_table:
+    input:
+        metrics="results/{ds}/miou.json",
+        baseline="results/{ds}/baseline/miou.json",
+        fit=fit_metrics,
+    output:
+        table=report(
+            "results/{ds}/metrics.html",
+            category="Metrics",
+            subcategory="{ds}",
+            caption="../report/metrics_table.rst",
+            labels={"dataset": "{ds}", "method": "PointGS and baseline", "figure": "metrics table"},
+        ),
+        summary="results/{ds}/metrics.tsv",
+    params:
+        cfg=lambda w: json.dumps({"dataset": w.ds}),
+        fit_flags=lambda w, input: " ".join(f"--fit {shlex.quote(f)}" for f in input.fit),
+        code=code("metrics_table"),
+    log:
+        "logs/{ds}/metrics_table.log",
+    benchmark:
+        "benchmarks/{ds}/metrics_table.tsv"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    shell:
+        "{PY}.metrics_table --metrics {input.metrics} --baseline {input.baseline} {params.fit_flags}"
+        " --table {output.table} --summary {output.summary} --config {params.cfg:q} --log {log}"
+
+
+def report_items(w):
+    """Every report item of dataset `ds`: figures, tables, confusion matrices and the per-part contact sheets."""
+    items = [
+        f"results/{w.ds}/metrics.html",
+        f"results/{w.ds}/confusion.png",
+        f"results/{w.ds}/baseline/confusion.png",
+    ]
+    for sc in scenes(w.ds):
+        items += [f"results/{w.ds}/figures/{method}/{sc}.png" for method in FIGURE_METHODS]
+        for p in parts(w.ds, sc):
+            if not external_gaussians(w.ds, sc):
+                items.append(part_path(w.ds, "project", sc, p, "views.png"))
+            items.append(part_path(w.ds, "render", sc, p, "renders.png"))
+            items.append(part_path(w.ds, "segment", sc, p, "masks.png"))
+    return items
+
+
+rule figures:
+    input:
+        report_items,
+    output:
+        touch("results/{ds}/figures.done"),
+    log:
+        "logs/{ds}/figures.log",
+    benchmark:
+        "benchmarks/{ds}/figures.tsv"
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=1,
+    shell:
+        "echo 'report items of {wildcards.ds}: {input}' > {log}"
