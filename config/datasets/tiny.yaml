@@ -1,5 +1,7 @@
 # One small synthetic room (~10k points) with small images and few iterations: what the end-to-end test runs.
-# It exercises every stage of the DAG in about a minute on 2 cores; its metrics mean nothing.
+# It exercises every stage of the DAG (one part; multi-part merging is covered by the transfer tests) in a few
+# minutes on 2 cores;
+# its metrics mean little.
 tiny:
   format: synthetic
   classes: s3dis
@@ -9,7 +11,8 @@ tiny:
     points_per_room: 10000
     preset: tiny
   overrides:
-    project: {num_views: 24, width: 64, height: 64}
-    fit: {iterations: 120}
-    distill: {iterations: 60}
+    partition: {mode: none}
+    project: {num_views: 16, width: 64, height: 64}
+    fit: {iterations: 60, densify_from: 20, densify_until: 50, densify_every: 15}
+    distill: {iterations: 30, pixels_per_iter: 256, pixel_pool_per_view: 2048}
     cluster: {min_samples_count: 500}

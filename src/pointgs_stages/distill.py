@@ -1014,10 +1014,11 @@ def run(config: DistillConfig, threads: int, gaussians: Path, renders: Path, mas
         params=config_to_dict(config),
         attrs={"n_gaussians": len(cloud), "views_used": len(view_weights), "weights_mib": weights_mb},
     )
+    window = min(50, max(1, len(result.loss) // 10))  # mean loss of the first and last tenth (at most 50 iterations)
     log.info(
         "distilled %d iterations in %.1f s (%.3f s/iter), setup %.1f s; loss %.4f -> %.4f",
         config.iterations, result.timings["train_s"], result.timings["s_per_iter"], setup_s,
-        float(result.loss[: min(50, len(result.loss))].mean()), float(result.loss[-min(50, len(result.loss)) :].mean()),
+        float(result.loss[:window].mean()), float(result.loss[-window:].mean()),
     )  # fmt: skip
 
 
