@@ -123,6 +123,9 @@ rule project_labels:
     output:
         point_labels="results/{ds}/{sc}/projection_labels.h5",
     params:
+        files=lambda w, input, output: cli_flags(input, ["points", "views", "masks"])
+        + " "
+        + cli_flags(output, ["point_labels"]),
         cfg=lambda w: stage_json(w.ds, "vote"),
         code=code("project_labels"),
     log:
@@ -133,12 +136,9 @@ rule project_labels:
     resources:
         mem_mb=4000,
         runtime=20,
-    # run: as transfer, because the part list comes from the partition checkpoint
-    run:
-        shell(
-            "{PY}.project_labels --points {input.points} --views {input.views} --masks {input.masks}"
-            " --point-labels {output.point_labels} --config {params.cfg:q} --threads {threads} --log {log}"
-        )
+    # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
+    shell:
+        "{PY}.project_labels {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
 
 
 rule group_projection:

@@ -45,6 +45,9 @@ rule transfer:
         segmented="results/{ds}/{sc}/segmented.ply",
         labelled_gaussians="results/{ds}/{sc}/gaussians_labelled.ply",
     params:
+        files=lambda w, input, output: cli_flags(input, ["points", "parts", "aligned", "gaussians"])
+        + " "
+        + cli_flags(output, ["point_labels", "segmented", "labelled_gaussians"]),
         cfg=lambda w: stage_json(w.ds, "transfer"),
         code=code("transfer"),
     log:
@@ -55,12 +58,6 @@ rule transfer:
     resources:
         mem_mb=6000,
         runtime=20,
-    # run: rather than shell: the part list comes from the partition checkpoint, and a dry run cannot format a
-    # shell command whose inputs are not known yet
-    run:
-        shell(
-            "{PY}.transfer --points {input.points} --parts {input.parts} --aligned {input.aligned}"
-            " --gaussians {input.gaussians} --point-labels {output.point_labels} --segmented {output.segmented}"
-            " --labelled-gaussians {output.labelled_gaussians} --config {params.cfg:q} --threads {threads}"
-            " --log {log}"
-        )
+    # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
+    shell:
+        "{PY}.transfer {params.files} --config {params.cfg:q} --threads {threads} --log {log}"

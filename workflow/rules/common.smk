@@ -247,6 +247,23 @@ def bench_path(rule, per_part=False):
 PY = f"{shlex.quote(sys.executable)} -m pointgs_stages"
 
 
+def cli_flags(files, names):
+    """' --name PATH [PATH ...]' for each of `names` present in a job's input or output (a params function's value).
+
+    For rules whose input names depend on the config or on the partition checkpoint: a shell: command cannot name
+    absent inputs, and run: is no way out, because Snakemake runs a run: job in a child process that re-parses the
+    job's wildcards split at commas, which variant names (`demo~a.b=1,c.d=2`) contain.
+    """
+    out = []
+    for name in names:
+        if name not in files.keys():
+            continue
+        paths = getattr(files, name)
+        paths = [paths] if isinstance(paths, str) else list(paths)
+        out.append(f"--{name.replace('_', '-')} " + " ".join(shlex.quote(str(p)) for p in paths))
+    return " ".join(out)
+
+
 _CUDA = None
 
 

@@ -48,6 +48,10 @@ rule cluster:
     output:
         labels="results/{ds}/{sc}/{p}/gaussian_labels.h5",
     params:
+        module=lambda w: "vote" if cluster_method(w) == "vote" else "cluster",
+        files=lambda w, input, output: cli_flags(input, ["features", "gaussians", "renders", "masks"])
+        + " "
+        + cli_flags(output, ["labels"]),
         cfg=lambda w: stage_json(w.ds, "vote" if cluster_method(w) == "vote" else "cluster"),
         code=lambda w: code("vote" if cluster_method(w) == "vote" else "cluster"),
     log:
@@ -58,17 +62,8 @@ rule cluster:
     resources:
         mem_mb=6000,
         runtime=30,
-    run:
-        if "features" in input.keys():
-            shell(
-                "{PY}.cluster --features {input.features} --gaussians {input.gaussians} --labels {output.labels}"
-                " --config {params.cfg:q} --threads {threads} --log {log}"
-            )
-        else:
-            shell(
-                "{PY}.vote --gaussians {input.gaussians} --renders {input.renders} --masks {input.masks}"
-                " --labels {output.labels} --config {params.cfg:q} --threads {threads} --log {log}"
-            )
+    shell:
+        "{PY}.{params.module} {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
 
 
 def group_inputs(w):
