@@ -94,7 +94,7 @@ def test_config_yaml_only_sets_known_keys():
 def test_bad_config_key_fails_before_any_job(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("cluster:\n  scale_gatee: 0.3\n")
-    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "--configfile", str(bad), check=False)
     assert proc.returncode != 0
     assert "scale_gatee" in proc.stdout + proc.stderr
 
@@ -102,7 +102,7 @@ def test_bad_config_key_fails_before_any_job(tmp_path):
 def test_bad_config_type_names_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("fit:\n  iterations: many\n")
-    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "--configfile", str(bad), check=False)
     assert proc.returncode != 0
     assert "iterations" in proc.stdout + proc.stderr
 
@@ -110,7 +110,7 @@ def test_bad_config_type_names_the_key(tmp_path):
 def test_bad_dataset_override_names_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("datasets:\n  tiny:\n    overrides:\n      cluster: {min_cluster_size: -3}\n")
-    proc = snakemake(tmp_path, "-n", "--configfile", str(bad), "results/tiny/miou.json", check=False)
+    proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "--configfile", str(bad), check=False)
     assert proc.returncode != 0
     assert "min_cluster_size" in proc.stdout + proc.stderr
 

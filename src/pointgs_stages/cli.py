@@ -144,7 +144,9 @@ def peak_rss_mb() -> float:
 def set_threads(threads: int) -> None:
     """Caps torch, numba and BLAS threads to what the scheduler gave this job."""
     threads = max(1, int(threads))
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    # not NUMBA_NUM_THREADS: numba re-reads it and refuses a change once its pool has started (tests call several
+    # stages in one process); numba.set_num_threads below caps the pool instead
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, str(threads))
     try:
         import torch

@@ -44,14 +44,17 @@ properties:
         type: number
         default: 7.0
         description: rooms longer than this (longest axis) are cut into pieces (auto mode).
+        exclusiveMinimum: 0
       min_piece_m:
         type: number
         default: 4.0
         description: shortest allowed piece.
+        exclusiveMinimum: 0
       max_piece_m:
         type: number
         default: 7.0
         description: longest allowed piece.
+        exclusiveMinimum: 0
       half_elevation_deg:
         type: number
         default: 45.0
@@ -78,10 +81,12 @@ properties:
         type: integer
         default: 150
         description: 'number of views V (paper: 150).'
+        minimum: 1
       elevation_step_deg:
         type: number
         default: 0.5
         description: 'elevation change per view (paper: 0.5).'
+        minimum: 0
       azimuth_step_deg:
         type: number
         default: 7.5
@@ -104,18 +109,24 @@ properties:
         type: integer
         default: 256
         description: 'image width in pixels (paper: 770; CPU default 256).'
+        minimum: 1
       height:
         type: integer
         default: 256
         description: image height in pixels.
+        minimum: 1
       fov_deg:
         type: number
         default: 60.0
         description: field of view across the smaller image side, degrees.
+        exclusiveMinimum: 0
+        exclusiveMaximum: 180
       fill_fraction:
         type: number
         default: 0.95
         description: the part's bounding sphere spans this fraction of the field of view.
+        exclusiveMinimum: 0
+        maximum: 1
       radius_scale:
         type: number
         default: 1.0
@@ -156,6 +167,7 @@ properties:
         type: integer
         default: 3
         description: a point counts as covered when visible in at least this many views.
+        minimum: 1
       views_per_chunk:
         type: integer
         default: 16
@@ -174,10 +186,12 @@ properties:
         type: integer
         default: 700
         description: optimisation steps (one training view each).
+        minimum: 0
       max_init_gaussians:
         type: integer
         default: 60000
         description: budget of initial Gaussians; more input points are voxel-downsampled to it.
+        minimum: 1
       sh_degree:
         type: integer
         default: 0
@@ -191,6 +205,7 @@ properties:
         type: number
         default: 0.00016
         description: 'initial learning rate of the positions, times the scene extent (3D-GS: 1.6e-4).'
+        minimum: 0
       lr_means_final:
         type: number
         default: 1.6e-06
@@ -199,22 +214,28 @@ properties:
         type: number
         default: 0.0025
         description: learning rate of the degree-0 SH coefficient (higher degrees use lr_sh / 20 as 3D-GS).
+        minimum: 0
       lr_opacity:
         type: number
         default: 0.05
         description: learning rate of the opacity logits.
+        minimum: 0
       lr_scales:
         type: number
         default: 0.005
         description: learning rate of the log scales.
+        minimum: 0
       lr_quats:
         type: number
         default: 0.001
         description: learning rate of the rotations.
+        minimum: 0
       ssim_weight:
         type: number
         default: 0.2
         description: weight lambda of D-SSIM in the loss.
+        minimum: 0
+        maximum: 1
       densify_from:
         type: integer
         default: 150
@@ -240,6 +261,7 @@ properties:
         type: integer
         default: 100000
         description: cap on the number of Gaussians; densification takes the largest gradients first.
+        minimum: 1
       opacity_prune_threshold:
         type: number
         default: 0.005
@@ -257,6 +279,7 @@ properties:
         type: integer
         default: 8
         description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none.
+        minimum: 0
       hole_close_px:
         type: integer
         default: 2
@@ -269,6 +292,7 @@ properties:
         type: integer
         default: 3
         description: number of consecutive views of the trajectory a Gaussian must contribute to.
+        minimum: 1
       consistency_min_contrib:
         type: number
         default: 0.0
@@ -386,6 +410,8 @@ properties:
         default: 0.0009765625
         description: regions smaller than this share of the image are merged into a neighbour, and masks smaller than it
           are dropped (64 px at 256x256 = 1/1024).
+        minimum: 0
+        maximum: 1
       sigma:
         type: number
         default: 0.8
@@ -460,29 +486,35 @@ properties:
         type: integer
         default: 32
         description: 'D, the affinity feature''s dimension (paper and SAGA: 32).'
+        minimum: 1
       iterations:
         type: integer
         default: 1000
         description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 (bench/distill.py,
           100k Gaussians x 150 views on a shared 2-core machine: 0.93 s/iteration plus 405 s of compositing-weight setup:
           the 5-minute goal for such a room is not met on that machine).'
+        minimum: 1
       lr:
         type: number
         default: 0.0025
         description: 'Adam learning rate of the features and the gate (SAGA: 0.0025).'
+        exclusiveMinimum: 0
       pixels_per_iter:
         type: integer
         default: 1000
         description: Mask-covered pixels sampled per iteration (their pairs form the loss).
+        minimum: 2
       scales_per_iter:
         type: integer
         default: 10
         description: Scales per iteration, including the smallest mask's and one above the largest.
+        minimum: 1
       knn_smooth:
         type: integer
         default: 16
         description: 'Neighbours (including itself) over which each Gaussian''s feature is averaged (SAGA: 16). 1 disables
           smoothing.'
+        minimum: 1
       smooth_dropout:
         type: number
         default: 0.5
@@ -547,22 +579,29 @@ properties:
         type: number
         default: 0.4
         description: 'Scale quantile in [0, 1] at which features are gated (paper: 0.4 S3DIS, 0.3 ScanNet).'
+        minimum: 0
+        maximum: 1
       min_cluster_size:
         type: integer
         default: 10
         description: 'HDBSCAN''s smallest cluster (SAGA: 10).'
+        minimum: 2
       cluster_selection_epsilon:
         type: number
         default: 0.01
         description: 'HDBSCAN''s merge distance (SAGA: 0.01).'
+        minimum: 0
       sample_fraction:
         type: number
         default: 0.02
         description: 'Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).'
+        exclusiveMinimum: 0
+        maximum: 1
       min_samples_count:
         type: integer
         default: 3000
         description: At least this many samples (or all Gaussians when fewer).
+        minimum: 1
       max_samples_count:
         type:
         - integer
@@ -575,11 +614,13 @@ properties:
         description: Seed of the subset.
       method:
         type: string
-        enum: [affinity, vote]
+        enum:
+        - affinity
+        - vote
         default: affinity
         description: 'labeller of the cluster rule: affinity (HDBSCAN on the distilled features, PointGS) or vote (direct
-          multi-view mask voting, pointgs_stages.vote, no distill; the ablation rows before "+ affinity features"; its
-          parameters are the vote section).'
+          multi-view mask voting, pointgs_stages.vote, no distill; the ablation rows before "+ affinity features"; its parameters
+          are the vote section).'
   vote:
     type: object
     additionalProperties: false
@@ -614,7 +655,11 @@ properties:
           label.
       backend:
         type: string
-        enum: [auto, cpu, reference, gsplat]
+        enum:
+        - auto
+        - cpu
+        - reference
+        - gsplat
         default: auto
         description: rasterizer backend for the Gaussians' compositing weights.
       min_weight:
@@ -658,6 +703,7 @@ properties:
         type: integer
         default: 1024
         description: farthest-point samples per cloud for the diameters (Eq. 8).
+        minimum: 2
       icp_voxel:
         type: number
         default: 0.02
@@ -680,6 +726,7 @@ properties:
         type: integer
         default: 30
         description: ICP iterations per round.
+        minimum: 1
       orientations:
         type: integer
         default: 24
@@ -716,14 +763,18 @@ properties:
         type: integer
         default: 20
         description: neighbours whose labels are compared with a Gaussian's own.
+        minimum: 1
       filter_min_agreement:
         type: number
         default: 0.8
         description: fraction of those neighbours that must share its label for it to stay.
+        minimum: 0
+        maximum: 1
       component_knn:
         type: integer
         default: 50
         description: neighbours per Gaussian in the graph whose same-label components are measured.
+        minimum: 1
       min_component_size:
         type: integer
         default: 30
@@ -742,6 +793,7 @@ properties:
         type: integer
         default: 13
         description: K, the dataset's number of classes (13 for S3DIS, 20 for ScanNet).
+        minimum: 2
       seed:
         type: integer
         default: 0
@@ -762,6 +814,7 @@ properties:
         type: integer
         default: 10
         description: k-means restarts (the lowest inertia wins).
+        minimum: 1
       voxel_size:
         type: number
         default: 0.05
@@ -799,10 +852,12 @@ properties:
         type: integer
         default: 13
         description: 'classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).'
+        minimum: 2
       voxel_size:
         type: number
         default: 0.05
         description: voxel edge (metres) of the grid the superpoints are grown on.
+        exclusiveMinimum: 0
       normal_k:
         type: integer
         default: 16
