@@ -157,3 +157,19 @@ def test_metrics_table(tmp_path):
     with pytest.raises(InputError, match="b.json.*oacc"):
         metrics_table.run(metrics_table.MetricsTableConfig(), metrics=tmp_path / "m.json",
                           baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_workflow_report_of_tiny(tiny_run):
+    """The report rules on the real tiny DAG: figures of both methods, the metrics page, and the HTML report."""
+    from conftest import run_snakemake
+
+    run_snakemake(tiny_run, "-j2", "results/tiny/figures.done")
+    results = tiny_run / "results" / "tiny"
+    for method in ("pointgs", "baseline"):
+        sheets = list((results / "figures" / method).glob("*.png"))
+        assert sheets and all(read_png(sheet).shape[1] > 600 for sheet in sheets)
+    assert "3D-GS fit per part" in (results / "metrics.html").read_text()
+    run_snakemake(tiny_run, "--report", str(tiny_run / "report.html"), "results/tiny/figures.done")
+    page = (tiny_run / "report.html").read_text()
+    assert "Segmented clouds" in page and "Segmented point cloud of scene" in page
