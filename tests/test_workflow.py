@@ -32,6 +32,7 @@ STAGE_CONFIGS = {
     "group": ("group", "GroupConfig"),
     "evaluate": ("evaluate", "EvaluateConfig"),
     "baseline": ("baseline", "BaselineConfig"),
+    "figures": ("figures", "FiguresConfig"),
 }
 
 

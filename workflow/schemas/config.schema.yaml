@@ -909,5 +909,71 @@ properties:
         type: integer
         default: 2
         description: 'index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).'
+  figures:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Pictures of the segmented clouds for the report (pointgs_stages.figures).
+    properties:
+      method:
+        type: string
+        default: PointGS
+        description: name of the method shown in the title (``PointGS``, ``geometric baseline``).
+      panel_width:
+        type: integer
+        default: 360
+        description: width of one panel in pixels.
+      panel_height:
+        type: integer
+        default: 280
+        description: height of one panel in pixels.
+      fov_deg:
+        type: number
+        default: 40.0
+        description: field of view of the cameras (across the smaller panel side), degrees.
+      up_axis:
+        default: z
+        description: 'height axis: ``x``, ``y``, ``z`` or ``auto`` (shortest extent).'
+        enum:
+        - auto
+        - x
+        - y
+        - z
+      cut_height_fraction:
+        type: number
+        default: 0.8
+        description: points higher than this fraction of the robust height range are removed (ceiling).
+      oblique_elevation_deg:
+        type: number
+        default: 50.0
+        description: elevation of the oblique camera above the horizontal.
+      oblique_azimuth_deg:
+        type: number
+        default: 225.0
+        description: azimuth of the oblique camera around the up axis (0 = along the first horizontal axis).
+      fill_fraction:
+        type: number
+        default: 0.95
+        description: the cloud's bounding circle spans this fraction of the field of view.
+      splat_knn:
+        type: integer
+        default: 8
+        description: disc radius from the distance to this neighbour (as in ``project``).
+      splat_scale:
+        type: number
+        default: 0.7
+        description: disc radius in units of the point spacing.
+      max_splat_px:
+        type: number
+        default: 5.0
+        description: cap on the disc radius in pixels.
+      max_points:
+        type: integer
+        default: 400000
+        description: clouds with more points are subsampled (evenly, deterministic) to this many for drawing.
+      dpi:
+        type: integer
+        default: 100
+        description: resolution of the text (the panels are drawn 1:1 whatever the dpi).
 required:
 - default_dataset
