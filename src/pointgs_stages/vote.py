@@ -68,6 +68,8 @@ class VoteConfig:
         min_overlap: ... and when they share at least this many elements.
         min_view_weight: An element votes in a view when its dominant mask holds at least this much of its
             compositing weight there (in pixel units; a projected point weighs 1 per pixel where it is visible).
+            Dense Gaussians share each pixel's unit weight, so most hold well under one pixel per view: on the
+            tiny dataset 0.5 / 0.05 / 0.01 left 85 / 39 / 14 % of the Gaussians without any vote.
         min_segment_size: Segments with fewer elements are dissolved; their elements take their nearest labelled
             neighbour's label.
         backend: Rasterizer backend for the Gaussians' compositing weights (``auto``, ``cpu``, ``reference``,
@@ -78,7 +80,7 @@ class VoteConfig:
     level: int = 3
     overlap_threshold: float = 0.5
     min_overlap: int = 5
-    min_view_weight: float = 0.5
+    min_view_weight: float = 0.05
     min_segment_size: int = 10
     backend: str = "auto"
     min_weight: float = 1.0 / 255.0

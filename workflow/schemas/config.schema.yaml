@@ -645,9 +645,10 @@ properties:
         description: '... and when they share at least this many elements.'
       min_view_weight:
         type: number
-        default: 0.5
+        default: 0.05
         description: an element votes in a view when its dominant mask holds at least this much of its compositing weight
-          there (pixel units; a projected point weighs 1 per pixel where it is visible).
+          there (pixel units; a projected point weighs 1 per pixel where it is visible; dense Gaussians share each pixel's
+          unit weight, so most hold well under one pixel per view).
       min_segment_size:
         type: integer
         default: 10
