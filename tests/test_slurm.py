@@ -12,6 +12,7 @@ import os
 import shutil
 import socket
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,7 +45,7 @@ def _wait(predicate, timeout: float, what: str, log_files=()):
 
 
 @pytest.fixture(scope="module")
-def slurm_cluster(tmp_path_factory):
+def slurm_cluster():
     """A single-node Slurm (2 CPUs, one schedulable GPU) that lives for this module; yields its environment."""
     missing = [d for d in DAEMONS if shutil.which(d) is None]
     if missing:
@@ -54,7 +55,10 @@ def slurm_cluster(tmp_path_factory):
         pytest.skip("starting slurmd needs root")
     if not MUNGE_KEY.is_file():
         pytest.skip(f"{MUNGE_KEY} is missing (the munge package creates it)")
-    root = tmp_path_factory.mktemp("slurm")
+    # not under pytest's tmp folder: its parents are mode 0700 and munged (running as user munge) must reach its
+    # socket directory and refuses any path it cannot canonicalise
+    root = Path(tempfile.mkdtemp(prefix="pointgs-slurm-"))
+    root.chmod(0o755)
     for sub in ("state", "spool", "log", "munge"):
         (root / sub).mkdir()
     shutil.chown(root / "munge", "munge", "munge")
@@ -123,6 +127,7 @@ PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP
                 proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def _test_profile(root: Path) -> Path:

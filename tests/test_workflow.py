@@ -181,7 +181,9 @@ def test_end_to_end_tiny(tiny_run):
 
 @pytest.mark.slow
 def test_cluster_parameter_change_reruns_cluster_onwards_only(tiny_run):
-    proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "--config", "cluster={scale_gate: 0.3}")
+    override = tiny_run / "cluster_override.yaml"
+    override.write_text("cluster:\n  scale_gate: 0.3\n")
+    proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "--configfile", str(override))
     rules = planned_rules(proc)
     assert set(rules) == {"cluster", "align", "transfer", "group", "evaluate"}, rules
 

@@ -44,6 +44,16 @@ CLASS_SETS = {
 WORKFLOW_ROOT = Path(workflow.basedir) / "workflow"
 
 
+def _deep_merge(base, extra):
+    out = copy.deepcopy(base)
+    for key, value in (extra or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
 def _load_dataset_files():
     """Declared datasets: config/datasets/*.yaml, each holding `name: {...}`; --config/--configfile entries win."""
     declared = {}
@@ -57,7 +67,7 @@ def _load_dataset_files():
             raise ValueError(f"{path}: expected a mapping of dataset name -> settings")
         declared.update(content)
     for name, settings in (config.get("datasets") or {}).items():
-        declared[name] = {**declared.get(name, {}), **(settings or {})}
+        declared[name] = _deep_merge(declared.get(name, {}), settings or {})
     config["datasets"] = declared
 
 
@@ -86,16 +96,6 @@ for _name, _settings in config["datasets"].items():
         if _stage not in _SECTION_SCHEMAS or _stage in ("datasets",):
             raise ValueError(f"dataset {_name}: overrides name unknown stage {_stage!r}")
         check_section(_stage, {**config[_stage], **_section}, f"dataset {_name} overrides")
-
-
-def _deep_merge(base, extra):
-    out = copy.deepcopy(base)
-    for key, value in (extra or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def parse_variant(ds):
