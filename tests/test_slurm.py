@@ -3,6 +3,10 @@
 Needs Debian's slurmctld, slurmd, slurm-client and munge (`.ci/run` installs them where it can). The test starts its
 own munged, slurmctld and slurmd (no systemd), with their own sockets, ports and state under a temporary folder, and
 stops them by pid. Skipped, with the reason, where Slurm is not installed; never passed without running.
+
+The configuration goes to the standard /etc/slurm/slurm.conf (and is removed afterwards): inside each job the
+slurm-jobstep executor strips every SLURM_* variable, SLURM_CONF included, before its nested `srun`, which then reads
+the default path as on any real cluster. The test skips rather than touch an existing /etc/slurm/slurm.conf.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ pytestmark = [pytest.mark.slurm, pytest.mark.slow]
 
 DAEMONS = ("munged", "slurmctld", "slurmd", "sbatch", "squeue", "setpriv")
 MUNGE_KEY = Path("/etc/munge/munge.key")
+SLURM_CONF = Path("/etc/slurm/slurm.conf")
+GRES_CONF = Path("/etc/slurm/gres.conf")
 
 
 def _free_port() -> int:
@@ -55,6 +61,8 @@ def slurm_cluster():
         pytest.skip("starting slurmd needs root")
     if not MUNGE_KEY.is_file():
         pytest.skip(f"{MUNGE_KEY} is missing (the munge package creates it)")
+    if SLURM_CONF.exists() or GRES_CONF.exists():
+        pytest.skip(f"{SLURM_CONF} already exists: this machine has a Slurm of its own, left untouched")
     # not under pytest's tmp folder: its parents are mode 0700 and munged (running as user munge) must reach its
     # socket directory and refuses any path it cannot canonicalise
     root = Path(tempfile.mkdtemp(prefix="pointgs-slurm-"))
@@ -65,7 +73,8 @@ def slurm_cluster():
     host = socket.gethostname().split(".")[0]
     memory_mb = int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**20 * 0.8)
     munge_socket = root / "munge" / "munge.socket"
-    conf = root / "slurm.conf"
+    conf = SLURM_CONF
+    conf.parent.mkdir(parents=True, exist_ok=True)
     conf.write_text(
         f"""ClusterName=pointgs-test
 SlurmctldHost={host}
@@ -96,7 +105,7 @@ NodeName={host} CPUs={os.cpu_count()} RealMemory={memory_mb} Gres=gpu:1 State=UN
 PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP
 """
     )
-    (root / "gres.conf").write_text("Name=gpu File=/dev/null\n")
+    GRES_CONF.write_text("Name=gpu File=/dev/null\n")
     env = dict(os.environ, SLURM_CONF=str(conf))
     logs = [root / "log" / "munged.log", root / "log" / "slurmctld.log", root / "log" / "slurmd.log"]
     procs = []
@@ -127,6 +136,8 @@ PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP
                 proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+        SLURM_CONF.unlink(missing_ok=True)
+        GRES_CONF.unlink(missing_ok=True)
         shutil.rmtree(root, ignore_errors=True)
 
 
@@ -171,8 +182,12 @@ def test_tiny_dag_through_slurm_matches_local_run(slurm_cluster, tiny_run, tmp_p
                           text=True, check=True).stdout.splitlines()  # fmt: skip
     assert len(jobs) >= 10, jobs
     assert all("JobState=COMPLETED" in job for job in jobs), [j for j in jobs if "COMPLETED" not in j]
-    gpu_jobs = [job for job in jobs if "gpu" in job.split("TresPerNode=")[-1].split()[0]]
-    assert any("rule_fit" in job for job in gpu_jobs), "fit should have run with a GPU allocated"
+    # the plugin names the rule in the job comment; fit's job must carry the GPU request (gres/gpu) of set-resources
+    fit_jobs = [job for job in jobs if "rule_fit" in job]
+    assert fit_jobs, jobs
+    assert all("gpu" in job.split("Comment=")[0] + job.split("Comment=")[-1].split(" ", 1)[-1] for job in fit_jobs), (
+        fit_jobs
+    )
     for target in TINY_TARGETS:
         local = json.loads((tiny_run / target).read_text())
         remote = json.loads((workdir / target).read_text())
