@@ -7,22 +7,12 @@ import math
 import pytest
 import torch
 
-from pointgs_stages.splat import Camera, project_gaussians, rasterize, resolve_backend
+from pointgs_stages.splat import Camera, gsplat_available, project_gaussians, rasterize, resolve_backend
 
 pytestmark = pytest.mark.gpu
 
 
-def _gsplat_available() -> bool:
-    if not torch.cuda.is_available():
-        return False
-    try:
-        import gsplat  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-requires_gsplat = pytest.mark.skipif(not _gsplat_available(), reason="needs CUDA and gsplat")
+requires_gsplat = pytest.mark.skipif(not gsplat_available(), reason="needs CUDA and gsplat")
 
 
 def _scene(n: int, channels: int, seed: int):

@@ -29,6 +29,7 @@ __all__ = [
     "Projected",
     "Raster",
     "composite_weights",
+    "gsplat_available",
     "project_gaussians",
     "rasterize",
     "render_gaussians",
@@ -58,7 +59,8 @@ class Raster:
 
 
 @functools.lru_cache(maxsize=1)
-def _gsplat_usable() -> bool:
+def gsplat_available() -> bool:
+    """True when CUDA and the gsplat package are both usable (what ``backend: auto`` picks gsplat on)."""
     if not torch.cuda.is_available():
         return False
     try:
@@ -80,7 +82,7 @@ def resolve_backend(backend: str) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"unknown rasterizer backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if backend == "auto":
-        return "gsplat" if _gsplat_usable() else "cpu"
+        return "gsplat" if gsplat_available() else "cpu"
     return backend
 
 
