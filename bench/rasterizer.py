@@ -145,7 +145,7 @@ def main(argv=None) -> int:
 
         def forward(backend, params=params, camera=camera):
             m, q, s, o, f = params
-            projected = project_gaussians(m, q, s, camera)
+            projected = project_gaussians(m, q, s, camera, backend=backend)
             return rasterize(projected, torch.sigmoid(o), f, camera, backend=backend)
 
         for backend in backends:

@@ -619,7 +619,7 @@ def render_model(model: GaussianModel, camera, backend: str, background: torch.T
 
     with torch.no_grad():
         p = model.params
-        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera)
+        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera, backend=backend)
         return rasterize(projected, torch.sigmoid(p["opacity_logits"]), model.colors(camera.world_to_camera), camera,
                          backend=backend, background=background, return_contrib=return_contrib)  # fmt: skip
 
@@ -754,7 +754,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
         v = int(order.pop())
         camera = cameras[v]
         p = model.params
-        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera)
+        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera, backend=backend)
         projected.means2d.retain_grad()
         raster = rasterize(projected, torch.sigmoid(p["opacity_logits"]), model.colors(camera.world_to_camera), camera,
                            backend=backend, background=background)  # fmt: skip

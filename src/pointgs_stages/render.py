@@ -173,7 +173,7 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
         quats = F.normalize(p["quats"], dim=-1)
         for v in range(n_views):
             camera = make_camera(cams.world_to_camera[v], cams.K, width, height)
-            projected = project_gaussians(p["means"], quats, p["log_scales"], camera)
+            projected = project_gaussians(p["means"], quats, p["log_scales"], camera, backend=backend)
             raster = rasterize(projected, opacities, model.colors(camera.world_to_camera), camera, backend=backend,
                                background=background, return_contrib=True)  # fmt: skip
             a = raster.alpha.cpu().numpy()

@@ -332,7 +332,7 @@ def gaussian_contributions(cloud_tensors: dict, camera, backend: str, min_weight
     from pointgs_stages import splat
 
     projected = splat.project_gaussians(
-        cloud_tensors["means"], cloud_tensors["quats"], cloud_tensors["log_scales"], camera
+        cloud_tensors["means"], cloud_tensors["quats"], cloud_tensors["log_scales"], camera, backend=backend
     )
     pixel, gauss, weight = splat.composite_weights(
         projected, cloud_tensors["opacities"], camera, backend=backend, min_weight=min_weight

@@ -1,8 +1,9 @@
 """3D Gaussian Splatting rasteriser: EWA projection (torch) + tile-based front-to-back alpha compositing.
 
-Rendering is split the way gsplat splits it: ``project_gaussians`` is differentiable torch (so
-``projected.means2d.retain_grad()`` gives the screen-space gradients 3D-GS densification needs) and ``rasterize``
-composites the projected Gaussians with one of several backends:
+Rendering is split the way gsplat splits it: ``project_gaussians`` is differentiable (a numba kernel with a
+hand-written backward on the cpu backend, plain torch otherwise; ``projected.means2d.retain_grad()`` gives the
+screen-space gradients 3D-GS densification needs) and ``rasterize`` composites the projected Gaussians with one of
+several backends:
 
 - ``reference``: plain torch autograd, dense per tile; the oracle for tests, for small scenes only.
 - ``cpu``: numba forward and hand-written backward kernels (Gaussian-major per tile) in a torch.autograd.Function.
@@ -20,7 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
-from pointgs_stages.splat.projection import TILE_SIZE, Camera, Projected, project_gaussians
+from pointgs_stages.splat import projection
+from pointgs_stages.splat.projection import TILE_SIZE, Camera, Projected
 from pointgs_stages.splat.sh import eval_sh
 
 __all__ = [
@@ -84,6 +86,41 @@ def resolve_backend(backend: str) -> str:
     if backend == "auto":
         return "gsplat" if gsplat_available() else "cpu"
     return backend
+
+
+def project_gaussians(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    log_scales: torch.Tensor,
+    camera: Camera,
+    eps2d: float = 0.3,
+    near: float = 0.01,
+    backend: str = "auto",
+) -> Projected:
+    """EWA projection of 3D Gaussians to screen space, by the backend's projection.
+
+    The cpu backend (CPU tensors, camera without gradient) runs ``cpu_projection``'s numba kernels; every other
+    case runs ``projection.project_gaussians`` in torch (the reference, and on the GPU). Both give the same values
+    and gradients; see ``projection.project_gaussians`` for the arguments and the culling rules.
+
+    Args:
+        means: Gaussian centres in world coordinates. [N, 3].
+        quats: (w, x, y, z) rotation quaternions (normalised here). [N, 4].
+        log_scales: Log standard deviations along the Gaussian's axes. [N, 3].
+        camera: The camera.
+        eps2d: Low-pass variance in pixels^2 added to the 2D covariance's diagonal (3D-GS: 0.3).
+        near: Near-plane distance; Gaussians closer than this are culled.
+        backend: auto | cpu | reference | gsplat.
+
+    Returns:
+        The screen-space Gaussians, differentiable w.r.t. means, quats and log_scales.
+    """
+    camera_grad = any(torch.is_tensor(t) and t.requires_grad for t in (camera.world_to_camera, camera.K))
+    if resolve_backend(backend) == "cpu" and means.device.type == "cpu" and not camera_grad:
+        from pointgs_stages.splat import cpu_projection
+
+        return cpu_projection.project_gaussians(means, quats, log_scales, camera, eps2d, near)
+    return projection.project_gaussians(means, quats, log_scales, camera, eps2d, near)
 
 
 def _check_inputs(projected: Projected, opacities: torch.Tensor, colors: torch.Tensor) -> None:
@@ -175,7 +212,7 @@ def render_gaussians(
     Returns:
         The raster.
     """
-    projected = project_gaussians(means, quats, log_scales, camera)
+    projected = project_gaussians(means, quats, log_scales, camera, backend=backend)
     if sh_degree is not None:
         if colors.ndim != 3 or colors.shape[2] != 3:
             raise ValueError(f"with sh_degree, colors must be SH coefficients [N, K, 3], got {tuple(colors.shape)}")
