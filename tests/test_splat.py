@@ -38,10 +38,11 @@ def random_scene(n: int, channels: int, seed: int, dtype=torch.float32, spread: 
 
 
 def render_and_grad(params, camera, backend, background=None, seed=0):
-    """Renders with ``backend`` and returns the raster and the gradients of a fixed random loss."""
+    """Renders with ``backend`` (its projection and its rasteriser) and returns the raster and the gradients of a
+    fixed random loss."""
     leaves = [p.detach().clone().requires_grad_() for p in params]
     means, quats, log_scales, opacity_logits, colors = leaves
-    projected = project_gaussians(means, quats, log_scales, camera)
+    projected = project_gaussians(means, quats, log_scales, camera, backend=backend)
     raster = rasterize(
         projected, torch.sigmoid(opacity_logits), colors, camera, backend=backend, background=background,
         return_contrib=True,
@@ -260,6 +261,125 @@ def test_means2d_gradient_is_retained_for_densification():
     raster = rasterize(projected, torch.sigmoid(opacity_logits), colors, camera, backend="cpu")
     raster.color.sum().backward()
     assert projected.means2d.grad is not None and projected.means2d.grad.abs().sum() > 0
+
+
+def projection_case(n: int, dtype, seed: int = 0):
+    """Gaussians that reach most branches of the projection: far outside the frustum (clamped Jacobian), tiny,
+    elongated, and with a non-positive-definite 2D covariance (eps2d < 0 on a needle)."""
+    g = torch.Generator().manual_seed(seed)
+    means = torch.randn(n, 3, generator=g, dtype=dtype) * torch.tensor([1.0, 1.0, 0.5], dtype=dtype)
+    means = means + torch.tensor([0.0, 0.0, 3.0], dtype=dtype)
+    means[8:16, 0] = torch.linspace(8.0, 30.0, 8, dtype=dtype)  # x / z far beyond the clamp
+    means[16:20, 1] = -12.0
+    quats = torch.randn(n, 4, generator=g, dtype=dtype)
+    log_scales = torch.randn(n, 3, generator=g, dtype=dtype) * 0.7 - 2.5
+    log_scales[20:26] = torch.tensor([-0.5, -9.0, -9.0], dtype=dtype)  # needles
+    return means, quats, log_scales
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("eps2d", [0.3, -0.2])
+def test_cpu_projection_matches_torch_values_and_gradients(dtype, eps2d):
+    from pointgs_stages.splat import cpu_projection, projection
+
+    w2c = torch.eye(4, dtype=dtype)
+    angle = 0.4
+    w2c[:3, :3] = torch.tensor(
+        [[math.cos(angle), 0, math.sin(angle)], [0, 1, 0], [-math.sin(angle), 0, math.cos(angle)]], dtype=dtype
+    )
+    w2c[:3, 3] = torch.tensor([0.2, -0.1, 0.4], dtype=dtype)
+    camera = Camera(w2c, torch.tensor([[60.0, 0, 30.0], [0, 64.0, 26.0], [0, 0, 1]], dtype=dtype), 61, 47)
+    means, quats, log_scales = projection_case(300, dtype)
+    # the first 8 behind or just before the near plane in camera space
+    in_camera = torch.stack([torch.zeros(8, dtype=dtype), torch.zeros(8, dtype=dtype), torch.linspace(-2.0, 0.009, 8, dtype=dtype)], 1)
+    means[:8] = (in_camera - w2c[:3, 3]) @ w2c[:3, :3]
+    base = (means, quats, log_scales)
+    results = []
+    for project in (projection.project_gaussians, cpu_projection.project_gaussians):
+        leaves = [t.clone().requires_grad_() for t in base]
+        out = project(*leaves, camera, eps2d=eps2d)
+        g = torch.Generator().manual_seed(1)
+        loss = sum((t * torch.randn(t.shape, generator=g, dtype=dtype)).sum() for t in (out.means2d, out.conics, out.depths))
+        results.append((out, torch.autograd.grad(loss, leaves)))
+    (want, want_grads), (got, got_grads) = results
+    # torch computes in float32 there; near-singular covariances (eps2d < 0) amplify its rounding
+    rtol = 1e-4 if dtype == torch.float32 else 1e-10
+    for name in ("means2d", "conics", "depths"):
+        np.testing.assert_allclose(getattr(got, name).detach().numpy(), getattr(want, name).detach().numpy(),
+                                   rtol=rtol, atol=rtol, err_msg=name)  # fmt: skip
+    # a radius can differ where float32 rounding crosses an integer; the branches must all be exercised
+    assert (got.radii != want.radii).float().mean() < 0.01
+    assert (want.radii[:8] == 0).all() and (want.radii > 0).sum() > 100
+    if eps2d < 0:
+        det = want.conics[:, 0] * want.conics[:, 2] - want.conics[:, 1] ** 2
+        assert (det <= 0).any(), "no non-positive-definite covariance: the branch is not tested"
+    for name, got_grad, want_grad in zip(("means", "quats", "log_scales"), got_grads, want_grads):
+        assert want_grad.abs().max() > 0
+        assert relative_error(got_grad, want_grad) <= (1e-4 if dtype == torch.float32 else 1e-9), name
+
+
+def test_cpu_projection_gradcheck_float64():
+    from pointgs_stages.splat import cpu_projection
+
+    camera = make_camera(31, 27, focal=30.0, dtype=torch.float64)
+    means, quats, log_scales = random_scene(12, 1, seed=5, dtype=torch.float64)[:3]
+    means[0, 0] = 4.0  # outside the frustum: the clamped Jacobian
+
+    def project(means, quats, log_scales):
+        out = cpu_projection.project_gaussians(means, quats, log_scales, camera)
+        return out.means2d, out.conics, out.depths
+
+    leaves = [t.clone().requires_grad_() for t in (means, quats, log_scales)]
+    assert torch.autograd.gradcheck(project, leaves, eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_project_gaussians_dispatch():
+    from pointgs_stages.splat import cpu_projection
+
+    camera = make_camera(16, 16)
+    means, quats, log_scales = random_scene(4, 1, seed=1)[:3]
+    leaves = [t.clone().requires_grad_() for t in (means, quats, log_scales)]
+    cpu_out = project_gaussians(*leaves, camera, backend="cpu")
+    assert isinstance(cpu_out.means2d.grad_fn, torch.autograd.function.BackwardCFunction)
+    assert type(cpu_out.means2d.grad_fn).__name__.startswith(cpu_projection._ProjectFunction.__name__)
+    ref_out = project_gaussians(*leaves, camera, backend="reference")
+    assert not type(ref_out.means2d.grad_fn).__name__.startswith("_ProjectFunction")
+    # a camera that is being optimised gets the torch projection (the numba kernels treat it as a constant)
+    moving = Camera(camera.world_to_camera.clone().requires_grad_(), camera.K, 16, 16)
+    out = project_gaussians(*leaves, moving, backend="cpu")
+    assert torch.autograd.grad(out.means2d.sum(), moving.world_to_camera)[0].abs().sum() > 0
+
+
+def test_radix_argsort_is_a_stable_argsort():
+    from pointgs_stages.splat.cpu import _stable_argsort
+
+    rng = np.random.default_rng(0)
+    keys = np.concatenate([rng.normal(size=3000) * 10, rng.uniform(0.5, 9, 2000).astype(np.float32)])
+    keys[::7] = keys[3]  # ties
+    keys[::13] = 0.0
+    keys[5::17] = -0.0
+    keys[1::19] = np.float64(np.finfo(np.float64).max)
+    keys[2::23] = -1e-300
+    np.testing.assert_array_equal(_stable_argsort(keys), np.argsort(keys, kind="stable"))
+    np.testing.assert_array_equal(_stable_argsort(np.zeros(5)), np.arange(5))
+    assert len(_stable_argsort(np.zeros(0))) == 0
+
+
+def test_fast_exp_matches_math_exp():
+    from numba import njit
+
+    from pointgs_stages.splat.cpu import _exp_nonpositive
+
+    @njit
+    def evaluate(x):
+        out = np.empty_like(x)
+        for i in range(x.shape[0]):
+            out[i] = _exp_nonpositive(x[i])
+        return out
+
+    x = -np.concatenate([np.linspace(0.0, 60.0, 200_001), np.linspace(60.0, 689.0, 5000)])
+    np.testing.assert_allclose(evaluate(x), np.exp(x), rtol=2e-11, atol=0)
+    assert evaluate(np.array([-0.0]))[0] == 1.0 and evaluate(np.array([-800.0, -np.inf]))[0] == 0.0
 
 
 def test_resolve_backend():

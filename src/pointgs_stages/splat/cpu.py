@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from pointgs_stages.splat.projection import TILE_SIZE, tile_ranges
+from pointgs_stages.splat.projection import TILE_SIZE
 from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_MIN
 
 # numba's default (OpenMP) layer wakes its workers with spin-then-sleep barriers: a parallel launch measured 11-27 ms
@@ -38,11 +38,140 @@ if "NUMBA_THREADING_LAYER" not in os.environ and numba.config.THREADING_LAYER ==
 # Footprint boxes are widened by this many pixels so float rounding can never cut off a pixel the alpha test keeps.
 _FOOTPRINT_MARGIN = 1e-3
 
+# LLVM may fuse multiply-adds and turn divisions by a loop invariant into multiplications by its reciprocal in the
+# pixel loops (~20% faster); no flag that assumes finite values or reorders sums. Both passes are compiled with the
+# same flags, so they take the same skip decisions.
+_PIXEL_FASTMATH = {"contract", "arcp"}
+
+# exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
+_EXP_STEPS = 8
+_EXP_STEP = math.log(2.0) / _EXP_STEPS
+_EXP_TABLE = np.array([2.0 ** (-n / _EXP_STEPS) for n in range(_EXP_STEPS * 1000)])  # below: exp(x) < 1e-300
+
+
+@njit(inline="always", cache=True, fastmath=False)
+def _exp_nonpositive(x):  # pragma: no cover - numba
+    """exp(x) for x <= 0, to 1e-11 relative (tested against math.exp); 0 below -690.
+
+    libm's exp is an opaque call that keeps numba from keeping the pixel loop in registers, and a long Horner
+    chain serialises; inlined, this short polynomial makes the compositing loops markedly faster (bench/rasterizer.py).
+    """
+    y = -x / _EXP_STEP
+    if y >= _EXP_STEPS * 1000 - 1:
+        return 0.0
+    n = int(y + 0.5)
+    g = (n - y) * _EXP_STEP
+    p = 1.0 + g * (1.0 + g * (1.0 / 2 + g * (1.0 / 6 + g * (1.0 / 24 + g * (1.0 / 120)))))
+    return p * _EXP_TABLE[n]
+
 
 @njit(cache=True)
-def _bin_tiles(order, ranges, tiles_x, n_tiles):  # pragma: no cover - numba
-    """Per-tile Gaussian lists in depth order by a counting sort over tiles (``order``: Gaussians by depth)."""
-    counts = np.zeros(n_tiles + 1, dtype=np.int64)
+def _stable_argsort(keys):  # pragma: no cover - numba
+    """Stable argsort of finite float64 keys: LSD radix sort on their bits, 8 bits per pass.
+
+    The bits of a double, with the sign bit flipped for positive values and all bits flipped for negative ones,
+    sort as unsigned integers like the values. A pass whose byte is the same for every key is skipped: depths
+    converted from float32 have 29 zero low mantissa bits and share most exponent bits, so a scene's sort costs
+    ~4 passes, ~3x faster than a comparison merge sort.
+    """
+    n = keys.shape[0]
+    raw = keys.view(np.uint64)
+    sign = np.uint64(1) << np.uint64(63)
+    bits = np.empty(n, dtype=np.uint64)
+    for i in range(n):
+        if keys[i] == 0.0:  # -0.0 ties with 0.0
+            bits[i] = sign
+        else:
+            bits[i] = ~raw[i] if raw[i] & sign else raw[i] | sign
+    order = np.arange(n)
+    scratch = np.empty(n, dtype=np.int64)
+    counts = np.zeros(257, dtype=np.int64)
+    for shift in range(0, 64, 8):
+        counts[:] = 0
+        for i in range(n):
+            counts[((bits[i] >> np.uint64(shift)) & np.uint64(255)) + 1] += 1
+        if counts.max() == n:
+            continue
+        for b in range(256):
+            counts[b + 1] += counts[b]
+        for i in range(n):
+            g = order[i]
+            byte = (bits[g] >> np.uint64(shift)) & np.uint64(255)
+            scratch[counts[byte]] = g
+            counts[byte] += 1
+        order, scratch = scratch, order
+    return order
+
+
+@njit(cache=True)
+def _prepare_kernel(means2d, conics, opacities, depths, radii, width, height):  # pragma: no cover - numba
+    """Footprints, tile ranges and the per-tile depth-ordered Gaussian lists in one pass over the Gaussians.
+
+    Returns:
+        offsets: Tile t's list is ``entries[offsets[t]:offsets[t + 1]]``. [T + 1] int64.
+        entries: Gaussian ids, per tile front to back (ties by id). [E] int64.
+        boxes: Inclusive pixel box (col0, col1, row0, row1) where alpha >= 1/255 can hold. [N, 4] int64.
+        levels: 2 ln(255 o), the ellipse q <= level of that box (0 for non-elliptic conics). [N] float64.
+        elliptic: Whether the conic is positive definite (else the box is the whole image). [N] bool.
+
+    The footprint: alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse
+    whose bounding box has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy). Gaussians that
+    can never reach 1/255 get an empty box; conics that are not positive definite get the whole image (the
+    per-pixel test decides). The tile ranges are ``projection.tile_ranges``' rule (3-sigma radius, as gsplat).
+    """
+    n = means2d.shape[0]
+    tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+    tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
+    boxes = np.empty((n, 4), dtype=np.int64)
+    levels = np.zeros(n)
+    elliptic = np.zeros(n, dtype=np.bool_)
+    ranges = np.zeros((n, 4), dtype=np.int64)
+    counts = np.zeros(tiles_x * tiles_y + 1, dtype=np.int64)
+    n_binned = 0
+    for g in range(n):
+        a = conics[g, 0]
+        b = conics[g, 1]
+        c = conics[g, 2]
+        det = a * c - b * b
+        level = 2.0 * math.log(max(opacities[g], 1e-300) / ALPHA_MIN)
+        positive = a > 0 and c > 0 and det > 0 and math.isfinite(det)
+        if positive:
+            half_x = math.sqrt(max(level, 0.0) * c / det) + _FOOTPRINT_MARGIN
+            half_y = math.sqrt(max(level, 0.0) * a / det) + _FOOTPRINT_MARGIN
+            # pixel centre col + 0.5 inside [mx - hx, mx + hx]
+            col0 = min(max(np.ceil(means2d[g, 0] - half_x - 0.5), -1.0), width)
+            col1 = min(max(np.floor(means2d[g, 0] + half_x - 0.5), -1.0), width)
+            row0 = min(max(np.ceil(means2d[g, 1] - half_y - 0.5), -1.0), height)
+            row1 = min(max(np.floor(means2d[g, 1] + half_y - 0.5), -1.0), height)
+            levels[g] = level
+            elliptic[g] = True
+        else:
+            col0, col1, row0, row1 = 0.0, width - 1.0, 0.0, height - 1.0
+        finite = math.isfinite(col0) and math.isfinite(col1) and math.isfinite(row0) and math.isfinite(row1)
+        if finite and level >= 0:
+            boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = int(col0), int(col1), int(row0), int(row1)
+        else:
+            boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = 0, -1, 0, -1
+        # tiles touched by the 3-sigma box
+        radius = radii[g] / TILE_SIZE
+        cx = means2d[g, 0] / TILE_SIZE
+        cy = means2d[g, 1] / TILE_SIZE
+        x0 = min(max(np.floor(cx - radius), 0.0), tiles_x)
+        x1 = min(max(np.ceil(cx + radius), 0.0), tiles_x)
+        y0 = min(max(np.floor(cy - radius), 0.0), tiles_y)
+        y1 = min(max(np.ceil(cy + radius), 0.0), tiles_y)
+        if radius > 0 and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(y0) and math.isfinite(y1):
+            ranges[g, 0], ranges[g, 1], ranges[g, 2], ranges[g, 3] = int(x0), int(x1), int(y0), int(y1)
+            if x1 > x0 and y1 > y0:
+                n_binned += 1
+    # only Gaussians that touch a tile are sorted (culled ones are often a large share of the scene)
+    binned = np.empty(n_binned, dtype=np.int64)
+    i = 0
+    for g in range(n):
+        if ranges[g, 1] > ranges[g, 0] and ranges[g, 3] > ranges[g, 2]:
+            binned[i] = g
+            i += 1
+    order = binned[_stable_argsort(depths[binned])]  # stable: ties go by id, as in the reference
     for i in range(order.shape[0]):
         g = order[i]
         for ty in range(ranges[g, 2], ranges[g, 3]):
@@ -58,43 +187,10 @@ def _bin_tiles(order, ranges, tiles_x, n_tiles):  # pragma: no cover - numba
                 tile = ty * tiles_x + tx
                 entries[cursor[tile]] = g
                 cursor[tile] += 1
-    return offsets, entries
+    return offsets, entries, boxes, levels, elliptic
 
 
-def _footprints(
-    means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where alpha >= 1/255 can hold: the ellipse q <= level and its inclusive pixel box.
-
-    Returns:
-        box (col0, col1, row0, row1) [N, 4] int64, level 2 ln(255 o) [N] float64, and whether the conic is
-        positive definite (else the box is the whole image and every pixel is tested) [N] bool.
-
-    alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse whose bounding box
-    has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy). Gaussians that can never reach
-    1/255 get an empty box; conics that are not positive definite get the whole image (the per-pixel test decides).
-    """
-    a, b, c = conics[:, 0], conics[:, 1], conics[:, 2]
-    det = a * c - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        level = 2.0 * np.log(np.maximum(opacities, 1e-300) / ALPHA_MIN)
-        positive = (a > 0) & (c > 0) & (det > 0) & np.isfinite(det)
-        half_x = np.sqrt(np.maximum(level, 0.0) * c / det) + _FOOTPRINT_MARGIN
-        half_y = np.sqrt(np.maximum(level, 0.0) * a / det) + _FOOTPRINT_MARGIN
-        # pixel centre col + 0.5 inside [mx - hx, mx + hx]
-        col0 = np.ceil(means2d[:, 0] - half_x - 0.5)
-        col1 = np.floor(means2d[:, 0] + half_x - 0.5)
-        row0 = np.ceil(means2d[:, 1] - half_y - 0.5)
-        row1 = np.floor(means2d[:, 1] + half_y - 0.5)
-    box = np.stack([col0, col1, row0, row1], axis=1)
-    box[~positive] = (0, width - 1, 0, height - 1)
-    box[:, 0:2] = np.clip(box[:, 0:2], -1, width)
-    box[:, 2:4] = np.clip(box[:, 2:4], -1, height)
-    box[~np.isfinite(box).all(axis=1) | (level < 0)] = (0, -1, 0, -1)
-    return box.astype(np.int64), np.where(positive, level, 0.0), positive
-
-
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=_PIXEL_FASTMATH)
 def _row_span(dy, mx, ca, cb, cc, level, elliptic, c0, c1):  # pragma: no cover - numba
     """Columns c0..c1 of one pixel row that lie inside the ellipse q <= level (where alpha >= 1/255 can hold).
 
@@ -113,7 +209,7 @@ def _row_span(dy, mx, ca, cb, cc, level, elliptic, c0, c1):  # pragma: no cover 
     return max(c0, lo), min(c1, hi)
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _forward_kernel(
     tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x
 ):  # pragma: no cover - numba
@@ -172,7 +268,7 @@ def _forward_kernel(
                     power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacity * math.exp(power))
+                    alpha = min(ALPHA_MAX, opacity * _exp_nonpositive(power))
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
@@ -203,7 +299,7 @@ def _forward_kernel(
     return out_color, out_transmittance, out_depth, out_last, entry_weight, visited
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _backward_kernel(
     tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
     final_transmittance, last_entry, grad_color, grad_alpha, grad_depth,
@@ -281,7 +377,7 @@ def _backward_kernel(
                     power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0:
                         continue
-                    gauss = math.exp(power)
+                    gauss = _exp_nonpositive(power)
                     raw_alpha = opacity * gauss
                     alpha = min(ALPHA_MAX, raw_alpha)
                     if alpha < ALPHA_MIN:
@@ -331,7 +427,7 @@ def _sum_by_gaussian(entries, values, n):  # pragma: no cover - numba
     return out
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _weights_kernel(
     tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, width, height, tiles_x, min_weight, tile_start,
     out_pixel, out_gaussian, out_weight, write,
@@ -376,7 +472,7 @@ def _weights_kernel(
                     power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacities[g] * math.exp(power))
+                    alpha = min(ALPHA_MAX, opacities[g] * _exp_nonpositive(power))
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
@@ -435,12 +531,11 @@ class _Prepared:
         self.opacities, self.depths = as64(opacities), as64(depths)
         self.width, self.height = width, height
         self.tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
-        tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
-        ranges = tile_ranges(means2d, radii, width, height)
-        order = np.argsort(self.depths, kind="stable")
-        self.offsets, self.entries = _bin_tiles(order, ranges, self.tiles_x, self.tiles_x * tiles_y)
+        radii64 = np.ascontiguousarray(radii.detach().to("cpu").numpy().astype(np.float64))
+        self.offsets, self.entries, self.boxes, self.levels, self.elliptic = _prepare_kernel(
+            self.means2d, self.conics, self.opacities, self.depths, radii64, width, height
+        )
         self.tile_order = _balanced_tile_order(self.offsets)
-        self.boxes, self.levels, self.elliptic = _footprints(self.means2d, self.conics, self.opacities, width, height)
 
 
 class _RasterizeFunction(torch.autograd.Function):
