@@ -264,6 +264,74 @@ def test_pool_weights_keeps_heaviest_entries_per_pixel():
     np.testing.assert_allclose(view.weights, [0.5, 0.3, 0.2, 0.05])
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pool_weights_equals_reference_on_random_triplets(seed):
+    rng = np.random.default_rng(seed)
+    for trial in range(12):
+        n_entries, n_pixels = int(rng.integers(0, 3000)), int(rng.integers(1, 300))
+        pixel = rng.integers(0, n_pixels, n_entries)
+        gauss = rng.integers(0, 50, n_entries)
+        # even trials: few distinct weights, so ties decide which entries are kept and in which order
+        weight = (rng.choice([0.1, 0.2, 0.5], n_entries) if trial % 2 == 0 else rng.random(n_entries)).astype(np.float32)
+        pool = np.sort(rng.choice(n_pixels + 10, size=int(rng.integers(0, n_pixels + 10)), replace=False))
+        max_entries = int(rng.integers(1, 100))  # long rows (> 64 entries) take the merge-sort path
+        fast = distill.pool_weights(pixel, gauss, weight, pool, max_entries)
+        reference = distill.pool_weights_reference(pixel, gauss, weight, pool, max_entries)
+        for field in ("pixels", "row_ptr", "gaussians", "weights"):
+            np.testing.assert_array_equal(getattr(fast, field), getattr(reference, field), err_msg=field)
+            assert getattr(fast, field).dtype == getattr(reference, field).dtype
+
+
+def test_bag_sum_matches_embedding_bag_and_its_gradient():
+    rng = np.random.default_rng(3)
+    table = torch.from_numpy(rng.normal(size=(40, 6)).astype(np.float32)).requires_grad_(True)
+    counts = rng.integers(0, 5, 25)  # some empty bags
+    bag_ptr = np.concatenate([[0], np.cumsum(counts)])
+    index = rng.integers(0, 40, bag_ptr[-1])
+    weight = rng.random(bag_ptr[-1]).astype(np.float32)
+    out = distill.bag_sum(table, bag_ptr, index, weight)
+    upstream = torch.from_numpy(rng.normal(size=out.shape).astype(np.float32))
+    (grad,) = torch.autograd.grad((out * upstream).sum(), table)
+    ref_table = table.detach().clone().requires_grad_(True)
+    ref = torch.nn.functional.embedding_bag(
+        torch.from_numpy(index), ref_table, torch.from_numpy(bag_ptr[:-1]), mode="sum",
+        per_sample_weights=torch.from_numpy(weight),
+    )  # fmt: skip
+    (ref_grad,) = torch.autograd.grad((ref * upstream).sum(), ref_table)
+    torch.testing.assert_close(out, ref.detach(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-5, atol=1e-6)
+
+
+def test_unique_inverse_equals_numpy_unique():
+    values = np.random.default_rng(4).integers(0, 1000, 5000)
+    unique, inverse = distill.unique_inverse(values, 1000)
+    ref_unique, ref_inverse = np.unique(values, return_inverse=True)
+    np.testing.assert_array_equal(unique, ref_unique)
+    np.testing.assert_array_equal(inverse, ref_inverse)
+    np.testing.assert_array_equal(unique[inverse], values)
+
+
+def test_lazy_adam_equals_sparse_adam():
+    rng = np.random.default_rng(6)
+    start = torch.from_numpy(rng.normal(size=(30, 4)).astype(np.float32))
+    embedding = torch.nn.Embedding(30, 4, sparse=True)
+    with torch.no_grad():
+        embedding.weight.copy_(start)
+    sparse_adam = torch.optim.SparseAdam(list(embedding.parameters()), lr=0.01)
+    table = start.clone()
+    lazy = distill.LazyAdam(table, lr=0.01)
+    for _ in range(5):
+        rows = torch.from_numpy(np.sort(rng.choice(30, size=8, replace=False)))
+        target = torch.from_numpy(rng.normal(size=(8, 4)).astype(np.float32))
+        sparse_adam.zero_grad()
+        ((embedding(rows) - target) ** 2).sum().backward()
+        sparse_adam.step()
+        leaf = table[rows].requires_grad_(True)
+        ((leaf - target) ** 2).sum().backward()
+        lazy.step(rows, leaf.grad)
+    torch.testing.assert_close(table, embedding.weight.detach(), rtol=0, atol=1e-7)
+
+
 # --------------------------------------------------------------------------------------------------------------
 # stage runs
 

@@ -43,6 +43,7 @@ CLI::
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -256,6 +257,101 @@ def smoothed_features(raw: torch.Tensor, neighbours: torch.Tensor) -> torch.Tens
     return torch.nn.functional.normalize(normed.mean(dim=1), dim=-1)
 
 
+@njit(parallel=True, cache=True)
+def _bag_sum_kernel(table, bag_ptr, index, weight):  # pragma: no cover - compiled
+    n_bags, dim = len(bag_ptr) - 1, table.shape[1]
+    out = np.zeros((n_bags, dim), np.float32)
+    for b in prange(n_bags):
+        for e in range(bag_ptr[b], bag_ptr[b + 1]):
+            w, row = weight[e], index[e]
+            for c in range(dim):
+                out[b, c] += w * table[row, c]
+    return out
+
+
+@njit(cache=True)
+def _bag_sum_backward_kernel(grad, bag_ptr, index, weight, n_table):  # pragma: no cover - compiled
+    # serial: entries of different bags scatter into the same table rows
+    dim = grad.shape[1]
+    out = np.zeros((n_table, dim), np.float32)
+    for b in range(len(bag_ptr) - 1):
+        for e in range(bag_ptr[b], bag_ptr[b + 1]):
+            w, row = weight[e], index[e]
+            for c in range(dim):
+                out[row, c] += w * grad[b, c]
+    return out
+
+
+class _BagSum(torch.autograd.Function):
+    """``out[b] = sum_e weight[e] table[index[e]]`` over the entries e of bag b (a CSR matrix times ``table``)."""
+
+    @staticmethod
+    def forward(ctx, table, bag_ptr, index, weight):  # noqa: D102
+        ctx.bags = (bag_ptr, index, weight, table.shape[0])
+        return torch.from_numpy(_bag_sum_kernel(table.detach().numpy(), bag_ptr, index, weight))
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        bag_ptr, index, weight, n_table = ctx.bags
+        grad_np = np.ascontiguousarray(grad.detach().numpy(), dtype=np.float32)
+        return torch.from_numpy(_bag_sum_backward_kernel(grad_np, bag_ptr, index, weight, n_table)), None, None, None
+
+
+def bag_sum(table: torch.Tensor, bag_ptr: np.ndarray, index: np.ndarray, weight: np.ndarray) -> torch.Tensor:
+    """Weighted sums of table rows, differentiable in ``table`` (numba; equals ``embedding_bag(mode="sum")``).
+
+    Args:
+        table: The rows to combine (contiguous float32). [T, D].
+        bag_ptr: Bag b holds the entries ``[bag_ptr[b], bag_ptr[b + 1])``. [B + 1] int64.
+        index: Table row of each entry. [E] int64.
+        weight: Weight of each entry. [E] float32.
+
+    Returns:
+        The bag sums. [B, D] float32.
+    """
+    return _BagSum.apply(table, np.ascontiguousarray(bag_ptr, np.int64), np.ascontiguousarray(index, np.int64),
+                         np.ascontiguousarray(weight, np.float32))  # fmt: skip
+
+
+def unique_inverse(values: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` for integers in [0, size) through a presence table (no sort)."""
+    present = np.zeros(size, bool)
+    present[values] = True
+    unique = np.flatnonzero(present)
+    position = np.empty(size, np.int64)
+    position[unique] = np.arange(len(unique))
+    return unique, position[values]
+
+
+class LazyAdam:
+    """Adam on the rows of a dense table that received a gradient; the arithmetic of ``torch.optim.SparseAdam``.
+
+    As SparseAdam, the step count (bias correction) is shared by all rows and rows without a gradient do not move,
+    but the gradient arrives as dense values for given unique rows, so no sparse tensor is built or coalesced.
+    """
+
+    def __init__(self, table: torch.Tensor, lr: float, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.table, self.lr, self.betas, self.eps = table, lr, betas, eps
+        self.exp_avg = torch.zeros_like(table)
+        self.exp_avg_sq = torch.zeros_like(table)
+        self.steps = 0
+
+    def step(self, rows: torch.Tensor, grad: torch.Tensor) -> None:
+        """One update of ``table[rows]`` with their gradient. rows: unique indices [R] int64; grad: [R, D]."""
+        beta1, beta2 = self.betas
+        self.steps += 1
+        old_exp_avg = self.exp_avg[rows]
+        exp_avg_update = grad.sub(old_exp_avg).mul_(1 - beta1)
+        self.exp_avg[rows] = old_exp_avg + exp_avg_update
+        old_exp_avg_sq = self.exp_avg_sq[rows]
+        exp_avg_sq_update = grad.pow(2).sub_(old_exp_avg_sq).mul_(1 - beta2)
+        self.exp_avg_sq[rows] = old_exp_avg_sq + exp_avg_sq_update
+        numer = exp_avg_update.add_(old_exp_avg)
+        denom = exp_avg_sq_update.add_(old_exp_avg_sq).sqrt_().add_(self.eps)
+        step_size = self.lr * math.sqrt(1 - beta2**self.steps) / (1 - beta1**self.steps)
+        self.table[rows] = self.table[rows] + (-step_size * numer.div_(denom))
+
+
 # --------------------------------------------------------------------------------------------------------------
 # Sparse per-view compositing weights
 
@@ -281,7 +377,7 @@ class ViewWeights:
         return self.pixels.nbytes + self.row_ptr.nbytes + self.gaussians.nbytes + self.weights.nbytes
 
 
-def pool_weights(
+def pool_weights_reference(
     pixel_index: np.ndarray,
     gaussian_index: np.ndarray,
     weight: np.ndarray,
@@ -289,6 +385,9 @@ def pool_weights(
     max_entries: int,
 ) -> ViewWeights:
     """Restricts a view's per-pixel compositing entries to a pool of pixels, keeping each pixel's heaviest ones.
+
+    The plain numpy version (searchsorted + a global lexsort); :func:`pool_weights` computes the same faster and is
+    tested against it.
 
     Args:
         pixel_index: Flat pixel of each entry. [E] int.
@@ -317,6 +416,95 @@ def pool_weights(
     row_ptr = np.zeros(len(pool_pixels) + 1, np.int64)
     row_ptr[1:] = np.cumsum(np.bincount(row, minlength=len(pool_pixels)))
     return ViewWeights(pool_pixels.astype(np.int32), row_ptr, gauss.astype(np.int32), w.astype(np.float32))
+
+
+@njit(cache=True)
+def _bucket_by_row_kernel(pixel_index, row_of_pixel, n_rows):  # pragma: no cover - compiled
+    # counting sort of the pool's entries by row; stable, so entries keep their input order within a row
+    counts = np.zeros(n_rows, np.int64)
+    for e in range(len(pixel_index)):
+        r = row_of_pixel[pixel_index[e]]
+        if r >= 0:
+            counts[r] += 1
+    starts = np.zeros(n_rows + 1, np.int64)
+    for r in range(n_rows):
+        starts[r + 1] = starts[r] + counts[r]
+    entries = np.empty(starts[n_rows], np.int64)
+    fill = starts[:n_rows].copy()
+    for e in range(len(pixel_index)):
+        r = row_of_pixel[pixel_index[e]]
+        if r >= 0:
+            entries[fill[r]] = e
+            fill[r] += 1
+    return starts, entries
+
+
+@njit(parallel=True, cache=True)
+def _heaviest_per_row_kernel(starts, entries, gaussian_index, weight, max_entries):  # pragma: no cover - compiled
+    n_rows = len(starts) - 1
+    row_ptr = np.zeros(n_rows + 1, np.int64)
+    for r in range(n_rows):
+        row_ptr[r + 1] = row_ptr[r] + min(starts[r + 1] - starts[r], max_entries)
+    gauss_out = np.empty(row_ptr[n_rows], np.int32)
+    weight_out = np.empty(row_ptr[n_rows], np.float32)
+    for r in prange(n_rows):
+        lo, hi = starts[r], starts[r + 1]
+        n = hi - lo
+        if n == 0:
+            continue
+        # stable sort of the row by descending weight (ties keep their input order, as the reference's lexsort):
+        # insertion sort for the usual short rows, merge sort for long ones
+        if n <= 64:
+            order = np.empty(n, np.int64)
+            for a in range(n):
+                e = entries[lo + a]
+                b = a
+                while b > 0 and weight[order[b - 1]] < weight[e]:
+                    order[b] = order[b - 1]
+                    b -= 1
+                order[b] = e
+        else:
+            order = entries[lo:hi][np.argsort(-weight[entries[lo:hi]], kind="mergesort")]
+        out = row_ptr[r]
+        for k in range(row_ptr[r + 1] - row_ptr[r]):
+            gauss_out[out + k] = gaussian_index[order[k]]
+            weight_out[out + k] = weight[order[k]]
+    return row_ptr, gauss_out, weight_out
+
+
+def pool_weights(
+    pixel_index: np.ndarray,
+    gaussian_index: np.ndarray,
+    weight: np.ndarray,
+    pool_pixels: np.ndarray,
+    max_entries: int,
+) -> ViewWeights:
+    """Restricts a view's per-pixel compositing entries to a pool of pixels, keeping each pixel's heaviest ones.
+
+    A pixel -> pool row look-up table and a counting sort by row replace a search and a global sort over all
+    entries; each row is then sorted on its own (numba, rows in parallel). Equals :func:`pool_weights_reference`.
+
+    Args:
+        pixel_index: Flat pixel of each entry (>= 0). [E] int.
+        gaussian_index: Gaussian of each entry. [E] int.
+        weight: Compositing weight of each entry. [E] float.
+        pool_pixels: The pixels to keep, sorted ascending, unique. [P] int.
+        max_entries: At most this many entries per pixel (the heaviest; among equal weights the earlier entries).
+
+    Returns:
+        The pool's CSR rows in ``pool_pixels`` order (a pool pixel no Gaussian reaches has an empty row).
+    """
+    pixel_index = np.ascontiguousarray(pixel_index, dtype=np.int64)
+    pool_pixels = np.asarray(pool_pixels, dtype=np.int64)
+    n_pixels = int(max(pixel_index.max(initial=-1), pool_pixels.max(initial=-1))) + 1
+    row_of_pixel = np.full(n_pixels, -1, np.int64)
+    row_of_pixel[pool_pixels] = np.arange(len(pool_pixels))
+    starts, entries = _bucket_by_row_kernel(pixel_index, row_of_pixel, len(pool_pixels))
+    row_ptr, gauss, w = _heaviest_per_row_kernel(
+        starts, entries, np.ascontiguousarray(gaussian_index, dtype=np.int64),
+        np.ascontiguousarray(weight, dtype=np.float32), int(max_entries),
+    )  # fmt: skip
+    return ViewWeights(pool_pixels.astype(np.int32), row_ptr, gauss, w)
 
 
 def gather_rows(view: ViewWeights, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -546,51 +734,69 @@ def correspondence_loss(
 # against them).
 
 
-@njit(parallel=True, cache=True)
-def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above):  # pragma: no cover
+@njit(inline="always")
+def _folded_row(task, which, p):  # pragma: no cover - compiled
+    # Pair rows i and p - 1 - i in one parallel task: row i has p - 1 - i pairs (j > i), so every task has p - 1
+    # pairs and the static schedule splits the triangle evenly. Returns -1 for the duplicate middle row.
+    first = np.int64(task)  # prange indices may be unsigned; mixing them with signed ints gives floats
+    if which == 0:
+        return first
+    last = np.int64(p) - 1 - first
+    return last if last != first else np.int64(-1)
+
+
+@njit(cache=True)
+def _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts):  # pragma: no cover
+    # the inner loops are branch-free (selects on 0/1 values) so they vectorise: the pair kinds are close to random
     m, p = member.shape
     s_count = len(thresholds)
+    full = (1 << s_count) - 1
+    first = np.full(p, m, dtype=np.int64)  # first (finest) mask shared with pixel j
+    for a in range(m - 1, -1, -1):
+        if member[a, i]:
+            for j in range(i + 1, p):
+                first[j] = a if member[a, j] else first[j]
+    row_bits = np.zeros(p, dtype=np.int64)
+    hard = np.zeros(p, dtype=np.uint8)
+    # scale-major inner loops keep corr_f reads contiguous
+    for s in range(s_count):
+        t = thresholds[s]
+        ti = tight[s, i]
+        ti_valid = ti < m
+        bit = np.int64(1) << s
+        for j in range(i + 1, p):
+            corresponds = (first[j] < t) | (ti_valid & (ti == tight[s, j]))
+            c = corr_f[s, i, j]
+            row_bits[j] |= bit * corresponds
+            hard[j] |= np.uint8(4) * (corresponds & (c < hard_pos_below)) | np.uint8(8) * (
+                (not corresponds) & (c > hard_neg_above)
+            )
+    for j in range(i + 1, p):
+        b = row_bits[j]
+        bits[i, j] = b
+        if b == 0:
+            kind[i, j] = 1 | hard[j]
+            counts[i, 0] += 1
+        elif b == full:
+            kind[i, j] = 2 | hard[j]
+            counts[i, 1] += 1
+        else:
+            kind[i, j] = 3 | hard[j]
+            counts[i, 2] += 1
+
+
+@njit(parallel=True, cache=True)
+def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above):  # pragma: no cover
+    p = member.shape[1]
     bits = np.zeros((p, p), dtype=np.int64)  # bit s set where the pair corresponds at scale s
     # kind: 1 consistent negative, 2 consistent positive, 3 inconsistent; +4 hard positive, +8 hard negative
     kind = np.zeros((p, p), dtype=np.uint8)
     counts = np.zeros((p, 3), dtype=np.int64)
-    full = (1 << s_count) - 1
-    for i in prange(p):
-        own = np.empty(m, dtype=np.int64)
-        n_own = 0
-        for a in range(m):
-            if member[a, i]:
-                own[n_own] = a
-                n_own += 1
-        first = np.full(p, m, dtype=np.int64)  # first (finest) mask shared with pixel j
-        for j in range(i + 1, p):
-            for k in range(n_own):
-                if member[own[k], j]:
-                    first[j] = own[k]
-                    break
-        hard = np.zeros(p, dtype=np.uint8)
-        # scale-major inner loops keep corr_f reads contiguous
-        for s in range(s_count):
-            t = thresholds[s]
-            ti = tight[s, i]
-            for j in range(i + 1, p):
-                if first[j] < t or (ti < m and ti == tight[s, j]):
-                    bits[i, j] |= 1 << s
-                    if corr_f[s, i, j] < hard_pos_below:
-                        hard[j] |= 4
-                elif corr_f[s, i, j] > hard_neg_above:
-                    hard[j] |= 8
-        for j in range(i + 1, p):
-            b = bits[i, j]
-            if b == 0:
-                kind[i, j] = 1 | hard[j]
-                counts[i, 0] += 1
-            elif b == full:
-                kind[i, j] = 2 | hard[j]
-                counts[i, 1] += 1
-            else:
-                kind[i, j] = 3 | hard[j]
-                counts[i, 2] += 1
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i >= 0:
+                _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts)
     return bits, kind, counts.sum(axis=0)
 
 
@@ -599,50 +805,70 @@ def _select_kernel(kind, draw, p_pos, p_neg):  # pragma: no cover - compiled
     p = kind.shape[0]
     selected = np.zeros((p, p), dtype=np.uint8)  # bit 1 positive term, bit 2 negative term
     counts = np.zeros((p, 2), dtype=np.int64)
-    for i in prange(p):
-        for j in range(i + 1, p):
-            k = kind[i, j]
-            base = k & 3
-            sel = 0
-            if base == 3 or (k & 4) or (base == 2 and draw[i, j] < p_pos):
-                sel |= 1
-                counts[i, 0] += 1
-            if base == 3 or (k & 8) or (base == 1 and draw[i, j] < p_neg):
-                sel |= 2
-                counts[i, 1] += 1
-            selected[i, j] = sel
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i < 0:
+                continue
+            for j in range(i + 1, p):
+                k = kind[i, j]
+                base = k & 3
+                sel = 0
+                if base == 3 or (k & 4) or (base == 2 and draw[i, j] < p_pos):
+                    sel |= 1
+                    counts[i, 0] += 1
+                if base == 3 or (k & 8) or (base == 1 and draw[i, j] < p_neg):
+                    sel |= 2
+                    counts[i, 1] += 1
+                selected[i, j] = sel
     return selected, counts.sum(axis=0)
+
+
+@njit(cache=True, fastmath={"reassoc", "nsz"})
+def _loss_grad_row(i, bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
+    # reassoc lets the row's loss sum vectorise (it is only reported; the gradient does not depend on it)
+    s_count, p, _ = corr_f.shape
+    a_min, a_max = area.min(), area.max()
+    ratio_max = (a_max * a_max) / (a_min * a_min)
+    span = ratio_max - 1.0
+    # per pair j: its gradient in the positive (negative) term at a scale where it is of that kind; 0 unselected
+    pos_coeff = np.zeros(p, np.float32)
+    neg_coeff = np.zeros(p, np.float32)
+    for j in range(i + 1, p):
+        ratio = max((a_max * a_max) / (area[i] * area[j]), 1.0)
+        weight = 1.0 + (ratio - 1.0) / span * (max_weight - 1.0) if span > 1e-12 else 1.0
+        sel = selected[i, j]
+        pos_coeff[j] = -weight * pos_scale if sel & 1 else 0.0
+        neg_coeff[j] = weight * neg_scale if sel & 2 else 0.0
+    one = np.float32(1.0)
+    total = 0.0
+    # branch-free inner loop (the pair kinds are close to random, so branches were mispredicted)
+    for s in range(s_count):
+        row_total = np.float32(0.0)
+        for j in range(i + 1, p):
+            c = corr_f[s, i, j]
+            positive = np.float32((bits[i, j] >> s) & 1)
+            active = np.float32(c > 0)
+            positive_gate = active if clamp_positive else one
+            g = positive * positive_gate * pos_coeff[j] + (one - positive) * active * neg_coeff[j]
+            grad[s, i, j] = g
+            row_total += g * c
+        total += row_total
+    return total
 
 
 @njit(parallel=True, cache=True)
 def _loss_grad_kernel(bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
     # writes every upper-triangle entry of grad (its other entries must be and stay 0)
-    s_count, p, _ = corr_f.shape
-    a_min, a_max = area.min(), area.max()
-    ratio_max = (a_max * a_max) / (a_min * a_min)
-    span = ratio_max - 1.0
+    p = corr_f.shape[1]
     rows = np.zeros(p)
-    for i in prange(p):
-        weight = np.empty(p)
-        for j in range(i + 1, p):
-            ratio = max((a_max * a_max) / (area[i] * area[j]), 1.0)
-            weight[j] = 1.0 + (ratio - 1.0) / span * (max_weight - 1.0) if span > 1e-12 else 1.0
-        total = 0.0
-        for s in range(s_count):
-            for j in range(i + 1, p):
-                grad[s, i, j] = 0.0
-                sel = selected[i, j]
-                if sel == 0:
-                    continue
-                c = corr_f[s, i, j]
-                if (bits[i, j] >> s) & 1:
-                    if (sel & 1) and (c > 0 or not clamp_positive):
-                        total -= weight[j] * pos_scale * c
-                        grad[s, i, j] = -weight[j] * pos_scale
-                elif (sel & 2) and c > 0:
-                    total += weight[j] * neg_scale * c
-                    grad[s, i, j] = weight[j] * neg_scale
-        rows[i] = total
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i >= 0:
+                rows[i] = _loss_grad_row(
+                    i, bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad
+                )
     return rows.sum()
 
 
@@ -808,20 +1034,18 @@ def train_features(
     generator = torch.Generator().manual_seed(config.seed)
     n_gaussians, dim = len(means), config.feature_dim
     table = quantile_table(all_mask_scales, config.quantile_bins)
-    neighbours = torch.from_numpy(knn_table(means, config.knn_smooth))
+    neighbours = knn_table(means, config.knn_smooth)
     k = neighbours.shape[1]
     k_train = max(1, int(k * config.smooth_dropout)) if k > 1 else 1
     knn_s = time.perf_counter() - start
 
-    raw = torch.nn.Embedding(n_gaussians, dim, sparse=True)
-    with torch.no_grad():
-        raw.weight.copy_(torch.randn((n_gaussians, dim), generator=generator) * config.init_std)
+    raw = torch.randn((n_gaussians, dim), generator=generator) * config.init_std
     gate = ScaleGate(dim)
     with torch.no_grad():  # deterministic gate initialisation from our generator
         bound = 1.0
         gate.linear.weight.copy_((torch.rand((dim, 1), generator=generator) * 2 - 1) * bound)
         gate.linear.bias.copy_((torch.rand(dim, generator=generator) * 2 - 1) * bound)
-    feature_opt = torch.optim.SparseAdam(list(raw.parameters()), lr=config.lr)
+    feature_opt = LazyAdam(raw, config.lr)
     gate_opt = torch.optim.Adam(gate.parameters(), lr=config.lr)
 
     usable = [i for i, vw in enumerate(view_weights) if len(vw.pixels) and vw.row_ptr[-1] > 0]
@@ -848,17 +1072,19 @@ def train_features(
         quantiles = torch.from_numpy(scale_to_quantile(scales, table))
 
         out_row, gauss, w = gather_rows(vw, rows)
-        unique, inverse = np.unique(gauss, return_inverse=True)
+        unique, inverse = unique_inverse(gauss, n_gaussians)
         columns = torch.randperm(k, generator=generator)[:k_train] if k_train < k else torch.arange(k)
-        nbr = neighbours[torch.from_numpy(unique)][:, columns]
-        flat_nbr, nbr_inverse = torch.unique(nbr.reshape(-1), return_inverse=True)
-        normed = unit_rows(raw(flat_nbr))  # sparse gradient on just these rows
-        # fused gather-mean (smoothing) and gather-weighted-sum (compositing); same maths as smoothed_features
-        smooth = unit_rows(torch.nn.functional.embedding_bag(nbr_inverse.reshape(nbr.shape), normed, mode="mean"))
-        bag_starts = torch.from_numpy(np.searchsorted(out_row, np.arange(len(rows))))
-        rendered = torch.nn.functional.embedding_bag(
-            torch.from_numpy(inverse), smooth, bag_starts, mode="sum", per_sample_weights=torch.from_numpy(w)
+        nbr = neighbours[unique][:, columns.numpy()]
+        flat_nbr, nbr_inverse = unique_inverse(nbr.reshape(-1), n_gaussians)
+        flat_rows = torch.from_numpy(flat_nbr)
+        leaf = raw[flat_rows].requires_grad_(True)  # the only rows that get a gradient (lazy Adam)
+        normed = unit_rows(leaf)
+        # gather-mean (smoothing) and gather-weighted-sum (compositing); same maths as smoothed_features
+        n_bags = len(unique)
+        smooth = unit_rows(
+            bag_sum(normed, np.arange(n_bags + 1) * nbr.shape[1], nbr_inverse, np.full(nbr.size, 1.0 / nbr.shape[1]))
         )
+        rendered = bag_sum(smooth, np.searchsorted(out_row, np.arange(len(rows) + 1)), inverse, w)
 
         gates = gate(quantiles)  # [S, D]
         gated = unit_rows(rendered[None, :, :] * gates[:, None, :])
@@ -867,10 +1093,9 @@ def train_features(
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
         loss = loss + config.norm_weight * norm_reg
 
-        feature_opt.zero_grad(set_to_none=True)
         gate_opt.zero_grad(set_to_none=True)
         loss.backward()
-        feature_opt.step()
+        feature_opt.step(flat_rows, leaf.grad)
         gate_opt.step()
         losses[it] = float(loss.detach())
         progress.update(it + 1, f"loss {losses[max(0, it - 49) : it + 1].mean():.4f}")
@@ -880,7 +1105,7 @@ def train_features(
         final = np.empty((n_gaussians, dim), np.float32)
         chunk = 65536
         for lo in range(0, n_gaussians, chunk):
-            final[lo : lo + chunk] = smoothed_features(raw.weight, neighbours[lo : lo + chunk]).numpy()
+            final[lo : lo + chunk] = smoothed_features(raw, torch.from_numpy(neighbours[lo : lo + chunk])).numpy()
     return DistillResult(
         features=final,
         gate_weight=gate.linear.weight.detach().numpy().reshape(-1).astype(np.float32),
