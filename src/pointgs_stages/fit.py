@@ -77,7 +77,10 @@ class FitConfig:
         max_init_gaussians: budget of initial Gaussians; more input points are voxel-downsampled to it.
         sh_degree: degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from
             the start (no progressive degree schedule).
-        init_opacity: opacity of every initial Gaussian.
+        init_opacity: opacity of every initial Gaussian. 3D-GS starts SfM points at 0.1; our points are dense
+            samples of the surfaces themselves, and 0.5 lets pixels saturate after a few layers: on a demo part
+            (bench/fit.py) it fitted to 26.09 dB held-out against 25.95 dB for 0.1, and at 450 iterations it ran
+            2.3x as many iterations per second (fewer semi-transparent layers per pixel for the rasterizer).
         lr_means: initial learning rate of the positions, times the scene extent (3D-GS: 1.6e-4).
         lr_means_final: final position rate, times the scene extent, reached exponentially at the last iteration.
         lr_sh: learning rate of the degree-0 SH coefficient (higher degrees use lr_sh / 20 as 3D-GS).
@@ -112,7 +115,7 @@ class FitConfig:
     iterations: int = 700
     max_init_gaussians: int = 60000
     sh_degree: int = 0
-    init_opacity: float = 0.1
+    init_opacity: float = 0.5
     lr_means: float = 1.6e-4
     lr_means_final: float = 1.6e-6
     lr_sh: float = 0.0025

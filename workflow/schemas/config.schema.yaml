@@ -199,8 +199,9 @@ properties:
           start (no progressive degree schedule).'
       init_opacity:
         type: number
-        default: 0.1
-        description: opacity of every initial Gaussian.
+        default: 0.5
+        description: opacity of every initial Gaussian (3D-GS starts SfM points at 0.1; our points are dense surface
+          samples, and 0.5 fits as well and faster, see FitConfig).
       lr_means:
         type: number
         default: 0.00016
