@@ -15,7 +15,7 @@ from pointgs_stages.cluster import ClusterConfig
 from pointgs_stages.cluster import run as cluster_run
 from pointgs_stages.distill import DistillConfig
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5
-from pointgs_stages.io.masks import pack_masks
+from pointgs_stages.io.masks import pack_masks, unpack_mask
 
 # --------------------------------------------------------------------------------------------------------------
 # toy scene: two boxes of Gaussians seen by a ring of cameras, masks from rendering which box each pixel shows
@@ -280,6 +280,29 @@ def test_pool_weights_equals_reference_on_random_triplets(seed):
         for field in ("pixels", "row_ptr", "gaussians", "weights"):
             np.testing.assert_array_equal(getattr(fast, field), getattr(reference, field), err_msg=field)
             assert getattr(fast, field).dtype == getattr(reference, field).dtype
+
+
+def test_covered_pixels_equals_union_of_decoded_masks():
+    rng = np.random.default_rng(7)
+    height, width = 9, 13
+    masks = [rng.random((height, width)) < q for q in (0.05, 0.3, 0.6)]
+    masks += [np.ones((height, width), bool), np.zeros((height, width), bool)]  # first run of zeros has length 0
+    runs, offsets = pack_masks(masks)
+    for subset in ([0], [1, 2], [0, 1, 2, 3], [4], [0, 4]):
+        ids = np.array(subset)
+        view = distill.view_masks(runs, offsets, ids, np.arange(len(masks), dtype=float), np.ones(len(masks)))
+        expected = np.any([unpack_mask(runs, offsets, int(i), height, width) for i in ids], axis=0).ravel()
+        np.testing.assert_array_equal(distill.covered_pixels(view, height * width), expected)
+
+
+def test_bad_rle_mask_is_named(tmp_path, capsys):
+    paths, _ = make_two_boxes(tmp_path, n_per_box=10, size=16, n_views=2)
+    with h5py.File(paths["masks"], "r+") as f:
+        runs = f["runs"][()]
+        runs[f["offsets"][1] - 1] += 3  # mask 0's runs no longer sum to 16 x 16
+        f["runs"][...] = runs
+    assert _run_distill(paths, tmp_path / "f.h5", **dict(TOY, iterations=2)) == 2
+    assert "mask 0 of view 0 is not a 16x16 RLE mask" in capsys.readouterr().err
 
 
 def test_bag_sum_matches_embedding_bag_and_its_gradient():

@@ -57,7 +57,6 @@ from numba import njit, prange
 from pointgs_stages.cli import Progress, config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5
-from pointgs_stages.io.masks import unpack_mask
 
 log = logging.getLogger("pointgs.distill")
 
@@ -222,20 +221,54 @@ def knn_table(means: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(index, dtype=np.int64).reshape(len(means), k)
 
 
+@njit(cache=True)
+def _unit_rows_kernel(x):  # pragma: no cover - compiled
+    n, dim = x.shape
+    y = np.empty_like(x)
+    norm = np.empty(n, x.dtype)
+    for r in range(n):
+        total = 0.0
+        for c in range(dim):
+            total += x[r, c] * x[r, c]
+        norm[r] = max(np.sqrt(total), 1e-12)
+        for c in range(dim):
+            y[r, c] = x[r, c] / norm[r]
+    return y, norm
+
+
+@njit(cache=True)
+def _unit_rows_backward_kernel(grad, y, norm):  # pragma: no cover - compiled
+    n, dim = grad.shape
+    out = np.empty_like(grad)
+    for r in range(n):
+        dot = 0.0
+        for c in range(dim):
+            dot += grad[r, c] * y[r, c]
+        for c in range(dim):
+            out[r, c] = (grad[r, c] - y[r, c] * dot) / norm[r]
+    return out
+
+
 class _Unit(torch.autograd.Function):
-    """Row-wise L2 normalisation with a lean backward ``(g - y (g . y)) / |x|`` (torch's is several times slower)."""
+    """Row-wise L2 normalisation with a lean backward ``(g - y (g . y)) / |x|`` (torch's is several times slower).
+
+    Serial numba loops: the tensors are small, and a few dozen torch ops per iteration, each a parallel region of
+    torch's OpenMP pool next to numba's, cost more in thread hand-over than in arithmetic.
+    """
 
     @staticmethod
     def forward(ctx, x):  # noqa: D102
-        norm = torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min_(1e-12)
-        y = x / norm
-        ctx.save_for_backward(y, norm)
-        return y
+        shape = x.shape
+        y, norm = _unit_rows_kernel(np.ascontiguousarray(x.detach().numpy()).reshape(-1, shape[-1]))
+        ctx.saved = (y, norm)
+        return torch.from_numpy(y).reshape(shape)
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
-        y, norm = ctx.saved_tensors
-        return (grad - y * (grad * y).sum(dim=-1, keepdim=True)) / norm
+        y, norm = ctx.saved
+        shape = grad.shape
+        grad_np = np.ascontiguousarray(grad.detach().numpy(), dtype=y.dtype).reshape(-1, shape[-1])
+        return torch.from_numpy(_unit_rows_backward_kernel(grad_np, y, norm)).reshape(shape)
 
 
 def unit_rows(x: torch.Tensor) -> torch.Tensor:
@@ -257,11 +290,12 @@ def smoothed_features(raw: torch.Tensor, neighbours: torch.Tensor) -> torch.Tens
     return torch.nn.functional.normalize(normed.mean(dim=1), dim=-1)
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def _bag_sum_kernel(table, bag_ptr, index, weight):  # pragma: no cover - compiled
+    # serial: a few dozen thousand entries, less than a parallel region's hand-over costs on a busy machine
     n_bags, dim = len(bag_ptr) - 1, table.shape[1]
     out = np.zeros((n_bags, dim), np.float32)
-    for b in prange(n_bags):
+    for b in range(n_bags):
         for e in range(bag_ptr[b], bag_ptr[b + 1]):
             w, row = weight[e], index[e]
             for c in range(dim):
@@ -340,16 +374,28 @@ class LazyAdam:
         """One update of ``table[rows]`` with their gradient. rows: unique indices [R] int64; grad: [R, D]."""
         beta1, beta2 = self.betas
         self.steps += 1
-        old_exp_avg = self.exp_avg[rows]
-        exp_avg_update = grad.sub(old_exp_avg).mul_(1 - beta1)
-        self.exp_avg[rows] = old_exp_avg + exp_avg_update
-        old_exp_avg_sq = self.exp_avg_sq[rows]
-        exp_avg_sq_update = grad.pow(2).sub_(old_exp_avg_sq).mul_(1 - beta2)
-        self.exp_avg_sq[rows] = old_exp_avg_sq + exp_avg_sq_update
-        numer = exp_avg_update.add_(old_exp_avg)
-        denom = exp_avg_sq_update.add_(old_exp_avg_sq).sqrt_().add_(self.eps)
         step_size = self.lr * math.sqrt(1 - beta2**self.steps) / (1 - beta1**self.steps)
-        self.table[rows] = self.table[rows] + (-step_size * numer.div_(denom))
+        _lazy_adam_kernel(
+            self.table.numpy(), self.exp_avg.numpy(), self.exp_avg_sq.numpy(), rows.numpy(),
+            np.ascontiguousarray(grad.detach().numpy(), dtype=np.float32), beta1, beta2, self.eps, step_size,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _lazy_adam_kernel(table, exp_avg, exp_avg_sq, rows, grad, beta1, beta2, eps, step_size):  # pragma: no cover
+    # float32 throughout, in SparseAdam's order of operations
+    keep1, keep2 = np.float32(1 - beta1), np.float32(1 - beta2)
+    eps32, step32 = np.float32(eps), np.float32(-step_size)
+    for r in range(len(rows)):
+        row = rows[r]
+        for c in range(table.shape[1]):
+            g = grad[r, c]
+            old_avg, old_sq = exp_avg[row, c], exp_avg_sq[row, c]
+            avg = old_avg + (g - old_avg) * keep1
+            sq = old_sq + (g * g - old_sq) * keep2
+            exp_avg[row, c] = avg
+            exp_avg_sq[row, c] = sq
+            table[row, c] = table[row, c] + step32 * (avg / (np.sqrt(sq) + eps32))
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -559,6 +605,17 @@ def view_masks(runs: np.ndarray, offsets: np.ndarray, ids: np.ndarray, scales: n
     ids = ids[order]
     bounds = [np.cumsum(runs[offsets[i] : offsets[i + 1]].astype(np.int64)) for i in ids]
     return ViewMasks(bounds, scales[ids].astype(np.float64), areas[ids].astype(np.float64))
+
+
+def covered_pixels(masks: ViewMasks, n_pixels: int) -> np.ndarray:
+    """Pixels inside at least one of a view's masks, from the run boundaries (no mask is decoded). [n_pixels] bool."""
+    starts = [bounds[0 : 2 * (len(bounds) // 2) : 2] for bounds in masks.bounds]  # runs alternate 0s, 1s, ...
+    ends = [bounds[1 : 2 * (len(bounds) // 2) : 2] for bounds in masks.bounds]
+    if not starts:
+        return np.zeros(n_pixels, bool)
+    depth = np.bincount(np.concatenate(starts), minlength=n_pixels + 1)
+    depth -= np.bincount(np.concatenate(ends), minlength=n_pixels + 1)
+    return np.cumsum(depth[:n_pixels]) > 0
 
 
 def membership(masks: ViewMasks, pixels: np.ndarray) -> np.ndarray:
@@ -1167,14 +1224,15 @@ def prepare_views(
         ids = np.flatnonzero(mask_view == v)
         if len(ids) == 0:
             continue
-        vm = view_masks(runs, offsets, ids, scales, areas)
-        covered = np.zeros(width * height, bool)
         for i in ids:
-            try:
-                covered |= unpack_mask(runs, offsets, int(i), height, width).ravel()
-            except ValueError as exc:
-                raise InputError(f"{source}: mask {int(i)} of view {v} is not a {width}x{height} RLE mask ({exc})") from exc
-        pool = _select_pool(covered, config.pixel_pool_per_view, rng)
+            mask_runs = runs[offsets[i] : offsets[i + 1]].astype(np.int64)
+            if (mask_runs < 0).any() or mask_runs.sum() != width * height:
+                raise InputError(
+                    f"{source}: mask {int(i)} of view {v} is not a {width}x{height} RLE mask "
+                    f"(run lengths sum to {mask_runs.sum()}{', some negative' if (mask_runs < 0).any() else ''})"
+                )
+        vm = view_masks(runs, offsets, ids, scales, areas)
+        pool = _select_pool(covered_pixels(vm, width * height), config.pixel_pool_per_view, rng)
         if len(pool) == 0:
             continue
         pixel, gauss, weight = composite(cloud_tensors, camera, config.backend, config.min_weight)
