@@ -42,6 +42,9 @@ _FOOTPRINT_MARGIN = 1e-3
 # pixel loops (~20% faster); no flag that assumes finite values or reorders sums. Both passes are compiled with the
 # same flags, so they take the same skip decisions.
 _PIXEL_FASTMATH = {"contract", "arcp"}
+# The backward may also reassociate, which vectorises its per-channel loops (the dL/dalpha sum over channels):
+# ~1.6x faster at 32 channels. Its skip decisions come from _falloff and _row_span, compiled with the flags above.
+_BACKWARD_FASTMATH = {"contract", "arcp", "reassoc"}
 
 # exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
 _EXP_STEPS = 8
@@ -191,6 +194,19 @@ def _prepare_kernel(means2d, conics, opacities, depths, radii, width, height):  
 
 
 @njit(cache=True, fastmath=_PIXEL_FASTMATH)
+def _falloff(dx, dy, ca, cb, cc):  # pragma: no cover - numba
+    """(power, exp(power)) at pixel offset (dx, dy): power = -d^T Sigma^-1 d / 2; exp is 0 where power > 0.
+
+    Every kernel calls this one function (numba compiles it once, with its own flags, and LLVM inlines it), so
+    the backward, which may reassociate its channel sums, still takes exactly the forward's skip decisions.
+    """
+    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+    if power > 0.0:
+        return power, 0.0
+    return power, _exp_nonpositive(power)
+
+
+@njit(cache=True, fastmath=_PIXEL_FASTMATH)
 def _row_span(dy, mx, ca, cb, cc, level, elliptic, c0, c1):  # pragma: no cover - numba
     """Columns c0..c1 of one pixel row that lie inside the ellipse q <= level (where alpha >= 1/255 can hold).
 
@@ -265,10 +281,10 @@ def _forward_kernel(
                         continue
                     n_visited += 1
                     dx = col + 0.5 - mx
-                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                    power, gauss = _falloff(dx, dy, ca, cb, cc)
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacity * _exp_nonpositive(power))
+                    alpha = min(ALPHA_MAX, opacity * gauss)
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
@@ -299,7 +315,7 @@ def _forward_kernel(
     return out_color, out_transmittance, out_depth, out_last, entry_weight, visited
 
 
-@njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
+@njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
 def _backward_kernel(
     tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
     final_transmittance, last_entry, grad_color, grad_alpha, grad_depth,
@@ -374,10 +390,9 @@ def _backward_kernel(
                     if k > last[li]:
                         continue
                     dx = col + 0.5 - mx
-                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                    power, gauss = _falloff(dx, dy, ca, cb, cc)
                     if power > 0.0:
                         continue
-                    gauss = _exp_nonpositive(power)
                     raw_alpha = opacity * gauss
                     alpha = min(ALPHA_MAX, raw_alpha)
                     if alpha < ALPHA_MIN:
@@ -469,10 +484,10 @@ def _weights_kernel(
                     if done[li]:
                         continue
                     dx = col + 0.5 - mx
-                    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                    power, gauss = _falloff(dx, dy, ca, cb, cc)
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacities[g] * _exp_nonpositive(power))
+                    alpha = min(ALPHA_MAX, opacities[g] * gauss)
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
