@@ -6,7 +6,8 @@ uniform in 0.1..0.9, colour from the points), seen by a camera outside the room,
 Without ../shared a random synthetic box room is used instead (the table says which).
 
 Forward+backward times the whole differentiable path fit uses: project_gaussians + rasterize + backward to means,
-quaternions, log-scales, opacity logits and colours.
+quaternions, log-scales, opacity logits and colours, each backend with its own projection (reference: torch
+autograd; cpu: the numba projection kernels).
 
     .venv/bin/python bench/rasterizer.py [--threads 2] [--min-seconds 3]
 """
