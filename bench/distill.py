@@ -5,8 +5,9 @@ ceiling, four walls, boxes of furniture, each box's top and sides), each view's 
 Gaussian with the largest compositing weight, and masks are written at three granularities (box face, box,
 group of boxes / whole wall) with the 3D diagonal of the part as the mask scale.
 
-Runs the stage exactly as the workflow does (``distill.run`` on files) and prints wall time (setup, training),
-seconds per iteration, CPU seconds, peak RSS and the stored weights' size. The machine may be shared: CPU seconds
+Runs the stage exactly as the workflow does (``distill.run`` on files) and prints wall time (setup with the
+rasterizer's and the pooling's shares, training), seconds per iteration, CPU seconds, peak RSS and the stored
+weights' size. The machine may be shared: CPU seconds
 and the load average are printed next to the wall times.
 
     .venv/bin/python bench/distill.py                       # defaults: 100k Gaussians, 150 views, stage defaults
@@ -172,6 +173,38 @@ def make_inputs(directory: Path, n_gaussians: int, n_views: int, size: int, seed
     return paths, {"masks": len(masks), "mask_gen_s": mask_s}
 
 
+def _time_stage_parts(distill) -> dict[str, float]:
+    """Wraps the stage's setup and training functions to time them (the stage itself only logs them)."""
+    timings = {"prepare_s": 0.0, "composite_s": 0.0, "pool_s": 0.0, "train_s": 0.0, "train_iter_s": 0.0}
+    prepare, composite, pool, train = (
+        distill.prepare_views, distill.composite_view_weights, distill.pool_weights, distill.train_features
+    )
+
+    def timed(key, function):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                timings[key] += time.perf_counter() - start
+
+        return wrapper
+
+    timed_composite = timed("composite_s", composite)
+    distill.pool_weights = timed("pool_s", pool)
+    distill.prepare_views = timed("prepare_s", lambda *a, **k: prepare(*a, composite=timed_composite, **k))
+
+    def timed_train(*args, **kwargs):
+        start = time.perf_counter()
+        result = train(*args, **kwargs)
+        timings["train_s"] += time.perf_counter() - start
+        timings["train_iter_s"] += result.timings["train_s"]
+        return result
+
+    distill.train_features = timed_train
+    return timings
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--gaussians", type=int, default=100_000)
@@ -184,12 +217,12 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    from pointgs_stages.cli import set_threads, setup_logging
+    # the stage module first, as in the stage's own process (it sets the OpenMP wait policy before torch loads)
+    from pointgs_stages import distill
+    from pointgs_stages.cli import config_from_dict, set_threads, setup_logging
 
     set_threads(args.threads)
     setup_logging(None)
-    from pointgs_stages import distill
-    from pointgs_stages.cli import config_from_dict
     from pointgs_stages.io import read_h5
 
     extra = json.loads(args.config)
@@ -197,6 +230,7 @@ def main() -> int:
     if args.iterations is not None:
         extra["iterations"] = args.iterations
     config = config_from_dict(distill.DistillConfig, extra, "distill")
+    timings = _time_stage_parts(distill)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
@@ -222,6 +256,11 @@ def main() -> int:
         ("threads", f"{args.threads}"),
         ("input generation (not the stage)", f"{gen_s:.1f} s"),
         ("stage wall time (setup + training + write)", f"{wall:.1f} s"),
+        ("  setup: per-view weights (prepare_views)", f"{timings['prepare_s']:.1f} s"),
+        ("    of which rasterizer (project + composite)", f"{timings['composite_s']:.1f} s"),
+        ("    of which pooling (pool_weights)", f"{timings['pool_s']:.1f} s"),
+        ("  training (kNN + iterations + output)", f"{timings['train_s']:.1f} s"),
+        ("  seconds per iteration", f"{timings['train_iter_s'] / max(params['iterations'], 1):.3f} s"),
         ("stage CPU time (all threads)", f"{cpu:.1f} s"),
         ("compositing weights kept", f"{attrs['weights_mib']:.0f} MiB"),
         ("peak RSS (before stage -> after)", f"{rss_before:.0f} -> {peak:.0f} MiB"),
@@ -232,7 +271,6 @@ def main() -> int:
     print("\ndistill benchmark")
     for name, value in rows:
         print(f"  {name:<{width}}  {value}")
-    print("  (setup and s/iteration: see the stage's log lines above)")
     return 0
 
 

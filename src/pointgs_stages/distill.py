@@ -44,19 +44,27 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
-from numba import njit, prange
+# An iteration alternates torch ops (torch's OpenMP runtime) and numba kernels (the system's OpenMP runtime): two
+# thread pools whose idle threads spin for a while after every parallel region. On a machine that other jobs also
+# use, the spinning threads of one pool take the cores from the other (bench/distill.py on a shared 2-core machine:
+# 0.28 s/iteration spinning vs 0.17 passive; about equal on an idle machine). Both runtimes read the policy when
+# they load, so this only takes effect where this module is imported before torch (the stage's own process).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from pointgs_stages.cli import Progress, config_to_dict, run_stage
-from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from numba import njit, prange  # noqa: E402
+
+from pointgs_stages.cli import Progress, config_to_dict, run_stage  # noqa: E402
+from pointgs_stages.errors import ConfigError, InputError  # noqa: E402
+from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5  # noqa: E402
 
 log = logging.getLogger("pointgs.distill")
 
@@ -221,8 +229,9 @@ def knn_table(means: np.ndarray, k: int) -> np.ndarray:
     return np.asarray(index, dtype=np.int64).reshape(len(means), k)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc"})
 def _unit_rows_kernel(x):  # pragma: no cover - compiled
+    # reassoc vectorises the row sums; the division is one per row
     n, dim = x.shape
     y = np.empty_like(x)
     norm = np.empty(n, x.dtype)
@@ -231,12 +240,13 @@ def _unit_rows_kernel(x):  # pragma: no cover - compiled
         for c in range(dim):
             total += x[r, c] * x[r, c]
         norm[r] = max(np.sqrt(total), 1e-12)
+        inverse = 1.0 / norm[r]
         for c in range(dim):
-            y[r, c] = x[r, c] / norm[r]
+            y[r, c] = x[r, c] * inverse
     return y, norm
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc"})
 def _unit_rows_backward_kernel(grad, y, norm):  # pragma: no cover - compiled
     n, dim = grad.shape
     out = np.empty_like(grad)
@@ -244,8 +254,9 @@ def _unit_rows_backward_kernel(grad, y, norm):  # pragma: no cover - compiled
         dot = 0.0
         for c in range(dim):
             dot += grad[r, c] * y[r, c]
+        inverse = 1.0 / norm[r]
         for c in range(dim):
-            out[r, c] = (grad[r, c] - y[r, c] * dot) / norm[r]
+            out[r, c] = (grad[r, c] - y[r, c] * dot) * inverse
     return out
 
 
