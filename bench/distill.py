@@ -217,7 +217,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    # the stage module first, as in the stage's own process (it sets the OpenMP wait policy before torch loads)
+    # the package before torch, as in a stage's own process (pointgs_stages/__init__ sets the OpenMP wait policy)
     from pointgs_stages import distill
     from pointgs_stages.cli import config_from_dict, set_threads, setup_logging
 

@@ -6,4 +6,13 @@ One module per paper stage (``project``, ``fit``, ``render``, ``segment``, ``dis
 ``python -m pointgs_stages.<stage>``.
 """
 
+import os
+
 __version__ = "0.1.0"
+
+# Stages alternate torch ops and numba kernels: two thread pools whose idle threads spin for a while after every
+# parallel region and, on a machine other jobs also use, take the cores from each other (distill on a shared 2-core
+# machine: 0.33 s/iteration spinning against 0.19 passive; equal on an idle one). The OpenMP runtimes read the
+# policy when they load, so it is set here, before any stage module imports torch (`python -m pointgs_stages.<stage>`
+# runs this first). A user's own setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -44,27 +44,19 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-# An iteration alternates torch ops (torch's OpenMP runtime) and numba kernels (the system's OpenMP runtime): two
-# thread pools whose idle threads spin for a while after every parallel region. On a machine that other jobs also
-# use, the spinning threads of one pool take the cores from the other (bench/distill.py on a shared 2-core machine:
-# 0.28 s/iteration spinning vs 0.17 passive; about equal on an idle machine). Both runtimes read the policy when
-# they load, so this only takes effect where this module is imported before torch (the stage's own process).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import numpy as np
+import torch
+from numba import njit, prange
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from numba import njit, prange  # noqa: E402
-
-from pointgs_stages.cli import Progress, config_to_dict, run_stage  # noqa: E402
-from pointgs_stages.errors import ConfigError, InputError  # noqa: E402
-from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5  # noqa: E402
+from pointgs_stages.cli import Progress, config_to_dict, run_stage
+from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.distill")
 
