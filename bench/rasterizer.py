@@ -120,6 +120,7 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-reference", action="store_true", help="cpu rows only")
     args = parser.parse_args(argv)
     os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
+    import pointgs_stages  # noqa: F401  (first, as in a stage's process: it sets the OpenMP wait policy)
     import numba
     import torch
 

@@ -29,11 +29,6 @@ from numba import njit, prange
 from pointgs_stages.splat.projection import TILE_SIZE
 from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_MIN
 
-# numba's default (OpenMP) layer wakes its workers with spin-then-sleep barriers: a parallel launch measured 11-27 ms
-# on this oversubscribed 2-core machine against 0.2 ms for the workqueue layer. Prefer workqueue unless the user chose
-# a layer (it only takes effect if no parallel numba function has run yet in this process).
-if "NUMBA_THREADING_LAYER" not in os.environ and numba.config.THREADING_LAYER == "default":
-    numba.config.THREADING_LAYER = "workqueue"
 
 # Footprint boxes are widened by this many pixels so float rounding can never cut off a pixel the alpha test keeps.
 _FOOTPRINT_MARGIN = 1e-3
