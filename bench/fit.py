@@ -5,6 +5,7 @@ part to the default 150 views of 256x256 with the project stage, then runs ``fit
 prints a table: iterations/s, wall time, peak RSS, held-out and train PSNR, Gaussian counts.
 
     .venv/bin/python bench/fit.py [--points 100000] [--threads 2] [--workdir /tmp/bench_fit] [--config '{...}']
+    .venv/bin/python bench/fit.py --part all     # every part of the room in turn, and the room's total
 
 The inputs are cached in ``--workdir``; the fit runs in a fresh subprocess so its peak RSS is its own.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -48,49 +50,93 @@ def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path
     return points, views
 
 
+def fit_command(args, points: Path, views: Path, part: str) -> list[str]:
+    out = args.workdir / part
+    return [sys.executable, "-m", "pointgs_stages.fit", "--points", str(points), "--views", str(views),
+            "--gaussians", str(out / "gaussians.ply"), "--metrics", str(out / "fit.json"), "--config", args.config,
+            "--threads", str(args.threads), "--log", str(out / "fit.log")]  # fmt: skip
+
+
+def fit_parts(args, inputs: list[tuple[str, Path, Path]]) -> tuple[list[tuple[str, dict, float]], float]:
+    """Fits the parts in fresh subprocesses, ``args.jobs`` at a time (as ``snakemake -j`` would).
+
+    Returns:
+        Per part (name, fit.json, wall s), and the wall time of the whole batch.
+    """
+    pending = list(inputs)
+    running: dict = {}
+    results = []
+    batch_start = time.perf_counter()
+    while pending or running:
+        while pending and len(running) < args.jobs:
+            part, points, views = pending.pop(0)
+            running[part] = (subprocess.Popen(fit_command(args, points, views, part), cwd=REPO), time.perf_counter())
+        time.sleep(0.2)
+        for part, (process, start) in list(running.items()):
+            if process.poll() is None:
+                continue
+            if process.returncode:
+                raise SystemExit(f"fit of {part} failed with status {process.returncode}")
+            del running[part]
+            m = json.loads((args.workdir / part / "fit.json").read_text())
+            results.append((part, m, time.perf_counter() - start))
+    return sorted(results), time.perf_counter() - batch_start
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--part", default="p0")
+    parser.add_argument("--part", default="p0", help="the part to fit, or 'all': every part of the room in turn")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/bench_fit"))
     parser.add_argument("--config", default="{}", help="fit config overrides as JSON")
+    parser.add_argument("--jobs", type=int, default=1, help="parts fitted at the same time (with --part all)")
     args = parser.parse_args()
 
-    points, views = prepare(args.workdir, args.points, args.threads, args.part)
-    out = args.workdir / args.part
-    metrics = out / "fit.json"
-    command = [sys.executable, "-m", "pointgs_stages.fit", "--points", str(points), "--views", str(views),
-               "--gaussians", str(out / "gaussians.ply"), "--metrics", str(metrics), "--config", args.config,
-               "--threads", str(args.threads), "--log", str(out / "fit.log")]  # fmt: skip
-    start = time.perf_counter()
-    subprocess.run(command, check=True, cwd=REPO)
-    wall = time.perf_counter() - start
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu_seconds = usage.ru_utime + usage.ru_stime
-    m = json.loads(metrics.read_text())
-    rows = [
-        ("input points (part)", f"{m['n_input_points']:,}"),
-        ("views (held out)", f"{m['n_views']} ({m['n_heldout_views']})"),
-        ("iterations", f"{m['iterations']}"),
-        ("iterations/s", f"{m['iterations_per_second']:.2f}"),
-        ("train time (s)", f"{m['train_seconds']:.1f}"),
-        ("wall time, process (s)", f"{wall:.1f}"),
-        ("CPU time, process (s)", f"{cpu_seconds:.1f} (contention-independent; / threads = wall on idle cores)"),
-        ("peak RSS (MiB)", f"{m['peak_rss_mb']:.0f}"),
-        ("PSNR held-out (dB)", f"{m['psnr_heldout']:.2f}"),
-        ("PSNR held-out, all pixels (dB)", f"{m['psnr_heldout_all_pixels']:.2f}"),
-        ("PSNR train (dB)", f"{m['psnr_train']:.2f}"),
-        ("Gaussians initial", f"{m['n_initial']:,}"),
-        ("densified (cloned + split)", f"{m['n_densified']:,} ({m['n_cloned']:,} + {m['n_split']:,})"),
-        ("pruned: opacity / consistency", f"{m['n_pruned_opacity']:,} / {m['n_pruned_consistency']:,}"),
-        ("Gaussians final", f"{m['n_final']:,}"),
-        ("backend, threads", f"{m['backend']}, {args.threads}"),
-    ]
-    width = max(len(k) for k, _ in rows)
-    print(f"fit benchmark: synthetic room 0, {args.points:,} points, part {args.part}, config {args.config}")
-    for key, value in rows:
-        print(f"  {key:<{width}}  {value}")
+    if args.part == "all":
+        from pointgs_stages.io import read_h5
+
+        prepare(args.workdir, args.points, args.threads, "p0")
+        n_parts = int(read_h5(args.workdir / "parts.h5", "partition", ["part_of_point"])[0]["part_of_point"].max()) + 1
+        parts = [f"p{i}" for i in range(n_parts)]
+    else:
+        parts = [args.part]
+    inputs = [(part, *prepare(args.workdir, args.points, args.threads, part)) for part in parts]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    results, batch_wall = fit_parts(args, inputs)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    batch_cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+    def rows_of(m: dict, wall: float) -> list[tuple[str, str]]:
+        return [
+            ("input points (part)", f"{m['n_input_points']:,}"),
+            ("views (held out)", f"{m['n_views']} ({m['n_heldout_views']})"),
+            ("iterations", f"{m['iterations']}"),
+            ("iterations/s", f"{m['iterations_per_second']:.2f}"),
+            ("train time (s)", f"{m['train_seconds']:.1f}"),
+            ("wall time, process (s)", f"{wall:.1f}"),
+            ("peak RSS (MiB)", f"{m['peak_rss_mb']:.0f}"),
+            ("PSNR held-out (dB)", f"{m['psnr_heldout']:.2f}"),
+            ("PSNR held-out, all pixels (dB)", f"{m['psnr_heldout_all_pixels']:.2f}"),
+            ("PSNR train (dB)", f"{m['psnr_train']:.2f}"),
+            ("Gaussians initial", f"{m['n_initial']:,}"),
+            ("densified (cloned + split)", f"{m['n_densified']:,} ({m['n_cloned']:,} + {m['n_split']:,})"),
+            ("pruned: opacity / consistency", f"{m['n_pruned_opacity']:,} / {m['n_pruned_consistency']:,}"),
+            ("Gaussians final", f"{m['n_final']:,}"),
+            ("backend, threads", f"{m['backend']}, {args.threads}"),
+        ]
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"fit benchmark: synthetic room 0, {args.points:,} points, parts {', '.join(parts)}, config {args.config}, "
+          f"{args.jobs} at a time, load average {load:.1f} at the end")  # fmt: skip
+    table = [rows_of(m, wall) for _, m, wall in results]
+    names = [name for name, _ in table[0]]
+    width = max(len(name) for name in names)
+    print(f"  {'':<{width}}  " + "  ".join(f"{part:>14}" for part, *_ in results))
+    for i, name in enumerate(names):
+        print(f"  {name:<{width}}  " + "  ".join(f"{rows[i][1]:>14}" for rows in table))
+    print(f"  all parts: {batch_wall:.1f} s wall, {batch_cpu:.1f} CPU s (processes), peak RSS per process "
+          f"{max(m['peak_rss_mb'] for _, m, _ in results):.0f} MiB")  # fmt: skip
     return 0
 
 

@@ -15,7 +15,9 @@ rule fit:
         log_path("fit", per_part=True),
     benchmark:
         bench_path("fit", per_part=True)
-    threads: 2
+    # One thread per part: `-j2` then fits two parts at once, which beats one part on two threads (a 4-part
+    # 100k-point room: 269 s against 352 s, bench/fit.py --part all). `--set-threads fit=2` for one-part scenes.
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=120,
