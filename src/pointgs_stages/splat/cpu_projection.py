@@ -23,22 +23,35 @@ from numba import njit, prange
 from pointgs_stages.splat.projection import _DISCRIMINANT_FLOOR, _FRUSTUM_CLIP_MARGIN, Projected
 
 
+@njit(cache=True)
+def _frustum_limits(intrinsics, width, height):  # pragma: no cover - numba
+    """x/z and y/z clamp bounds of the Jacobian (-x, +x, -y, +y): the image plus a margin (as projection.py)."""
+    fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
+    margin_x = _FRUSTUM_CLIP_MARGIN * 0.5 * width / fx
+    margin_y = _FRUSTUM_CLIP_MARGIN * 0.5 * height / fy
+    return cx / fx + margin_x, (width - cx) / fx + margin_x, cy / fy + margin_y, (height - cy) / fy + margin_y
+
+
+@njit(cache=True)
+def _to_camera(mean, rotation, translation):  # pragma: no cover - numba
+    """Camera coordinates R m + t of one centre."""
+    x = rotation[0, 0] * mean[0] + rotation[0, 1] * mean[1] + rotation[0, 2] * mean[2] + translation[0]
+    y = rotation[1, 0] * mean[0] + rotation[1, 1] * mean[1] + rotation[1, 2] * mean[2] + translation[1]
+    z = rotation[2, 0] * mean[0] + rotation[2, 1] * mean[1] + rotation[2, 2] * mean[2] + translation[2]
+    return x, y, z
+
+
 @njit(parallel=True, cache=True)
 def _project_forward_kernel(means, quats, log_scales, rotation, translation, intrinsics, width, height, eps2d, near):  # pragma: no cover - numba
     n = means.shape[0]
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
-    lim_x_pos = (width - cx) / fx + _FRUSTUM_CLIP_MARGIN * 0.5 * width / fx
-    lim_x_neg = cx / fx + _FRUSTUM_CLIP_MARGIN * 0.5 * width / fx
-    lim_y_pos = (height - cy) / fy + _FRUSTUM_CLIP_MARGIN * 0.5 * height / fy
-    lim_y_neg = cy / fy + _FRUSTUM_CLIP_MARGIN * 0.5 * height / fy
+    lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos = _frustum_limits(intrinsics, width, height)
     means2d = np.empty((n, 2))
     conics = np.empty((n, 3))
     depths = np.empty(n)
     radii = np.zeros(n, dtype=np.int32)
     for g in prange(n):
-        x = rotation[0, 0] * means[g, 0] + rotation[0, 1] * means[g, 1] + rotation[0, 2] * means[g, 2] + translation[0]
-        y = rotation[1, 0] * means[g, 0] + rotation[1, 1] * means[g, 1] + rotation[1, 2] * means[g, 2] + translation[1]
-        z = rotation[2, 0] * means[g, 0] + rotation[2, 1] * means[g, 1] + rotation[2, 2] * means[g, 2] + translation[2]
+        x, y, z = _to_camera(means[g], rotation, translation)
         in_front = z >= near
         z_safe = z if in_front else 1.0
         inv_z = 1.0 / z_safe
@@ -111,18 +124,13 @@ def _project_backward_kernel(
 ):  # pragma: no cover - numba
     n = means.shape[0]
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
-    lim_x_pos = (width - cx) / fx + _FRUSTUM_CLIP_MARGIN * 0.5 * width / fx
-    lim_x_neg = cx / fx + _FRUSTUM_CLIP_MARGIN * 0.5 * width / fx
-    lim_y_pos = (height - cy) / fy + _FRUSTUM_CLIP_MARGIN * 0.5 * height / fy
-    lim_y_neg = cy / fy + _FRUSTUM_CLIP_MARGIN * 0.5 * height / fy
+    lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos = _frustum_limits(intrinsics, width, height)
     grad_means = np.zeros((n, 3))
     grad_quats = np.zeros((n, 4))
     grad_log_scales = np.zeros((n, 3))
     for g in prange(n):
         # ---- forward, keeping what the backward needs
-        x = rotation[0, 0] * means[g, 0] + rotation[0, 1] * means[g, 1] + rotation[0, 2] * means[g, 2] + translation[0]
-        y = rotation[1, 0] * means[g, 0] + rotation[1, 1] * means[g, 1] + rotation[1, 2] * means[g, 2] + translation[1]
-        z = rotation[2, 0] * means[g, 0] + rotation[2, 1] * means[g, 1] + rotation[2, 2] * means[g, 2] + translation[2]
+        x, y, z = _to_camera(means[g], rotation, translation)
         in_front = z >= near
         z_safe = z if in_front else 1.0
         inv_z = 1.0 / z_safe
