@@ -207,9 +207,11 @@ def test_hole_masks_keep_background_and_drop_holes():
 @pytest.mark.slow
 def test_fit_tiny_scene_raises_psnr(tiny_inputs, tmp_path):
     points_path, views_path = tiny_inputs
-    # one densification step, capped: a few hundred Gaussians need no more, and each step disturbs the fit
+    # one densification step, capped: a few hundred Gaussians need no more, and each step disturbs the fit;
+    # from 3D-GS's faint start (opacity 0.1, ~12 dB) so that the optimiser has to do the work (the default 0.5
+    # starts this scene at ~18 dB)
     config = FitConfig(iterations=100, densify_from=50, densify_until=50, densify_every=50, opacity_reset_every=0,
-                       max_gaussians=300, backend="cpu", log_every=50)  # fmt: skip
+                       max_gaussians=300, backend="cpu", log_every=50, init_opacity=0.1)  # fmt: skip
     gaussians, metrics = tmp_path / "gaussians.ply", tmp_path / "fit.json"
     out = fit.run(config, points=points_path, views=views_path, gaussians=gaussians, metrics=metrics)
 
