@@ -68,10 +68,10 @@ class DistillConfig:
     Attributes:
         feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
         iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
-            (bench/distill.py, 100k Gaussians x 150 views of 256x256, 2 threads on a 2-core machine that other
-            jobs loaded to about 4: 30 s of compositing-weight setup, 25 s of it the rasterizer, plus
-            0.18 s/iteration: 217 s for the stage, within the 5-minute goal; the first run after an install
-            also compiles the numba kernels once, about 15 s).
+            (bench/distill.py, 100k Gaussians x 150 views of 256x256, 2 threads on an idle 2-core machine: 19 s
+            of compositing-weight setup, 15 s of it the rasterizer, plus 0.092 s/iteration: 116 s for the stage,
+            within the 5-minute goal; 217 s on the same machine loaded to about 4 by other jobs. The first run
+            after an install also compiles the numba kernels once, about 15 s).
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
