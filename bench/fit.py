@@ -36,13 +36,14 @@ def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path
     points, parts, views = workdir / "points.h5", workdir / "parts.h5", workdir / part / "views.h5"
     if views.exists():
         return points, views
-    workdir.mkdir(parents=True, exist_ok=True)
-    _, files = generate_room("default", 0, 0, n_points)
-    table = np.concatenate([rows for _, rows in files])
-    write_h5(points, "ingest", {"xyz": table[:, :3].astype(np.float32), "rgb": table[:, 3:].astype(np.uint8)},
-             attrs={"dataset": "synthetic", "scene": "room_0", "source": "bench/fit.py"})  # fmt: skip
-    part_of_point, descriptions = partition_points(table[:, :3], PartitionConfig())
-    write_h5(parts, "partition", {"part_of_point": part_of_point}, attrs={"parts": descriptions})
+    if not (points.exists() and parts.exists()):  # the room and its partition serve every part
+        workdir.mkdir(parents=True, exist_ok=True)
+        _, files = generate_room("default", 0, 0, n_points)
+        table = np.concatenate([rows for _, rows in files])
+        write_h5(points, "ingest", {"xyz": table[:, :3].astype(np.float32), "rgb": table[:, 3:].astype(np.uint8)},
+                 attrs={"dataset": "synthetic", "scene": "room_0", "source": "bench/fit.py"})  # fmt: skip
+        part_of_point, descriptions = partition_points(table[:, :3], PartitionConfig())
+        write_h5(parts, "partition", {"part_of_point": part_of_point}, attrs={"parts": descriptions})
     start = time.perf_counter()
     project.run(project.ProjectConfig(), threads, points=points, parts=parts, views=views,
                 contact_sheet=workdir / part / "views.png", part=part)  # fmt: skip
