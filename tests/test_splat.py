@@ -174,6 +174,43 @@ def test_gradcheck_cpu_function_float64():
         )
 
 
+def test_cpu_render_without_gradient_equals_differentiable_render():
+    # under no_grad the forward keeps no records for the backward: the images must not depend on that
+    camera = make_camera(50, 40)
+    params = [p.requires_grad_() for p in random_scene(200, 3, seed=21)]
+    projected = project_gaussians(*params[:3], camera, backend="cpu")
+    with_grad = rasterize(projected, torch.sigmoid(params[3]), params[4], camera, backend="cpu", return_contrib=True)
+    with torch.no_grad():
+        without = rasterize(projected, torch.sigmoid(params[3]), params[4], camera, backend="cpu", return_contrib=True)
+    assert with_grad.color.requires_grad and not without.color.requires_grad
+    for name in ("color", "alpha", "depth", "contrib"):
+        assert torch.equal(getattr(with_grad, name).detach(), getattr(without, name)), name
+    assert with_grad.n_visited == without.n_visited > 0
+
+
+def test_cpu_kernels_compute_in_float64_for_float32_inputs():
+    # the kernels read float32 arrays directly and do their arithmetic in float64, as for float64 inputs
+    camera = make_camera(37, 23)
+    scene64 = random_scene(150, 3, seed=8, dtype=torch.float64)
+    projected = project_gaussians(*scene64[:3], camera, backend="cpu")
+    opacities = torch.sigmoid(scene64[3])
+    as32 = lambda t: t.detach().float().double()  # noqa: E731  (float32-representable float64 values)
+    inputs64 = [as32(t).requires_grad_() for t in (projected.means2d, projected.conics, opacities, scene64[4], projected.depths)]
+    inputs32 = [t.detach().float().requires_grad_() for t in inputs64]
+    from pointgs_stages.splat.cpu import rasterize as cpu_rasterize
+
+    outputs = {}
+    for name, (means2d, conics, opacity, colors, depths) in (("64", inputs64), ("32", inputs32)):
+        color, alpha, depth, contrib, _ = cpu_rasterize(means2d, conics, opacity, colors, depths, projected.radii, 37, 23)
+        assert color.dtype == contrib.dtype == means2d.dtype
+        grads = torch.autograd.grad(color.sum() + alpha.sum() + depth.sum(), [means2d, conics, opacity, colors, depths])
+        outputs[name] = [color, alpha, depth, contrib, *grads]
+    for got, want in zip(outputs["32"], outputs["64"]):
+        assert got.dtype == torch.float32
+        # the float64 results rounded once to float32
+        assert torch.equal(got.detach(), want.detach().float())
+
+
 @pytest.mark.parametrize("backend", ["cpu", "reference"])
 def test_composite_weights_reproduce_rasterize(backend):
     camera = make_camera(37, 23)

@@ -6,13 +6,18 @@ footprint (the exact box of the ellipse where alpha can reach 1/255), clipped to
 pixels. A pixel-major loop would instead make every pixel test every Gaussian of its tile, ~60x more work on a
 real room. Tiles run in parallel (``prange`` over tiles dealt to the threads by cost, see _balanced_tile_order).
 
-The backward walks the same lists back to front and recovers each contribution's transmittance by division, as
-3D-GS does, from the per-pixel final transmittance and index of the last contribution saved by the forward; the
-skip/stop rules are re-evaluated with the same float64 arithmetic so both passes see the same contributions.
-Gradients are accumulated per list entry (a Gaussian appears once per tile, so tiles never race) and summed per
-Gaussian afterwards.
+Per view, ``_Prepared`` renumbers the Gaussians that touch a tile in depth order and packs their parameters into
+one float64 row each, so a tile's front-to-back walk reads memory in increasing order.
 
-All kernel arithmetic is float64 whatever the input dtype; outputs come back in the dtype of the inputs.
+When a gradient is needed, the forward records every contributing (pixel, Gaussian) pair: the pixel within its
+tile and the unclamped alpha. The backward walks those records back to front and recovers each contribution's
+transmittance by division, as 3D-GS does, from the per-pixel final transmittance. It evaluates no exponential and
+no footprint again, and it visits exactly the pairs the forward composited. Gradients are accumulated per list
+entry (a Gaussian appears once per tile, so tiles never race) and then summed per Gaussian, in parallel over
+Gaussians.
+
+All kernel arithmetic is float64 whatever the input dtype (the kernels read float32 arrays directly); outputs
+come back in the dtype of the inputs.
 """
 
 from __future__ import annotations
@@ -69,7 +74,7 @@ def _stable_argsort(keys):  # pragma: no cover - numba
     The bits of a double, with the sign bit flipped for positive values and all bits flipped for negative ones,
     sort as unsigned integers like the values. A pass whose byte is the same for every key is skipped: depths
     converted from float32 have 29 zero low mantissa bits and share most exponent bits, so a scene's sort costs
-    ~4 passes, ~3x faster than a comparison merge sort.
+    ~4 passes, ~3x faster than a comparison merge sort. The byte histograms are all counted in one pass.
     """
     n = keys.shape[0]
     raw = keys.view(np.uint64)
@@ -80,87 +85,126 @@ def _stable_argsort(keys):  # pragma: no cover - numba
             bits[i] = sign
         else:
             bits[i] = ~raw[i] if raw[i] & sign else raw[i] | sign
+    # the histograms of all 8 bytes in one pass over the keys
+    counts = np.zeros((8, 257), dtype=np.int64)
+    for i in range(n):
+        for byte_index in range(8):
+            counts[byte_index, ((bits[i] >> np.uint64(8 * byte_index)) & np.uint64(255)) + 1] += 1
     order = np.arange(n)
     scratch = np.empty(n, dtype=np.int64)
-    counts = np.zeros(257, dtype=np.int64)
-    for shift in range(0, 64, 8):
-        counts[:] = 0
-        for i in range(n):
-            counts[((bits[i] >> np.uint64(shift)) & np.uint64(255)) + 1] += 1
-        if counts.max() == n:
+    for byte_index in range(8):
+        if counts[byte_index].max() == n:
             continue
-        for b in range(256):
-            counts[b + 1] += counts[b]
+        starts = np.cumsum(counts[byte_index])
+        shift = np.uint64(8 * byte_index)
         for i in range(n):
             g = order[i]
-            byte = (bits[g] >> np.uint64(shift)) & np.uint64(255)
-            scratch[counts[byte]] = g
-            counts[byte] += 1
+            byte = (bits[g] >> shift) & np.uint64(255)
+            scratch[starts[byte]] = g
+            starts[byte] += 1
         order, scratch = scratch, order
     return order
 
 
-@njit(cache=True)
-def _prepare_kernel(means2d, conics, opacities, depths, radii, width, height):  # pragma: no cover - numba
-    """Footprints, tile ranges and the per-tile depth-ordered Gaussian lists in one pass over the Gaussians.
+# Columns of the compact per-Gaussian parameter rows the kernels read (one contiguous row per Gaussian, in depth
+# order, so that a tile's front-to-back walk reads memory in increasing order instead of scattered over the scene).
+_MX, _MY, _CA, _CB, _CC, _OPACITY, _DEPTH, _LEVEL, _ELLIPTIC = range(9)
+_N_PARAMS = 9
 
-    Returns:
-        offsets: Tile t's list is ``entries[offsets[t]:offsets[t + 1]]``. [T + 1] int64.
-        entries: Gaussian ids, per tile front to back (ties by id). [E] int64.
-        boxes: Inclusive pixel box (col0, col1, row0, row1) where alpha >= 1/255 can hold. [N, 4] int64.
-        levels: 2 ln(255 o), the ellipse q <= level of that box (0 for non-elliptic conics). [N] float64.
-        elliptic: Whether the conic is positive definite (else the box is the whole image). [N] bool.
 
-    The footprint: alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse
-    whose bounding box has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy). Gaussians that
-    can never reach 1/255 get an empty box; conics that are not positive definite get the whole image (the
-    per-pixel test decides). The tile ranges are ``projection.tile_ranges``' rule (3-sigma radius, as gsplat).
-    """
+@njit(parallel=True, cache=True)
+def _tile_range_kernel(means2d, radii, width, height):  # pragma: no cover - numba
+    """Tiles (x0, x1, y0, y1), half-open, each Gaussian is binned to: ``projection.tile_ranges``' rule (3-sigma
+    radius, as gsplat); empty for culled Gaussians. [N, 4] int64."""
     n = means2d.shape[0]
     tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
     tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
-    boxes = np.empty((n, 4), dtype=np.int64)
-    levels = np.zeros(n)
-    elliptic = np.zeros(n, dtype=np.bool_)
     ranges = np.zeros((n, 4), dtype=np.int64)
-    counts = np.zeros(tiles_x * tiles_y + 1, dtype=np.int64)
-    n_binned = 0
-    for g in range(n):
-        a = conics[g, 0]
-        b = conics[g, 1]
-        c = conics[g, 2]
-        det = a * c - b * b
-        level = 2.0 * math.log(max(opacities[g], 1e-300) / ALPHA_MIN)
-        positive = a > 0 and c > 0 and det > 0 and math.isfinite(det)
-        if positive:
-            half_x = math.sqrt(max(level, 0.0) * c / det) + _FOOTPRINT_MARGIN
-            half_y = math.sqrt(max(level, 0.0) * a / det) + _FOOTPRINT_MARGIN
-            # pixel centre col + 0.5 inside [mx - hx, mx + hx]
-            col0 = min(max(np.ceil(means2d[g, 0] - half_x - 0.5), -1.0), width)
-            col1 = min(max(np.floor(means2d[g, 0] + half_x - 0.5), -1.0), width)
-            row0 = min(max(np.ceil(means2d[g, 1] - half_y - 0.5), -1.0), height)
-            row1 = min(max(np.floor(means2d[g, 1] + half_y - 0.5), -1.0), height)
-            levels[g] = level
-            elliptic[g] = True
-        else:
-            col0, col1, row0, row1 = 0.0, width - 1.0, 0.0, height - 1.0
-        finite = math.isfinite(col0) and math.isfinite(col1) and math.isfinite(row0) and math.isfinite(row1)
-        if finite and level >= 0:
-            boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = int(col0), int(col1), int(row0), int(row1)
-        else:
-            boxes[g, 0], boxes[g, 1], boxes[g, 2], boxes[g, 3] = 0, -1, 0, -1
-        # tiles touched by the 3-sigma box
-        radius = radii[g] / TILE_SIZE
-        cx = means2d[g, 0] / TILE_SIZE
-        cy = means2d[g, 1] / TILE_SIZE
+    for g in prange(n):
+        radius = float(radii[g]) / TILE_SIZE
+        cx = float(means2d[g, 0]) / TILE_SIZE
+        cy = float(means2d[g, 1]) / TILE_SIZE
         x0 = min(max(np.floor(cx - radius), 0.0), tiles_x)
         x1 = min(max(np.ceil(cx + radius), 0.0), tiles_x)
         y0 = min(max(np.floor(cy - radius), 0.0), tiles_y)
         y1 = min(max(np.ceil(cy + radius), 0.0), tiles_y)
         if radius > 0 and math.isfinite(x0) and math.isfinite(x1) and math.isfinite(y0) and math.isfinite(y1):
             ranges[g, 0], ranges[g, 1], ranges[g, 2], ranges[g, 3] = int(x0), int(x1), int(y0), int(y1)
-            if x1 > x0 and y1 > y0:
-                n_binned += 1
+    return ranges
+
+
+@njit(parallel=True, cache=True)
+def _footprint_kernel(order, means2d, conics, opacities, depths, width, height):  # pragma: no cover - numba
+    """The compact parameter rows of the Gaussians ``order`` lists, and the pixel box where alpha >= 1/255 can hold.
+
+    Returns:
+        params: mx, my, a, b, c, opacity, depth, level = 2 ln(255 o) (the ellipse q <= level of the box; 0 for
+            non-elliptic conics), elliptic (1.0 where the conic is positive definite). [M, 9] float64.
+        boxes: Inclusive pixel box (col0, col1, row0, row1); empty (0, -1, 0, -1) where alpha never reaches 1/255,
+            the whole image where the conic is not positive definite (the per-pixel test decides). [M, 4] int64.
+
+    The footprint: alpha = min(0.99, o exp(-q/2)) >= 1/255 needs q = d^T Sigma^-1 d <= 2 ln(255 o), an ellipse
+    whose bounding box has half-widths sqrt(2 ln(255 o) Sigma_xx) and sqrt(2 ln(255 o) Sigma_yy).
+    """
+    m = order.shape[0]
+    params = np.empty((m, _N_PARAMS))
+    boxes = np.empty((m, 4), dtype=np.int64)
+    for i in prange(m):
+        g = order[i]
+        # float64 arithmetic whatever the input dtype
+        mx = float(means2d[g, 0])
+        my = float(means2d[g, 1])
+        a = float(conics[g, 0])
+        b = float(conics[g, 1])
+        c = float(conics[g, 2])
+        opacity = float(opacities[g])
+        det = a * c - b * b
+        level = 2.0 * math.log(max(opacity, 1e-300) / ALPHA_MIN)
+        positive = a > 0 and c > 0 and det > 0 and math.isfinite(det)
+        params[i, _MX] = mx
+        params[i, _MY] = my
+        params[i, _CA] = a
+        params[i, _CB] = b
+        params[i, _CC] = c
+        params[i, _OPACITY] = opacity
+        params[i, _DEPTH] = depths[g]
+        params[i, _LEVEL] = level if positive else 0.0
+        params[i, _ELLIPTIC] = 1.0 if positive else 0.0
+        if positive:
+            half_x = math.sqrt(max(level, 0.0) * c / det) + _FOOTPRINT_MARGIN
+            half_y = math.sqrt(max(level, 0.0) * a / det) + _FOOTPRINT_MARGIN
+            # pixel centre col + 0.5 inside [mx - hx, mx + hx]
+            col0 = min(max(np.ceil(mx - half_x - 0.5), -1.0), width)
+            col1 = min(max(np.floor(mx + half_x - 0.5), -1.0), width)
+            row0 = min(max(np.ceil(my - half_y - 0.5), -1.0), height)
+            row1 = min(max(np.floor(my + half_y - 0.5), -1.0), height)
+        else:
+            col0, col1, row0, row1 = 0.0, width - 1.0, 0.0, height - 1.0
+        finite = math.isfinite(col0) and math.isfinite(col1) and math.isfinite(row0) and math.isfinite(row1)
+        if finite and level >= 0:
+            boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3] = int(col0), int(col1), int(row0), int(row1)
+        else:
+            boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3] = 0, -1, 0, -1
+    return params, boxes
+
+
+@njit(cache=True)
+def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
+    """The per-tile depth-ordered lists, over the Gaussians that touch a tile, renumbered in depth order.
+
+    Returns:
+        order: Gaussian id of each compact index; compact index = rank in depth (ties by id). [M] int64.
+        offsets: Tile t's list is ``entries[offsets[t]:offsets[t + 1]]``. [T + 1] int64.
+        entries: Compact indices, per tile front to back; within a tile they increase. [E] int64.
+        gaussian_offsets: Compact Gaussian i's list entries are ``gaussian_entries[gaussian_offsets[i]:
+            gaussian_offsets[i + 1]]`` (for summing per-entry gradients without races). [M + 1] int64.
+        gaussian_entries: Entry positions, grouped by compact Gaussian. [E] int64.
+    """
+    n = ranges.shape[0]
+    n_binned = 0
+    for g in range(n):
+        if ranges[g, 1] > ranges[g, 0] and ranges[g, 3] > ranges[g, 2]:
+            n_binned += 1
     # only Gaussians that touch a tile are sorted (culled ones are often a large share of the scene)
     binned = np.empty(n_binned, dtype=np.int64)
     i = 0
@@ -168,23 +212,33 @@ def _prepare_kernel(means2d, conics, opacities, depths, radii, width, height):  
         if ranges[g, 1] > ranges[g, 0] and ranges[g, 3] > ranges[g, 2]:
             binned[i] = g
             i += 1
-    order = binned[_stable_argsort(depths[binned])]  # stable: ties go by id, as in the reference
-    for i in range(order.shape[0]):
+    keys = np.empty(n_binned)
+    for i in range(n_binned):
+        keys[i] = depths[binned[i]]
+    order = binned[_stable_argsort(keys)]  # stable: ties go by id, as in the reference
+    counts = np.zeros(tiles_x * tiles_y + 1, dtype=np.int64)
+    gaussian_offsets = np.zeros(n_binned + 1, dtype=np.int64)
+    for i in range(n_binned):
         g = order[i]
         for ty in range(ranges[g, 2], ranges[g, 3]):
             for tx in range(ranges[g, 0], ranges[g, 1]):
                 counts[ty * tiles_x + tx + 1] += 1
+        gaussian_offsets[i + 1] = gaussian_offsets[i] + (ranges[g, 3] - ranges[g, 2]) * (ranges[g, 1] - ranges[g, 0])
     offsets = np.cumsum(counts)
     cursor = offsets[:-1].copy()
     entries = np.empty(offsets[-1], dtype=np.int64)
-    for i in range(order.shape[0]):
+    gaussian_entries = np.empty(offsets[-1], dtype=np.int64)
+    j = 0
+    for i in range(n_binned):
         g = order[i]
         for ty in range(ranges[g, 2], ranges[g, 3]):
             for tx in range(ranges[g, 0], ranges[g, 1]):
                 tile = ty * tiles_x + tx
-                entries[cursor[tile]] = g
+                entries[cursor[tile]] = i
+                gaussian_entries[j] = cursor[tile]
                 cursor[tile] += 1
-    return offsets, entries, boxes, levels, elliptic
+                j += 1
+    return order, offsets, entries, gaussian_offsets, gaussian_entries
 
 
 @njit(cache=True, fastmath=_PIXEL_FASTMATH)
@@ -219,19 +273,54 @@ def _row_span(dy, mx, ca, cb, cc, level, elliptic, c0, c1):  # pragma: no cover 
     return max(c0, lo), min(c1, hi)
 
 
+@njit(parallel=True, cache=True)
+def _record_capacity(tile_order, offsets, entries, boxes, width, height, tiles_x):  # pragma: no cover - numba
+    """Per tile, the sum of its entries' footprint areas clipped to the tile: room for the forward's records."""
+    n_tiles = offsets.shape[0] - 1
+    capacity = np.zeros(n_tiles + 1, dtype=np.int64)
+    for tile_rank in prange(n_tiles):
+        tile = tile_order[tile_rank]
+        tx0 = (tile % tiles_x) * TILE_SIZE
+        ty0 = (tile // tiles_x) * TILE_SIZE
+        tx1 = min(tx0 + TILE_SIZE, width) - 1
+        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        area = 0
+        for k in range(offsets[tile], offsets[tile + 1]):
+            g = entries[k]
+            area += max(min(boxes[g, 1], tx1) - max(boxes[g, 0], tx0) + 1, 0) * max(
+                min(boxes[g, 3], ty1) - max(boxes[g, 2], ty0) + 1, 0
+            )
+        capacity[tile + 1] = area
+    return np.cumsum(capacity)
+
+
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _forward_kernel(
-    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x
+    tile_order, offsets, entries, boxes, params, colors, background, width, height, tiles_x, record, record_offsets
 ):  # pragma: no cover - numba
+    """Front-to-back compositing, Gaussian-major per tile.
+
+    With ``record``, every contributing (pixel, entry) pair is written for the backward: the tile-local pixel
+    (row * 16 + col, one byte) and the unclamped alpha o exp(power), entry k's pairs at
+    ``record_alpha[record_start[k]:record_stop[k]]`` (tile t's inside ``record_offsets[t]:record_offsets[t + 1]``).
+    """
     n_tiles = offsets.shape[0] - 1
     channels = colors.shape[1]
+    # RGB, the case fit trains on, with the colour in registers: a loop over a run-time channel count costs ~25% of
+    # the forward at 3 channels
+    rgb = channels == 3
+    red, green, blue = 0.0, 0.0, 0.0
     n_pixels = width * height
     out_color = np.empty((n_pixels, channels))
     out_transmittance = np.empty(n_pixels)
     out_depth = np.empty(n_pixels)
-    out_last = np.empty(n_pixels, dtype=np.int64)
     entry_weight = np.zeros(entries.shape[0])
     visited = np.zeros(n_tiles, dtype=np.int64)
+    n_records = record_offsets[-1] if record else 0
+    record_pixel = np.empty(n_records, dtype=np.uint8)
+    record_alpha = np.empty(n_records)
+    record_start = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
+    record_stop = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
         tx0 = (tile % tiles_x) * TILE_SIZE
@@ -242,10 +331,10 @@ def _forward_kernel(
         transmittance = np.ones(TILE_SIZE * TILE_SIZE)
         acc = np.zeros((TILE_SIZE * TILE_SIZE, channels))
         acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
-        last = np.full(TILE_SIZE * TILE_SIZE, -1, dtype=np.int64)
         done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
         n_done = 0
         n_visited = 0
+        cursor = record_offsets[tile] if record else 0
         for k in range(offsets[tile], offsets[tile + 1]):
             if n_done == n_tile_pixels:
                 break
@@ -256,16 +345,20 @@ def _forward_kernel(
             r1 = min(boxes[g, 3], ty1)
             if c0 > c1 or r0 > r1:
                 continue
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            opacity = opacities[g]
-            z = depths[g]
+            mx = params[g, _MX]
+            my = params[g, _MY]
+            ca = params[g, _CA]
+            cb = params[g, _CB]
+            cc = params[g, _CC]
+            opacity = params[g, _OPACITY]
+            z = params[g, _DEPTH]
+            level = params[g, _LEVEL]
+            is_elliptic = params[g, _ELLIPTIC] > 0.0
+            if rgb:
+                red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
             weight_sum = 0.0
-            level = levels[g]
-            is_elliptic = elliptic[g]
+            if record:
+                record_start[k] = cursor
             for row in range(r0, r1 + 1):
                 dy = row + 0.5 - my
                 col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
@@ -278,7 +371,8 @@ def _forward_kernel(
                     power, gauss = _falloff(dx, dy, ca, cb, cc)
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacity * gauss)
+                    raw_alpha = opacity * gauss
+                    alpha = min(ALPHA_MAX, raw_alpha)
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
@@ -288,12 +382,22 @@ def _forward_kernel(
                         n_done += 1
                         continue
                     w = alpha * t
-                    for ch in range(channels):
-                        acc[li, ch] += w * colors[g, ch]
+                    if rgb:
+                        acc[li, 0] += w * red
+                        acc[li, 1] += w * green
+                        acc[li, 2] += w * blue
+                    else:
+                        for ch in range(channels):
+                            acc[li, ch] += w * colors[g, ch]
                     acc_depth[li] += w * z
                     weight_sum += w
                     transmittance[li] = next_t
-                    last[li] = k
+                    if record:
+                        record_pixel[cursor] = li
+                        record_alpha[cursor] = raw_alpha
+                        cursor += 1
+            if record:
+                record_stop[k] = cursor
             entry_weight[k] = weight_sum
         visited[tile] = n_visited
         for row in range(ty0, ty1 + 1):
@@ -305,38 +409,40 @@ def _forward_kernel(
                     out_color[pi, ch] = acc[li, ch] + t * background[ch]
                 out_transmittance[pi] = t
                 out_depth[pi] = acc_depth[li]
-                out_last[pi] = last[li]
-    return out_color, out_transmittance, out_depth, out_last, entry_weight, visited
+    return out_color, out_transmittance, out_depth, entry_weight, visited, record_pixel, record_alpha, record_start, record_stop
 
 
 @njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
 def _backward_kernel(
-    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, colors, depths, background, width, height, tiles_x,
-    final_transmittance, last_entry, grad_color, grad_alpha, grad_depth,
+    tile_order, offsets, entries, params, colors, background, width, height, tiles_x, final_transmittance,
+    record_pixel, record_alpha, record_start, record_stop, grad_color, grad_alpha, grad_depth,
 ):  # pragma: no cover - numba
+    """Back-to-front over the forward's records, recovering each contribution's transmittance by division.
+
+    Only the recorded pairs (those that contributed) are visited, so the skip and stop decisions are the
+    forward's by construction; no exponential or footprint is evaluated again.
+    """
     n_tiles = offsets.shape[0] - 1
     channels = colors.shape[1]
     n_entries = entries.shape[0]
-    # per entry: d/d(mx, my, a, b, c, opacity, depth)
-    entry_grad = np.zeros((n_entries, 7))
-    entry_grad_color = np.zeros((n_entries, channels))
+    rgb = channels == 3  # as in the forward
+    red, green, blue = 0.0, 0.0, 0.0
+    # per entry: d/d(mx, my, a, b, c, opacity, depth, colour 0..D-1)
+    entry_grad = np.zeros((n_entries, 7 + channels))
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
-        start = offsets[tile]
         tx0 = (tile % tiles_x) * TILE_SIZE
         ty0 = (tile // tiles_x) * TILE_SIZE
         tx1 = min(tx0 + TILE_SIZE, width) - 1
         ty1 = min(ty0 + TILE_SIZE, height) - 1
         transmittance = np.ones(TILE_SIZE * TILE_SIZE)
         t_final = np.ones(TILE_SIZE * TILE_SIZE)
-        last = np.full(TILE_SIZE * TILE_SIZE, -1, dtype=np.int64)
         g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
         g_depth = np.zeros(TILE_SIZE * TILE_SIZE)
         # dL/dT_final summed over outputs: -dL/dalpha_out + background . dL/dcolor
         g_final = np.zeros(TILE_SIZE * TILE_SIZE)
         behind = np.zeros((TILE_SIZE * TILE_SIZE, channels))
         behind_depth = np.zeros(TILE_SIZE * TILE_SIZE)
-        k_max = start - 1
         for row in range(ty0, ty1 + 1):
             for col in range(tx0, tx1 + 1):
                 li = (row - ty0) * TILE_SIZE + (col - tx0)
@@ -344,29 +450,23 @@ def _backward_kernel(
                 t = final_transmittance[pi]
                 transmittance[li] = t
                 t_final[li] = t
-                last[li] = last_entry[pi]
-                k_max = max(k_max, last_entry[pi])
                 bg_dot = 0.0
                 for ch in range(channels):
                     g_color[li, ch] = grad_color[pi, ch]
                     bg_dot += background[ch] * grad_color[pi, ch]
                 g_depth[li] = grad_depth[pi]
                 g_final[li] = bg_dot - grad_alpha[pi]
-        for k in range(k_max, start - 1, -1):
-            g = entries[k]
-            c0 = max(boxes[g, 0], tx0)
-            c1 = min(boxes[g, 1], tx1)
-            r0 = max(boxes[g, 2], ty0)
-            r1 = min(boxes[g, 3], ty1)
-            if c0 > c1 or r0 > r1:
+        for k in range(offsets[tile + 1] - 1, offsets[tile] - 1, -1):
+            if record_stop[k] == record_start[k]:
                 continue
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            opacity = opacities[g]
-            z = depths[g]
+            g = entries[k]
+            mx = params[g, _MX]
+            my = params[g, _MY]
+            ca = params[g, _CA]
+            cb = params[g, _CB]
+            cc = params[g, _CC]
+            opacity = params[g, _OPACITY]
+            z = params[g, _DEPTH]
             g_mx = 0.0
             g_my = 0.0
             g_a = 0.0
@@ -374,47 +474,50 @@ def _backward_kernel(
             g_c = 0.0
             g_opacity = 0.0
             g_z = 0.0
-            level = levels[g]
-            is_elliptic = elliptic[g]
-            for row in range(r0, r1 + 1):
-                dy = row + 0.5 - my
-                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
-                for col in range(col0, col1 + 1):
-                    li = (row - ty0) * TILE_SIZE + (col - tx0)
-                    if k > last[li]:
-                        continue
-                    dx = col + 0.5 - mx
-                    power, gauss = _falloff(dx, dy, ca, cb, cc)
-                    if power > 0.0:
-                        continue
-                    raw_alpha = opacity * gauss
-                    alpha = min(ALPHA_MAX, raw_alpha)
-                    if alpha < ALPHA_MIN:
-                        continue
-                    one_minus = 1.0 - alpha
-                    t = transmittance[li] / one_minus
-                    w = alpha * t
+            g_red, g_green, g_blue = 0.0, 0.0, 0.0
+            if rgb:
+                red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
+            for r in range(record_start[k], record_stop[k]):
+                li = np.int64(record_pixel[r])
+                raw_alpha = record_alpha[r]
+                dx = tx0 + (li % TILE_SIZE) + 0.5 - mx
+                dy = ty0 + (li // TILE_SIZE) + 0.5 - my
+                alpha = min(ALPHA_MAX, raw_alpha)
+                one_minus = 1.0 - alpha
+                t = transmittance[li] / one_minus
+                w = alpha * t
+                if rgb:
+                    gc_red, gc_green, gc_blue = g_color[li, 0], g_color[li, 1], g_color[li, 2]
+                    behind_red, behind_green, behind_blue = behind[li, 0], behind[li, 1], behind[li, 2]
+                    g_red += w * gc_red
+                    g_green += w * gc_green
+                    g_blue += w * gc_blue
+                    g_alpha = (red - behind_red) * gc_red + (green - behind_green) * gc_green + (blue - behind_blue) * gc_blue
+                    behind[li, 0] = alpha * red + one_minus * behind_red
+                    behind[li, 1] = alpha * green + one_minus * behind_green
+                    behind[li, 2] = alpha * blue + one_minus * behind_blue
+                else:
                     g_alpha = 0.0
                     for ch in range(channels):
                         gc_pix = g_color[li, ch]
-                        entry_grad_color[k, ch] += w * gc_pix
+                        entry_grad[k, 7 + ch] += w * gc_pix
                         color = colors[g, ch]
                         g_alpha += (color - behind[li, ch]) * gc_pix
                         behind[li, ch] = alpha * color + one_minus * behind[li, ch]
-                    g_alpha *= t
-                    g_alpha += g_depth[li] * t * (z - behind_depth[li])
-                    behind_depth[li] = alpha * z + one_minus * behind_depth[li]
-                    g_alpha -= t_final[li] / one_minus * g_final[li]
-                    g_z += w * g_depth[li]
-                    transmittance[li] = t
-                    if raw_alpha <= ALPHA_MAX:
-                        g_opacity += gauss * g_alpha
-                        g_power = alpha * g_alpha
-                        g_a -= 0.5 * dx * dx * g_power
-                        g_b -= dx * dy * g_power
-                        g_c -= 0.5 * dy * dy * g_power
-                        g_mx += (ca * dx + cb * dy) * g_power
-                        g_my += (cb * dx + cc * dy) * g_power
+                g_alpha *= t
+                g_alpha += g_depth[li] * t * (z - behind_depth[li])
+                behind_depth[li] = alpha * z + one_minus * behind_depth[li]
+                g_alpha -= t_final[li] / one_minus * g_final[li]
+                g_z += w * g_depth[li]
+                transmittance[li] = t
+                if raw_alpha <= ALPHA_MAX:
+                    g_opacity += raw_alpha / opacity * g_alpha
+                    g_power = alpha * g_alpha
+                    g_a -= 0.5 * dx * dx * g_power
+                    g_b -= dx * dy * g_power
+                    g_c -= 0.5 * dy * dy * g_power
+                    g_mx += (ca * dx + cb * dy) * g_power
+                    g_my += (cb * dx + cc * dy) * g_power
             entry_grad[k, 0] = g_mx
             entry_grad[k, 1] = g_my
             entry_grad[k, 2] = g_a
@@ -422,26 +525,44 @@ def _backward_kernel(
             entry_grad[k, 4] = g_c
             entry_grad[k, 5] = g_opacity
             entry_grad[k, 6] = g_z
-    return entry_grad, entry_grad_color
+            if rgb:
+                entry_grad[k, 7] = g_red
+                entry_grad[k, 8] = g_green
+                entry_grad[k, 9] = g_blue
+    return entry_grad
 
 
-@njit(cache=True)
-def _sum_by_gaussian(entries, values, n):  # pragma: no cover - numba
-    """Sums per-entry rows into per-Gaussian rows (serial: entries of one Gaussian live in different tiles)."""
-    out = np.zeros((n, values.shape[1]))
-    for k in range(entries.shape[0]):
-        g = entries[k]
-        for j in range(values.shape[1]):
-            out[g, j] += values[k, j]
+@njit(parallel=True, cache=True)
+def _sum_by_gaussian(order, gaussian_offsets, gaussian_entries, values, out):  # pragma: no cover - numba
+    """Per-entry rows [E, K] summed into ``out[order[i]]`` for each compact Gaussian i ([N, K], any float dtype;
+    rows of Gaussians on no tile are left as they are). Each Gaussian's entries are gathered by one thread: no races."""
+    for i in prange(order.shape[0]):
+        total = np.empty(values.shape[1])  # float64 sums; numba hoists the allocation out of the loop
+        total[:] = 0.0
+        for j in range(gaussian_offsets[i], gaussian_offsets[i + 1]):
+            k = gaussian_entries[j]
+            for c in range(values.shape[1]):
+                total[c] += values[k, c]
+        for c in range(values.shape[1]):
+            out[order[i], c] = total[c]
+
+
+@njit(parallel=True, cache=True)
+def _gather_rows(values, order):  # pragma: no cover - numba
+    """float64 rows ``values[order]`` of any float array. [M, K]."""
+    out = np.empty((order.shape[0], values.shape[1]))
+    for i in prange(order.shape[0]):
+        for c in range(values.shape[1]):
+            out[i, c] = values[order[i], c]
     return out
 
 
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _weights_kernel(
-    tile_order, offsets, entries, boxes, levels, elliptic, means2d, conics, opacities, width, height, tiles_x, min_weight, tile_start,
+    tile_order, offsets, entries, boxes, params, order, width, height, tiles_x, min_weight, tile_start,
     out_pixel, out_gaussian, out_weight, write,
 ):  # pragma: no cover - numba
-    """The forward's compositing loop emitting (pixel, Gaussian, w) for w >= min_weight; counts when not ``write``."""
+    """The forward's compositing loop emitting (pixel, Gaussian id, w) for w >= min_weight; counts when not ``write``."""
     n_tiles = offsets.shape[0] - 1
     counts = np.zeros(n_tiles, dtype=np.int64)
     for tile_rank in prange(n_tiles):
@@ -463,13 +584,14 @@ def _weights_kernel(
             c1 = min(boxes[g, 1], tx1)
             r0 = max(boxes[g, 2], ty0)
             r1 = min(boxes[g, 3], ty1)
-            mx = means2d[g, 0]
-            my = means2d[g, 1]
-            ca = conics[g, 0]
-            cb = conics[g, 1]
-            cc = conics[g, 2]
-            level = levels[g]
-            is_elliptic = elliptic[g]
+            mx = params[g, _MX]
+            my = params[g, _MY]
+            ca = params[g, _CA]
+            cb = params[g, _CB]
+            cc = params[g, _CC]
+            opacity = params[g, _OPACITY]
+            level = params[g, _LEVEL]
+            is_elliptic = params[g, _ELLIPTIC] > 0.0
             for row in range(r0, r1 + 1):
                 dy = row + 0.5 - my
                 col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
@@ -481,7 +603,7 @@ def _weights_kernel(
                     power, gauss = _falloff(dx, dy, ca, cb, cc)
                     if power > 0.0:
                         continue
-                    alpha = min(ALPHA_MAX, opacities[g] * gauss)
+                    alpha = min(ALPHA_MAX, opacity * gauss)
                     if alpha < ALPHA_MIN:
                         continue
                     t = transmittance[li]
@@ -495,7 +617,7 @@ def _weights_kernel(
                     if w >= min_weight:
                         if write:
                             out_pixel[cursor] = row * width + col
-                            out_gaussian[cursor] = g
+                            out_gaussian[cursor] = order[g]
                             out_weight[cursor] = w
                         cursor += 1
         counts[tile] = cursor
@@ -508,10 +630,10 @@ PARALLEL_MIN_ENTRIES = 4096
 
 
 @contextlib.contextmanager
-def _threads_for(prepared):
+def _threads_for(n_entries):
     """A single thread for small workloads (restored afterwards)."""
     previous = numba.get_num_threads()
-    if len(prepared.entries) < PARALLEL_MIN_ENTRIES:
+    if n_entries < PARALLEL_MIN_ENTRIES:
         numba.set_num_threads(1)
     try:
         yield
@@ -531,47 +653,73 @@ def _balanced_tile_order(offsets: np.ndarray) -> np.ndarray:
     return np.concatenate([by_cost[t::threads] for t in range(threads)]).astype(np.int64)
 
 
+def _as_float64(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy())
+
+
+def _as_numpy(t: torch.Tensor) -> np.ndarray:
+    """The tensor's values as a contiguous numpy array in its own dtype (the kernels read any float dtype)."""
+    return np.ascontiguousarray(t.detach().cpu().numpy())
+
+
 class _Prepared:
-    """Float64 numpy copies of the inputs plus the tile lists and footprints both passes use."""
+    """The tile lists and compact, depth-ordered float64 parameter rows that every kernel of one view reads.
+
+    Compact index i is the i-th Gaussian in depth order among those that touch a tile (``order[i]`` is its id);
+    per-Gaussian results go back to ids through ``order`` (see ``per_gaussian``).
+    """
 
     def __init__(self, means2d, conics, opacities, depths, radii, width, height):
-        as64 = lambda t: np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy())  # noqa: E731
-        self.means2d, self.conics = as64(means2d), as64(conics)
-        self.opacities, self.depths = as64(opacities), as64(depths)
+        self.n = means2d.shape[0]
         self.width, self.height = width, height
         self.tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
-        radii64 = np.ascontiguousarray(radii.detach().to("cpu").numpy().astype(np.float64))
-        self.offsets, self.entries, self.boxes, self.levels, self.elliptic = _prepare_kernel(
-            self.means2d, self.conics, self.opacities, self.depths, radii64, width, height
-        )
+        tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
+        means2d_np, depths_np = _as_numpy(means2d), _as_numpy(depths)
+        with _threads_for(self.n):
+            ranges = _tile_range_kernel(means2d_np, _as_numpy(radii), width, height)
+            self.order, self.offsets, self.entries, self.gaussian_offsets, self.gaussian_entries = _bin_kernel(
+                ranges, depths_np, self.tiles_x, tiles_y
+            )
+            self.params, self.boxes = _footprint_kernel(
+                self.order, means2d_np, _as_numpy(conics), _as_numpy(opacities), depths_np, width, height
+            )
         self.tile_order = _balanced_tile_order(self.offsets)
+
+    def per_gaussian(self, entry_values: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        """Per-entry rows [E, K] summed per Gaussian id, zero for Gaussians on no tile. [N, K] tensor of ``dtype``."""
+        out = torch.zeros(self.n, entry_values.shape[1], dtype=dtype)
+        _sum_by_gaussian(self.order, self.gaussian_offsets, self.gaussian_entries, entry_values, out.numpy())
+        return out
 
 
 class _RasterizeFunction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height):
+    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height, record=True):
         prepared = _Prepared(means2d, conics, opacities, depths, radii, width, height)
-        colors64 = np.ascontiguousarray(colors.detach().to("cpu", torch.float64).numpy())
-        background64 = (
-            np.zeros(colors.shape[1])
-            if background is None
-            else np.ascontiguousarray(background.detach().to("cpu", torch.float64).numpy())
-        )
-        with _threads_for(prepared):
-            color, transmittance, depth, last, entry_weight, visited = _forward_kernel(
-                prepared.tile_order, prepared.offsets, prepared.entries, prepared.boxes, prepared.levels, prepared.elliptic, prepared.means2d, prepared.conics,
-                prepared.opacities, colors64, prepared.depths, background64, width, height, prepared.tiles_x,
+        colors64 = _gather_rows(_as_numpy(colors), prepared.order)
+        background64 = np.zeros(colors.shape[1]) if background is None else _as_float64(background)
+        # the backward's records; not kept for renders that need no gradient (``needs_input_grad`` ignores no_grad)
+        record = record and any(ctx.needs_input_grad)
+        p = prepared
+        with _threads_for(len(p.entries)):
+            record_offsets = (
+                _record_capacity(p.tile_order, p.offsets, p.entries, p.boxes, width, height, p.tiles_x)
+                if record
+                else np.zeros(1, dtype=np.int64)
+            )
+            color, transmittance, depth, entry_weight, visited, *records = _forward_kernel(
+                p.tile_order, p.offsets, p.entries, p.boxes, p.params, colors64, background64, width, height, p.tiles_x,
+                record, record_offsets,
             )  # fmt: skip
-        contrib = np.bincount(prepared.entries, weights=entry_weight, minlength=len(prepared.depths))
+        contrib_t = p.per_gaussian(entry_weight[:, None], colors.dtype)[:, 0].to(colors.device)
         ctx.prepared, ctx.colors64, ctx.background64 = prepared, colors64, background64
-        ctx.transmittance, ctx.last = transmittance, last
+        ctx.transmittance, ctx.records = transmittance, records
         ctx.has_background = background is not None
         ctx.out_dtype, ctx.out_device = colors.dtype, colors.device
         out = dict(dtype=colors.dtype, device=colors.device)
         color_t = torch.from_numpy(color).to(**out).reshape(height, width, -1)
         alpha_t = torch.from_numpy(1.0 - transmittance).to(**out).reshape(height, width)
         depth_t = torch.from_numpy(depth).to(**out).reshape(height, width)
-        contrib_t = torch.from_numpy(contrib).to(**out)
         visited_t = torch.tensor(int(visited.sum()), dtype=torch.int64)
         ctx.mark_non_differentiable(contrib_t, visited_t)
         return color_t, alpha_t, depth_t, contrib_t, visited_t
@@ -579,36 +727,33 @@ class _RasterizeFunction(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_color, grad_alpha, grad_depth, _grad_contrib, _grad_visited):
         p = ctx.prepared
-        n, channels = ctx.colors64.shape
+        channels = ctx.colors64.shape[1]
         n_pixels = p.width * p.height
-        as64 = lambda t, shape: (  # noqa: E731
-            np.zeros(shape) if t is None else np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy()).reshape(shape)
-        )
+        as64 = lambda t, shape: np.zeros(shape) if t is None else _as_float64(t).reshape(shape)  # noqa: E731
         g_color = as64(grad_color, (n_pixels, channels))
         g_alpha = as64(grad_alpha, (n_pixels,))
         g_depth = as64(grad_depth, (n_pixels,))
-        with _threads_for(p):
-            entry_grad, entry_grad_color = _backward_kernel(
-                p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, ctx.colors64, p.depths,
-                ctx.background64, p.width, p.height, p.tiles_x, ctx.transmittance, ctx.last, g_color, g_alpha,
-                g_depth,
+        with _threads_for(len(p.entries)):
+            entry_grad = _backward_kernel(
+                p.tile_order, p.offsets, p.entries, p.params, ctx.colors64, ctx.background64, p.width, p.height,
+                p.tiles_x, ctx.transmittance, *ctx.records, g_color, g_alpha, g_depth,
             )  # fmt: skip
-        dtype, device = ctx.out_dtype, ctx.out_device
-        grads_t = torch.from_numpy(_sum_by_gaussian(p.entries, entry_grad, n)).to(dtype=dtype, device=device)
-        grad_colors = torch.from_numpy(_sum_by_gaussian(p.entries, entry_grad_color, n)).to(dtype=dtype, device=device)
+            grads_t = p.per_gaussian(entry_grad, ctx.out_dtype).to(ctx.out_device)
         grad_background = None
         if ctx.has_background:
-            grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=dtype, device=device)
+            grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=ctx.out_dtype, device=ctx.out_device)
         return (
-            grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grad_colors, grads_t[:, 6], grad_background,
-            None, None, None,
+            grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grads_t[:, 7:], grads_t[:, 6], grad_background,
+            None, None, None, None,
         )  # fmt: skip
 
 
 def rasterize(means2d, conics, opacities, colors, depths, radii, width, height, background=None):
     """Cpu-backend rasterisation; same arguments and returns as ``reference.rasterize``."""
+    differentiable = (means2d, conics, opacities, colors, depths, background)
+    record = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in differentiable)
     color, alpha, depth, contrib, visited = _RasterizeFunction.apply(
-        means2d, conics, opacities, colors, depths, background, radii, width, height
+        means2d, conics, opacities, colors, depths, background, radii, width, height, record
     )
     return color, alpha, depth, contrib, int(visited)
 
@@ -621,16 +766,16 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
     empty_i = np.zeros(0, dtype=np.int64)
     n_tiles = len(p.offsets) - 1
-    with _threads_for(p):
+    with _threads_for(len(p.entries)):
         counts = _weights_kernel(
-            p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            p.tile_order, p.offsets, p.entries, p.boxes, p.params, p.order, width, height, p.tiles_x,
             min_weight, np.zeros(n_tiles, dtype=np.int64), empty_i, empty_i, np.zeros(0), False,
         )  # fmt: skip
         tile_start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         total = int(counts.sum())
         pixel, gaussian, weight = np.empty(total, np.int64), np.empty(total, np.int64), np.empty(total)
         _weights_kernel(
-            p.tile_order, p.offsets, p.entries, p.boxes, p.levels, p.elliptic, p.means2d, p.conics, p.opacities, width, height, p.tiles_x,
+            p.tile_order, p.offsets, p.entries, p.boxes, p.params, p.order, width, height, p.tiles_x,
             min_weight, tile_start, pixel, gaussian, weight, True,
         )  # fmt: skip
     return torch.from_numpy(pixel), torch.from_numpy(gaussian), torch.from_numpy(weight.astype(np.float32))
