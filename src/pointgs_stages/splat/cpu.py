@@ -38,11 +38,11 @@ from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_M
 _FOOTPRINT_MARGIN = 1e-3
 
 # LLVM may fuse multiply-adds and turn divisions by a loop invariant into multiplications by its reciprocal in the
-# pixel loops (~20% faster); no flag that assumes finite values or reorders sums. Both passes are compiled with the
-# same flags, so they take the same skip decisions.
+# pixel loops (~20% faster); no flag that assumes finite values or reorders sums. The forward and the compositing
+# weights are compiled with the same flags, so they take the same skip decisions.
 _PIXEL_FASTMATH = {"contract", "arcp"}
 # The backward may also reassociate, which vectorises its per-channel loops (the dL/dalpha sum over channels):
-# ~1.6x faster at 32 channels. Its skip decisions come from _falloff and _row_span, compiled with the flags above.
+# ~1.6x faster at 32 channels. It takes no skip decisions of its own: it walks the forward's records.
 _BACKWARD_FASTMATH = {"contract", "arcp", "reassoc"}
 
 # exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
@@ -698,7 +698,8 @@ class _RasterizeFunction(torch.autograd.Function):
         prepared = _Prepared(means2d, conics, opacities, depths, radii, width, height)
         colors64 = _gather_rows(_as_numpy(colors), prepared.order)
         background64 = np.zeros(colors.shape[1]) if background is None else _as_float64(background)
-        # the backward's records; not kept for renders that need no gradient (``needs_input_grad`` ignores no_grad)
+        # the backward's records, 9 bytes per composited pair (~6 MB for 30k Gaussians at 128^2, ~30 per pixel);
+        # not kept for renders that need no gradient (``needs_input_grad`` ignores no_grad, so the caller says)
         record = record and any(ctx.needs_input_grad)
         p = prepared
         with _threads_for(len(p.entries)):

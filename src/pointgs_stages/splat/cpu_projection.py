@@ -42,7 +42,7 @@ def _to_camera(mean, rotation, translation):  # pragma: no cover - numba
 
 
 @njit(parallel=True, cache=True)
-def _project_forward_kernel(means, quats, log_scales, rotation, translation, intrinsics, width, height, eps2d, near):  # pragma: no cover - numba
+def _project_forward_kernel(means, quats, scales, rotation, translation, intrinsics, width, height, eps2d, near):  # pragma: no cover - numba
     n = means.shape[0]
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
     lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos = _frustum_limits(intrinsics, width, height)
@@ -57,7 +57,7 @@ def _project_forward_kernel(means, quats, log_scales, rotation, translation, int
         inv_z = 1.0 / z_safe
         tx = z_safe * min(max(x * inv_z, -lim_x_neg), lim_x_pos)
         ty = z_safe * min(max(y * inv_z, -lim_y_neg), lim_y_pos)
-        cov_a, cov_b, cov_c = _covariance_2d(quats[g], log_scales[g], rotation, fx, fy, inv_z, tx, ty)
+        cov_a, cov_b, cov_c = _covariance_2d(quats[g], scales[g], rotation, fx, fy, inv_z, tx, ty)
         cov_a += eps2d
         cov_c += eps2d
         det = cov_a * cov_c - cov_b * cov_b
@@ -95,7 +95,7 @@ def _rotation(q):  # pragma: no cover - numba
 
 
 @njit(cache=True)
-def _covariance_2d(q, log_scale, rotation, fx, fy, inv_z, tx, ty):  # pragma: no cover - numba
+def _covariance_2d(q, scale, rotation, fx, fy, inv_z, tx, ty):  # pragma: no cover - numba
     """(a, b, c) of J W Sigma W^T J^T before the low-pass: B B^T with B = J (W R) diag(s), two rows of three."""
     _, _, _, _, _, r = _rotation(q)
     j_u, j_v = fx * inv_z, fy * inv_z
@@ -104,7 +104,7 @@ def _covariance_2d(q, log_scale, rotation, fx, fy, inv_z, tx, ty):  # pragma: no
     cov_b = 0.0
     cov_c = 0.0
     for k in range(3):
-        s = math.exp(log_scale[k])
+        s = scale[k]
         # the Gaussian's k-th scaled axis in camera coordinates
         axis0 = s * (rotation[0, 0] * r[k] + rotation[0, 1] * r[3 + k] + rotation[0, 2] * r[6 + k])
         axis1 = s * (rotation[1, 0] * r[k] + rotation[1, 1] * r[3 + k] + rotation[1, 2] * r[6 + k])
@@ -119,7 +119,7 @@ def _covariance_2d(q, log_scale, rotation, fx, fy, inv_z, tx, ty):  # pragma: no
 
 @njit(parallel=True, cache=True)
 def _project_backward_kernel(
-    means, quats, log_scales, rotation, translation, intrinsics, width, height, eps2d, near,
+    means, quats, scales, rotation, translation, intrinsics, width, height, eps2d, near,
     grad_means2d, grad_conics, grad_depths,
 ):  # pragma: no cover - numba
     n = means.shape[0]
@@ -148,7 +148,7 @@ def _project_backward_kernel(
         row_u = np.empty(3)
         row_v = np.empty(3)
         for k in range(3):
-            scale[k] = math.exp(log_scales[g, k])
+            scale[k] = scales[g, k]
             for i in range(3):
                 m_cam[i, k] = rotation[i, 0] * r[k] + rotation[i, 1] * r[3 + k] + rotation[i, 2] * r[6 + k]
             row_u[k] = j_u * scale[k] * m_cam[0, k] + j_uz * scale[k] * m_cam[2, k]
@@ -252,7 +252,8 @@ class _ProjectFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, log_scales, camera_arrays, width, height, eps2d, near):
         rotation, translation, intrinsics = camera_arrays
-        inputs = (_as64(means), _as64(quats), _as64(log_scales))
+        # exp(log-scale) vectorised here: libm's exp called per Gaussian in both kernels cost ~10% of them
+        inputs = (_as64(means), _as64(quats), np.exp(_as64(log_scales)))
         means2d, conics, depths, radii = _project_forward_kernel(
             *inputs, rotation, translation, intrinsics, width, height, eps2d, near
         )
