@@ -97,15 +97,23 @@ def build_scene(n: int, seed: int = 0):
     return (means, quats, log_scales, opacity_logits, colors), camera, source
 
 
-def measure(step, min_seconds: float, min_iterations: int, warmup: int = 2) -> tuple[float, float]:
-    """(wall seconds, process CPU seconds summed over threads) per call of ``step`` after ``warmup`` calls."""
+def measure(step, min_seconds: float, min_iterations: int, warmup: int = 2) -> tuple[float, float, float]:
+    """Per call of ``step`` after ``warmup`` calls: median wall seconds, median process CPU seconds (summed over
+    threads) and mean wall seconds.
+
+    The table leads with medians, as pytest-benchmark does: on a shared 2-core VM single calls stall now and then (a
+    neighbour's burst, steal time). The mean, what a long run's throughput sees, is printed beside it.
+    """
     for _ in range(warmup):
         step()
-    count, start, start_cpu = 0, time.perf_counter(), time.process_time()
-    while count < min_iterations or time.perf_counter() - start < min_seconds:
+    walls, cpus = [], []
+    start = time.perf_counter()
+    while len(walls) < min_iterations or time.perf_counter() - start < min_seconds:
+        wall, cpu = time.perf_counter(), time.process_time()
         step()
-        count += 1
-    return (time.perf_counter() - start) / count, (time.process_time() - start_cpu) / count
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    return float(np.median(walls)), float(np.median(cpus)), float(np.mean(walls))
 
 
 def main(argv=None) -> int:
@@ -156,16 +164,16 @@ def main(argv=None) -> int:
             with torch.no_grad():
                 raster = forward(backend)
                 slow = backend == "reference"
-                fwd, fwd_cpu = measure(lambda: forward(backend), 0 if slow else args.min_seconds, 2 if slow else 5, 1)
+                fwd, fwd_cpu, _ = measure(lambda: forward(backend), 0 if slow else args.min_seconds, 2 if slow else 5, 1)
 
             def train_step(backend=backend):
                 out = forward(backend)
                 loss = out.color.square().mean() + out.depth.mean() + out.alpha.mean()
                 torch.autograd.grad(loss, params)
 
-            both, both_cpu = measure(train_step, 0 if slow else args.min_seconds, 2 if slow else 20, 1 if slow else 2)
+            both, both_cpu, both_mean = measure(train_step, 0 if slow else args.min_seconds, 2 if slow else 20, 1 if slow else 2)
             rows.append(
-                dict(size=size, n=n, channels=channels, backend=backend, fwd=fwd, both=both, fwd_cpu=fwd_cpu,
+                dict(size=size, n=n, channels=channels, backend=backend, fwd=fwd, both=both, both_mean=both_mean, fwd_cpu=fwd_cpu,
                      both_cpu=both_cpu,
                      visited=raster.n_visited / (size * size), coverage=float(raster.alpha.mean()))
             )  # fmt: skip
@@ -177,9 +185,9 @@ def main(argv=None) -> int:
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} numba threads, {args.torch_threads} torch threads, {os.cpu_count()} cores visible, "
-          f"load average {load:.1f} at the end. Times per image; 'CPU' = process CPU time summed over threads "
+          f"load average {load:.1f} at the end. Median times per image; 'CPU' = process CPU time summed over threads "
           f"(what an idle machine's threads would spend), it/s from wall time.")  # fmt: skip
-    header = ("| image | Gaussians | D | backend | fwd ms | fwd CPU ms | fwd+bwd ms | fwd+bwd CPU ms | fwd+bwd it/s "
+    header = ("| image | Gaussians | D | backend | fwd ms | fwd CPU ms | fwd+bwd ms | fwd+bwd CPU ms | fwd+bwd it/s (median / mean) "
               "| vs reference (wall / CPU) | vs D=3 (wall / CPU) | pairs/pixel | mean alpha |")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
@@ -193,7 +201,7 @@ def main(argv=None) -> int:
         if r["channels"] != 3 and rgb_row is not None:
             vs_rgb = f"{r['both'] / rgb_row['both']:.2f}x / {r['both_cpu'] / rgb_row['both_cpu']:.2f}x"
         print(f"| {r['size']}x{r['size']} | {r['n']:,} | {r['channels']} | {r['backend']} | {r['fwd'] * 1e3:.1f} | "
-              f"{r['fwd_cpu'] * 1e3:.1f} | {r['both'] * 1e3:.1f} | {r['both_cpu'] * 1e3:.1f} | {1 / r['both']:.1f} | "
+              f"{r['fwd_cpu'] * 1e3:.1f} | {r['both'] * 1e3:.1f} | {r['both_cpu'] * 1e3:.1f} | {1 / r['both']:.1f} / {1 / r['both_mean']:.1f} | "
               f"{speedup} | {vs_rgb} | {r['visited']:.1f} | {r['coverage']:.2f} |")  # fmt: skip
     return 0
 
