@@ -175,7 +175,7 @@ def rasterize(
     elif name == "cpu":
         from pointgs_stages.splat import cpu
 
-        color, alpha, depth, contrib, visited = cpu.rasterize(*args)
+        color, alpha, depth, contrib, visited = cpu.rasterize(*args, return_contrib=return_contrib)
     else:
         from pointgs_stages.splat import gsplat_backend
 

@@ -694,7 +694,8 @@ class _Prepared:
 
 class _RasterizeFunction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height, record=True):
+    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height, record=True,
+                with_contrib=True):
         prepared = _Prepared(means2d, conics, opacities, depths, radii, width, height)
         colors64 = _gather_rows(_as_numpy(colors), prepared.order)
         background64 = np.zeros(colors.shape[1]) if background is None else _as_float64(background)
@@ -712,7 +713,10 @@ class _RasterizeFunction(torch.autograd.Function):
                 p.tile_order, p.offsets, p.entries, p.boxes, p.params, colors64, background64, width, height, p.tiles_x,
                 record, record_offsets,
             )  # fmt: skip
-        contrib_t = p.per_gaussian(entry_weight[:, None], colors.dtype)[:, 0].to(colors.device)
+        if with_contrib:
+            contrib_t = p.per_gaussian(entry_weight[:, None], colors.dtype)[:, 0].to(colors.device)
+        else:
+            contrib_t = torch.zeros(p.n, dtype=colors.dtype, device=colors.device)
         ctx.prepared, ctx.colors64, ctx.background64 = prepared, colors64, background64
         ctx.transmittance, ctx.records = transmittance, records
         ctx.has_background = background is not None
@@ -745,16 +749,17 @@ class _RasterizeFunction(torch.autograd.Function):
             grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=ctx.out_dtype, device=ctx.out_device)
         return (
             grads_t[:, 0:2], grads_t[:, 2:5], grads_t[:, 5], grads_t[:, 7:], grads_t[:, 6], grad_background,
-            None, None, None, None,
+            None, None, None, None, None,
         )  # fmt: skip
 
 
-def rasterize(means2d, conics, opacities, colors, depths, radii, width, height, background=None):
-    """Cpu-backend rasterisation; same arguments and returns as ``reference.rasterize``."""
+def rasterize(means2d, conics, opacities, colors, depths, radii, width, height, background=None, return_contrib=True):
+    """Cpu-backend rasterisation; same arguments and returns as ``reference.rasterize`` (``contrib`` is zeros
+    unless ``return_contrib``: fit's training steps skip that per-Gaussian sum)."""
     differentiable = (means2d, conics, opacities, colors, depths, background)
     record = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in differentiable)
     color, alpha, depth, contrib, visited = _RasterizeFunction.apply(
-        means2d, conics, opacities, colors, depths, background, radii, width, height, record
+        means2d, conics, opacities, colors, depths, background, radii, width, height, record, return_contrib
     )
     return color, alpha, depth, contrib, int(visited)
 
