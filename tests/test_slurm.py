@@ -156,6 +156,11 @@ def _test_profile(root: Path) -> Path:
     profile["jobs"] = 4
     profile["latency-wait"] = 10
     profile["retries"] = 0
+    # The executor plugin's first status check comes this many seconds after a submission (and after each check
+    # that saw a job finish); each check that sees none finish waits 10 s longer than the last. Its default, 40 s,
+    # suits hour-long jobs; ours take ~12-20 s (mostly the jobstep's snakemake and the stage's imports), so with 5 s
+    # the checks fall at 5, 20, 45 s after a submission and most jobs are seen done at the 20 s check.
+    profile["slurm-init-seconds-before-status-checks"] = 5
     folder = root / "profile"
     folder.mkdir()
     (folder / "config.yaml").write_text(yaml.safe_dump(profile))
