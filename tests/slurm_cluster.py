@@ -84,6 +84,8 @@ def slurm_cluster():
     munge_socket = root / "munge" / "munge.socket"
     conf = SLURM_CONF
     conf.parent.mkdir(parents=True, exist_ok=True)
+    # MinJobAge: the controller keeps finished jobs this long; the Slurm test reads them with scontrol once the rest
+    # of the suite is done, which may be well after the first job ended (and the plugin's squeue polling needs it)
     conf.write_text(
         f"""ClusterName=pointgs-test
 SlurmctldHost={host}
@@ -107,7 +109,7 @@ AccountingStorageType=accounting_storage/none
 JobAcctGatherType=jobacct_gather/none
 JobCompType=jobcomp/none
 MpiDefault=none
-MinJobAge=600
+MinJobAge=3600
 ReturnToService=2
 GresTypes=gpu
 NodeName={host} CPUs={os.cpu_count()} RealMemory={memory_mb} Gres=gpu:1 State=UNKNOWN
