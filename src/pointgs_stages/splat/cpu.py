@@ -196,9 +196,10 @@ def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
         order: Gaussian id of each compact index; compact index = rank in depth (ties by id). [M] int64.
         offsets: Tile t's list is ``entries[offsets[t]:offsets[t + 1]]``. [T + 1] int64.
         entries: Compact indices, per tile front to back; within a tile they increase. [E] int64.
-        gaussian_offsets: Compact Gaussian i's list entries are ``gaussian_entries[gaussian_offsets[i]:
-            gaussian_offsets[i + 1]]`` (for summing per-entry gradients without races). [M + 1] int64.
-        gaussian_entries: Entry positions, grouped by compact Gaussian. [E] int64.
+        gaussian_offsets: Compact Gaussian i's list entries have the slots ``gaussian_offsets[i]`` to
+            ``gaussian_offsets[i + 1] - 1``. [M + 1] int64.
+        entry_slots: Each entry's slot: per-entry results written at their slot lie grouped by Gaussian, so
+            summing them per Gaussian reads contiguous rows (no races, no scattered reads). [E] int64.
     """
     n = ranges.shape[0]
     n_binned = 0
@@ -227,7 +228,7 @@ def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
     offsets = np.cumsum(counts)
     cursor = offsets[:-1].copy()
     entries = np.empty(offsets[-1], dtype=np.int64)
-    gaussian_entries = np.empty(offsets[-1], dtype=np.int64)
+    entry_slots = np.empty(offsets[-1], dtype=np.int64)
     j = 0
     for i in range(n_binned):
         g = order[i]
@@ -235,10 +236,10 @@ def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
             for tx in range(ranges[g, 0], ranges[g, 1]):
                 tile = ty * tiles_x + tx
                 entries[cursor[tile]] = i
-                gaussian_entries[j] = cursor[tile]
+                entry_slots[cursor[tile]] = j
                 cursor[tile] += 1
                 j += 1
-    return order, offsets, entries, gaussian_offsets, gaussian_entries
+    return order, offsets, entries, gaussian_offsets, entry_slots
 
 
 @njit(cache=True, fastmath=_PIXEL_FASTMATH)
@@ -296,7 +297,8 @@ def _record_capacity(tile_order, offsets, entries, boxes, width, height, tiles_x
 
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _forward_kernel(
-    tile_order, offsets, entries, boxes, params, colors, background, width, height, tiles_x, record, record_offsets
+    tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x, record,
+    record_offsets,
 ):  # pragma: no cover - numba
     """Front-to-back compositing, Gaussian-major per tile.
 
@@ -314,7 +316,7 @@ def _forward_kernel(
     out_color = np.empty((n_pixels, channels))
     out_transmittance = np.empty(n_pixels)
     out_depth = np.empty(n_pixels)
-    entry_weight = np.zeros(entries.shape[0])
+    slot_weight = np.zeros(entries.shape[0])
     visited = np.zeros(n_tiles, dtype=np.int64)
     n_records = record_offsets[-1] if record else 0
     record_pixel = np.empty(n_records, dtype=np.uint8)
@@ -398,7 +400,7 @@ def _forward_kernel(
                         cursor += 1
             if record:
                 record_stop[k] = cursor
-            entry_weight[k] = weight_sum
+            slot_weight[entry_slots[k]] = weight_sum
         visited[tile] = n_visited
         for row in range(ty0, ty1 + 1):
             for col in range(tx0, tx1 + 1):
@@ -409,12 +411,12 @@ def _forward_kernel(
                     out_color[pi, ch] = acc[li, ch] + t * background[ch]
                 out_transmittance[pi] = t
                 out_depth[pi] = acc_depth[li]
-    return out_color, out_transmittance, out_depth, entry_weight, visited, record_pixel, record_alpha, record_start, record_stop
+    return out_color, out_transmittance, out_depth, slot_weight, visited, record_pixel, record_alpha, record_start, record_stop
 
 
 @njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
 def _backward_kernel(
-    tile_order, offsets, entries, params, colors, background, width, height, tiles_x, final_transmittance,
+    tile_order, offsets, entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance,
     record_pixel, record_alpha, record_start, record_stop, grad_color, grad_alpha, grad_depth,
 ):  # pragma: no cover - numba
     """Back-to-front over the forward's records, recovering each contribution's transmittance by division.
@@ -427,8 +429,8 @@ def _backward_kernel(
     n_entries = entries.shape[0]
     rgb = channels == 3  # as in the forward
     red, green, blue = 0.0, 0.0, 0.0
-    # per entry: d/d(mx, my, a, b, c, opacity, depth, colour 0..D-1)
-    entry_grad = np.zeros((n_entries, 7 + channels))
+    # per entry, at its slot (grouped by Gaussian): d/d(mx, my, a, b, c, opacity, depth, colour 0..D-1)
+    slot_grad = np.zeros((n_entries, 7 + channels))
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
         tx0 = (tile % tiles_x) * TILE_SIZE
@@ -460,6 +462,7 @@ def _backward_kernel(
             if record_stop[k] == record_start[k]:
                 continue
             g = entries[k]
+            slot = entry_slots[k]
             mx = params[g, _MX]
             my = params[g, _MY]
             ca = params[g, _CA]
@@ -500,7 +503,7 @@ def _backward_kernel(
                     g_alpha = 0.0
                     for ch in range(channels):
                         gc_pix = g_color[li, ch]
-                        entry_grad[k, 7 + ch] += w * gc_pix
+                        slot_grad[slot, 7 + ch] += w * gc_pix
                         color = colors[g, ch]
                         g_alpha += (color - behind[li, ch]) * gc_pix
                         behind[li, ch] = alpha * color + one_minus * behind[li, ch]
@@ -518,33 +521,31 @@ def _backward_kernel(
                     g_c -= 0.5 * dy * dy * g_power
                     g_mx += (ca * dx + cb * dy) * g_power
                     g_my += (cb * dx + cc * dy) * g_power
-            entry_grad[k, 0] = g_mx
-            entry_grad[k, 1] = g_my
-            entry_grad[k, 2] = g_a
-            entry_grad[k, 3] = g_b
-            entry_grad[k, 4] = g_c
-            entry_grad[k, 5] = g_opacity
-            entry_grad[k, 6] = g_z
+            slot_grad[slot, 0] = g_mx
+            slot_grad[slot, 1] = g_my
+            slot_grad[slot, 2] = g_a
+            slot_grad[slot, 3] = g_b
+            slot_grad[slot, 4] = g_c
+            slot_grad[slot, 5] = g_opacity
+            slot_grad[slot, 6] = g_z
             if rgb:
-                entry_grad[k, 7] = g_red
-                entry_grad[k, 8] = g_green
-                entry_grad[k, 9] = g_blue
-    return entry_grad
+                slot_grad[slot, 7] = g_red
+                slot_grad[slot, 8] = g_green
+                slot_grad[slot, 9] = g_blue
+    return slot_grad
 
 
 @njit(parallel=True, cache=True)
-def _sum_by_gaussian(order, gaussian_offsets, gaussian_entries, values, out):  # pragma: no cover - numba
-    """Per-entry rows [E, K] summed into ``out[order[i]]`` for each compact Gaussian i ([N, K], any float dtype;
-    rows of Gaussians on no tile are left as they are). Each Gaussian's entries are gathered by one thread: no races."""
+def _sum_by_gaussian(order, gaussian_offsets, slot_values, out):  # pragma: no cover - numba
+    """Per-entry rows written at their slots [E, K], summed into ``out[order[i]]`` for each compact Gaussian i
+    ([N, K], any float dtype; rows of Gaussians on no tile are left as they are). Sums are float64."""
     for i in prange(order.shape[0]):
-        total = np.empty(values.shape[1])  # float64 sums; numba hoists the allocation out of the loop
-        total[:] = 0.0
-        for j in range(gaussian_offsets[i], gaussian_offsets[i + 1]):
-            k = gaussian_entries[j]
-            for c in range(values.shape[1]):
-                total[c] += values[k, c]
-        for c in range(values.shape[1]):
-            out[order[i], c] = total[c]
+        g = order[i]
+        for c in range(slot_values.shape[1]):
+            total = 0.0
+            for j in range(gaussian_offsets[i], gaussian_offsets[i + 1]):
+                total += slot_values[j, c]
+            out[g, c] = total
 
 
 @njit(parallel=True, cache=True)
@@ -677,7 +678,7 @@ class _Prepared:
         means2d_np, depths_np = _as_numpy(means2d), _as_numpy(depths)
         with _threads_for(self.n):
             ranges = _tile_range_kernel(means2d_np, _as_numpy(radii), width, height)
-            self.order, self.offsets, self.entries, self.gaussian_offsets, self.gaussian_entries = _bin_kernel(
+            self.order, self.offsets, self.entries, self.gaussian_offsets, self.entry_slots = _bin_kernel(
                 ranges, depths_np, self.tiles_x, tiles_y
             )
             self.params, self.boxes = _footprint_kernel(
@@ -685,10 +686,11 @@ class _Prepared:
             )
         self.tile_order = _balanced_tile_order(self.offsets)
 
-    def per_gaussian(self, entry_values: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
-        """Per-entry rows [E, K] summed per Gaussian id, zero for Gaussians on no tile. [N, K] tensor of ``dtype``."""
-        out = torch.zeros(self.n, entry_values.shape[1], dtype=dtype)
-        _sum_by_gaussian(self.order, self.gaussian_offsets, self.gaussian_entries, entry_values, out.numpy())
+    def per_gaussian(self, slot_values: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        """Per-entry rows at their slots [E, K] summed per Gaussian id, zero for Gaussians on no tile. [N, K] tensor
+        of ``dtype``."""
+        out = torch.zeros(self.n, slot_values.shape[1], dtype=dtype)
+        _sum_by_gaussian(self.order, self.gaussian_offsets, slot_values, out.numpy())
         return out
 
 
@@ -709,12 +711,12 @@ class _RasterizeFunction(torch.autograd.Function):
                 if record
                 else np.zeros(1, dtype=np.int64)
             )
-            color, transmittance, depth, entry_weight, visited, *records = _forward_kernel(
-                p.tile_order, p.offsets, p.entries, p.boxes, p.params, colors64, background64, width, height, p.tiles_x,
-                record, record_offsets,
+            color, transmittance, depth, slot_weight, visited, *records = _forward_kernel(
+                p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, colors64, background64, width,
+                height, p.tiles_x, record, record_offsets,
             )  # fmt: skip
         if with_contrib:
-            contrib_t = p.per_gaussian(entry_weight[:, None], colors.dtype)[:, 0].to(colors.device)
+            contrib_t = p.per_gaussian(slot_weight[:, None], colors.dtype)[:, 0].to(colors.device)
         else:
             contrib_t = torch.zeros(p.n, dtype=colors.dtype, device=colors.device)
         ctx.prepared, ctx.colors64, ctx.background64 = prepared, colors64, background64
@@ -739,11 +741,11 @@ class _RasterizeFunction(torch.autograd.Function):
         g_alpha = as64(grad_alpha, (n_pixels,))
         g_depth = as64(grad_depth, (n_pixels,))
         with _threads_for(len(p.entries)):
-            entry_grad = _backward_kernel(
-                p.tile_order, p.offsets, p.entries, p.params, ctx.colors64, ctx.background64, p.width, p.height,
-                p.tiles_x, ctx.transmittance, *ctx.records, g_color, g_alpha, g_depth,
+            slot_grad = _backward_kernel(
+                p.tile_order, p.offsets, p.entries, p.entry_slots, p.params, ctx.colors64, ctx.background64, p.width,
+                p.height, p.tiles_x, ctx.transmittance, *ctx.records, g_color, g_alpha, g_depth,
             )  # fmt: skip
-            grads_t = p.per_gaussian(entry_grad, ctx.out_dtype).to(ctx.out_device)
+            grads_t = p.per_gaussian(slot_grad, ctx.out_dtype).to(ctx.out_device)
         grad_background = None
         if ctx.has_background:
             grad_background = torch.from_numpy((ctx.transmittance[:, None] * g_color).sum(0)).to(dtype=ctx.out_dtype, device=ctx.out_device)
