@@ -217,23 +217,28 @@ def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
     for i in range(n_binned):
         keys[i] = depths[binned[i]]
     order = binned[_stable_argsort(keys)]  # stable: ties go by id, as in the reference
+    # the tile ranges in depth order, read twice below (gathered once instead of twice at scattered ids)
+    sorted_ranges = np.empty((n_binned, 4), dtype=np.int32)
+    for i in range(n_binned):
+        for c in range(4):
+            sorted_ranges[i, c] = ranges[order[i], c]
     counts = np.zeros(tiles_x * tiles_y + 1, dtype=np.int64)
     gaussian_offsets = np.zeros(n_binned + 1, dtype=np.int64)
     for i in range(n_binned):
-        g = order[i]
-        for ty in range(ranges[g, 2], ranges[g, 3]):
-            for tx in range(ranges[g, 0], ranges[g, 1]):
+        x0, x1, y0, y1 = sorted_ranges[i, 0], sorted_ranges[i, 1], sorted_ranges[i, 2], sorted_ranges[i, 3]
+        for ty in range(y0, y1):
+            for tx in range(x0, x1):
                 counts[ty * tiles_x + tx + 1] += 1
-        gaussian_offsets[i + 1] = gaussian_offsets[i] + (ranges[g, 3] - ranges[g, 2]) * (ranges[g, 1] - ranges[g, 0])
+        gaussian_offsets[i + 1] = gaussian_offsets[i] + (y1 - y0) * (x1 - x0)
     offsets = np.cumsum(counts)
     cursor = offsets[:-1].copy()
     entries = np.empty(offsets[-1], dtype=np.int64)
     entry_slots = np.empty(offsets[-1], dtype=np.int64)
     j = 0
     for i in range(n_binned):
-        g = order[i]
-        for ty in range(ranges[g, 2], ranges[g, 3]):
-            for tx in range(ranges[g, 0], ranges[g, 1]):
+        x0, x1, y0, y1 = sorted_ranges[i, 0], sorted_ranges[i, 1], sorted_ranges[i, 2], sorted_ranges[i, 3]
+        for ty in range(y0, y1):
+            for tx in range(x0, x1):
                 tile = ty * tiles_x + tx
                 entries[cursor[tile]] = i
                 entry_slots[cursor[tile]] = j
