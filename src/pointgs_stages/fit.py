@@ -66,8 +66,8 @@ class FitConfig:
     """Parameters of the fit stage.
 
     Defaults are the CPU configuration, sized for a demo room (~100k points in 4 parts of ~25k, 150 views of 256x256
-    each) in under 5 minutes on 2 cores (bench/fit.py --part all --threads 1 --jobs 2: 269 s, ~1.5 min per part on
-    2 threads): 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
+    each) in under 5 minutes on 2 cores (bench/fit.py --part all --threads 1 --jobs 2: 218 s, ~1.7 min per part on
+    one thread): 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
     needs ~1000 iterations to recover from, more than the whole CPU run). The input point cloud is a far denser
     initialisation than 3D-GS's SfM points, which is why so short a run suffices. The paper's GPU run is
     ``iterations=10000, densify_from=500, densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and

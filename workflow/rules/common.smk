@@ -279,7 +279,14 @@ def gpu_resource(ds, stage):
     if backend != "auto":
         return 0
     if _CUDA is None:
-        import torch
+        import importlib.util
 
-        _CUDA = bool(torch.cuda.is_available())
+        # `auto` picks gsplat only where gsplat is installed (splat.gsplat_available): without it, no torch import
+        # (~2.5 s in each snakemake process that plans a fit, render or distill job)
+        if importlib.util.find_spec("gsplat") is None:
+            _CUDA = False
+        else:
+            import torch
+
+            _CUDA = bool(torch.cuda.is_available())
     return int(_CUDA)
