@@ -38,8 +38,8 @@ from pointgs_stages.splat.reference import ALPHA_MAX, ALPHA_MIN, TRANSMITTANCE_M
 _FOOTPRINT_MARGIN = 1e-3
 
 # LLVM may fuse multiply-adds and turn divisions by a loop invariant into multiplications by its reciprocal in the
-# pixel loops (~20% faster); no flag that assumes finite values or reorders sums. The forward and the compositing
-# weights are compiled with the same flags, so they take the same skip decisions.
+# pixel loops (~20% faster); no flag that assumes finite values or reorders sums. Only the forward takes skip
+# decisions: the backward and the compositing weights replay its records.
 _PIXEL_FASTMATH = {"contract", "arcp"}
 # The backward may also reassociate, which vectorises its per-channel loops (the dL/dalpha sum over channels):
 # ~1.6x faster at 32 channels. It takes no skip decisions of its own: it walks the forward's records.
@@ -565,67 +565,35 @@ def _gather_rows(values, order):  # pragma: no cover - numba
 
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
 def _weights_kernel(
-    tile_order, offsets, entries, boxes, params, order, width, height, tiles_x, min_weight, tile_start,
-    out_pixel, out_gaussian, out_weight, write,
+    tile_order, offsets, entries, order, width, tiles_x, record_pixel, record_alpha, record_start, record_stop,
+    min_weight, tile_start, out_pixel, out_gaussian, out_weight, write,
 ):  # pragma: no cover - numba
-    """The forward's compositing loop emitting (pixel, Gaussian id, w) for w >= min_weight; counts when not ``write``."""
+    """(pixel, Gaussian id, w) for w >= min_weight from the forward's records; counts per tile when not ``write``.
+
+    The records are exactly the pairs the forward composited, in its order, so the weights w = alpha T replay the
+    forward's transmittance with the forward's arithmetic and flags.
+    """
     n_tiles = offsets.shape[0] - 1
     counts = np.zeros(n_tiles, dtype=np.int64)
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
         tx0 = (tile % tiles_x) * TILE_SIZE
         ty0 = (tile // tiles_x) * TILE_SIZE
-        tx1 = min(tx0 + TILE_SIZE, width) - 1
-        ty1 = min(ty0 + TILE_SIZE, height) - 1
-        n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
         transmittance = np.ones(TILE_SIZE * TILE_SIZE)
-        done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
-        n_done = 0
         cursor = tile_start[tile] if write else 0
         for k in range(offsets[tile], offsets[tile + 1]):
-            if n_done == n_tile_pixels:
-                break
-            g = entries[k]
-            c0 = max(boxes[g, 0], tx0)
-            c1 = min(boxes[g, 1], tx1)
-            r0 = max(boxes[g, 2], ty0)
-            r1 = min(boxes[g, 3], ty1)
-            mx = params[g, _MX]
-            my = params[g, _MY]
-            ca = params[g, _CA]
-            cb = params[g, _CB]
-            cc = params[g, _CC]
-            opacity = params[g, _OPACITY]
-            level = params[g, _LEVEL]
-            is_elliptic = params[g, _ELLIPTIC] > 0.0
-            for row in range(r0, r1 + 1):
-                dy = row + 0.5 - my
-                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
-                for col in range(col0, col1 + 1):
-                    li = (row - ty0) * TILE_SIZE + (col - tx0)
-                    if done[li]:
-                        continue
-                    dx = col + 0.5 - mx
-                    power, gauss = _falloff(dx, dy, ca, cb, cc)
-                    if power > 0.0:
-                        continue
-                    alpha = min(ALPHA_MAX, opacity * gauss)
-                    if alpha < ALPHA_MIN:
-                        continue
-                    t = transmittance[li]
-                    next_t = t * (1.0 - alpha)
-                    if next_t < TRANSMITTANCE_MIN:
-                        done[li] = True
-                        n_done += 1
-                        continue
-                    w = alpha * t
-                    transmittance[li] = next_t
-                    if w >= min_weight:
-                        if write:
-                            out_pixel[cursor] = row * width + col
-                            out_gaussian[cursor] = order[g]
-                            out_weight[cursor] = w
-                        cursor += 1
+            for r in range(record_start[k], record_stop[k]):
+                li = np.int64(record_pixel[r])
+                alpha = min(ALPHA_MAX, record_alpha[r])
+                t = transmittance[li]
+                w = alpha * t
+                transmittance[li] = t * (1.0 - alpha)
+                if w >= min_weight:
+                    if write:
+                        out_pixel[cursor] = (ty0 + li // TILE_SIZE) * width + tx0 + li % TILE_SIZE
+                        out_gaussian[cursor] = order[entries[k]]
+                        out_weight[cursor] = w
+                    cursor += 1
         counts[tile] = cursor
     return counts
 
@@ -777,18 +745,24 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     Triplets are grouped by tile and, within a pixel, ordered front to back.
     """
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
-    empty_i = np.zeros(0, dtype=np.int64)
     n_tiles = len(p.offsets) - 1
+    empty_i = np.zeros(0, dtype=np.int64)
     with _threads_for(len(p.entries)):
+        # the forward (one zero channel) records the composited pairs; the weights are read off its records
+        record_offsets = _record_capacity(p.tile_order, p.offsets, p.entries, p.boxes, width, height, p.tiles_x)
+        records = _forward_kernel(
+            p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, np.zeros((len(p.order), 1)),
+            np.zeros(1), width, height, p.tiles_x, True, record_offsets,
+        )[5:]  # fmt: skip
         counts = _weights_kernel(
-            p.tile_order, p.offsets, p.entries, p.boxes, p.params, p.order, width, height, p.tiles_x,
-            min_weight, np.zeros(n_tiles, dtype=np.int64), empty_i, empty_i, np.zeros(0), False,
+            p.tile_order, p.offsets, p.entries, p.order, width, p.tiles_x, *records, min_weight,
+            np.zeros(n_tiles, dtype=np.int64), empty_i, empty_i, np.zeros(0), False,
         )  # fmt: skip
         tile_start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         total = int(counts.sum())
         pixel, gaussian, weight = np.empty(total, np.int64), np.empty(total, np.int64), np.empty(total)
         _weights_kernel(
-            p.tile_order, p.offsets, p.entries, p.boxes, p.params, p.order, width, height, p.tiles_x,
-            min_weight, tile_start, pixel, gaussian, weight, True,
+            p.tile_order, p.offsets, p.entries, p.order, width, p.tiles_x, *records, min_weight, tile_start, pixel,
+            gaussian, weight, True,
         )  # fmt: skip
     return torch.from_numpy(pixel), torch.from_numpy(gaussian), torch.from_numpy(weight.astype(np.float32))
