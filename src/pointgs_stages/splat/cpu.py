@@ -112,6 +112,21 @@ _MX, _MY, _CA, _CB, _CC, _OPACITY, _DEPTH, _LEVEL, _ELLIPTIC = range(9)
 _N_PARAMS = 9
 
 
+@njit(inline="always", cache=True)
+def _tile_bounds(tile, tiles_x, width, height):  # pragma: no cover - numba
+    """First column and row of a tile and its last ones, clipped to the image."""
+    tx0 = (tile % tiles_x) * TILE_SIZE
+    ty0 = (tile // tiles_x) * TILE_SIZE
+    return tx0, ty0, min(tx0 + TILE_SIZE, width) - 1, min(ty0 + TILE_SIZE, height) - 1
+
+
+@njit(inline="always", cache=True)
+def _gaussian_row(params, g):  # pragma: no cover - numba
+    """mx, my, conic (a, b, c), opacity and depth of compact Gaussian g."""
+    return (params[g, _MX], params[g, _MY], params[g, _CA], params[g, _CB], params[g, _CC], params[g, _OPACITY],
+            params[g, _DEPTH])  # fmt: skip
+
+
 @njit(parallel=True, cache=True)
 def _tile_range_kernel(means2d, radii, width, height):  # pragma: no cover - numba
     """Tiles (x0, x1, y0, y1), half-open, each Gaussian is binned to: ``projection.tile_ranges``' rule (3-sigma
@@ -286,10 +301,7 @@ def _record_capacity(tile_order, offsets, entries, boxes, width, height, tiles_x
     capacity = np.zeros(n_tiles + 1, dtype=np.int64)
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
-        tx0 = (tile % tiles_x) * TILE_SIZE
-        ty0 = (tile // tiles_x) * TILE_SIZE
-        tx1 = min(tx0 + TILE_SIZE, width) - 1
-        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
         area = 0
         for k in range(offsets[tile], offsets[tile + 1]):
             g = entries[k]
@@ -330,10 +342,7 @@ def _forward_kernel(
     record_stop = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
-        tx0 = (tile % tiles_x) * TILE_SIZE
-        ty0 = (tile // tiles_x) * TILE_SIZE
-        tx1 = min(tx0 + TILE_SIZE, width) - 1
-        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
         n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
         transmittance = np.ones(TILE_SIZE * TILE_SIZE)
         acc = np.zeros((TILE_SIZE * TILE_SIZE, channels))
@@ -352,13 +361,7 @@ def _forward_kernel(
             r1 = min(boxes[g, 3], ty1)
             if c0 > c1 or r0 > r1:
                 continue
-            mx = params[g, _MX]
-            my = params[g, _MY]
-            ca = params[g, _CA]
-            cb = params[g, _CB]
-            cc = params[g, _CC]
-            opacity = params[g, _OPACITY]
-            z = params[g, _DEPTH]
+            mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
             level = params[g, _LEVEL]
             is_elliptic = params[g, _ELLIPTIC] > 0.0
             if rgb:
@@ -438,10 +441,7 @@ def _backward_kernel(
     slot_grad = np.zeros((n_entries, 7 + channels))
     for tile_rank in prange(n_tiles):
         tile = tile_order[tile_rank]
-        tx0 = (tile % tiles_x) * TILE_SIZE
-        ty0 = (tile // tiles_x) * TILE_SIZE
-        tx1 = min(tx0 + TILE_SIZE, width) - 1
-        ty1 = min(ty0 + TILE_SIZE, height) - 1
+        tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
         transmittance = np.ones(TILE_SIZE * TILE_SIZE)
         t_final = np.ones(TILE_SIZE * TILE_SIZE)
         g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
@@ -468,13 +468,7 @@ def _backward_kernel(
                 continue
             g = entries[k]
             slot = entry_slots[k]
-            mx = params[g, _MX]
-            my = params[g, _MY]
-            ca = params[g, _CA]
-            cb = params[g, _CB]
-            cc = params[g, _CC]
-            opacity = params[g, _OPACITY]
-            z = params[g, _DEPTH]
+            mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
             g_mx = 0.0
             g_my = 0.0
             g_a = 0.0
