@@ -23,6 +23,7 @@ come back in the dtype of the inputs.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 
 import numba
@@ -312,226 +313,245 @@ def _record_capacity(tile_order, offsets, entries, boxes, width, height, tiles_x
     return np.cumsum(capacity)
 
 
-@njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
-def _forward_kernel(
-    tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x, record,
-    record_offsets,
-):  # pragma: no cover - numba
+@functools.cache
+def _forward_kernel(rgb: bool, record: bool):
     """Front-to-back compositing, Gaussian-major per tile.
 
     With ``record``, every contributing (pixel, entry) pair is written for the backward: the tile-local pixel
     (row * 16 + col, one byte) and the unclamped alpha o exp(power), entry k's pairs at
     ``record_alpha[record_start[k]:record_stop[k]]`` (tile t's inside ``record_offsets[t]:record_offsets[t + 1]``).
+    ``rgb`` (colours have 3 channels) keeps the colour in registers: a loop over a run-time channel count costs
+    ~25% of the forward at 3 channels, the case fit trains on.
+
+    Returns the kernel ``(tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height,
+    tiles_x, record_offsets) -> (color, transmittance, depth, slot_weight, visited, record_pixel, record_alpha,
+    record_start, record_stop)``, compiled for these flags.
     """
-    n_tiles = offsets.shape[0] - 1
-    channels = colors.shape[1]
-    # RGB, the case fit trains on, with the colour in registers: a loop over a run-time channel count costs ~25% of
-    # the forward at 3 channels
-    rgb = channels == 3
-    red, green, blue = 0.0, 0.0, 0.0
-    n_pixels = width * height
-    out_color = np.empty((n_pixels, channels))
-    out_transmittance = np.empty(n_pixels)
-    out_depth = np.empty(n_pixels)
-    slot_weight = np.zeros(entries.shape[0])
-    visited = np.zeros(n_tiles, dtype=np.int64)
-    n_records = record_offsets[-1] if record else 0
-    record_pixel = np.empty(n_records, dtype=np.uint8)
-    record_alpha = np.empty(n_records)
-    record_start = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
-    record_stop = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
-    for tile_rank in prange(n_tiles):
-        tile = tile_order[tile_rank]
-        tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
-        n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
-        transmittance = np.ones(TILE_SIZE * TILE_SIZE)
-        acc = np.zeros((TILE_SIZE * TILE_SIZE, channels))
-        acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
-        done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
-        n_done = 0
-        n_visited = 0
-        cursor = record_offsets[tile] if record else 0
-        for k in range(offsets[tile], offsets[tile + 1]):
-            if n_done == n_tile_pixels:
-                break
-            g = entries[k]
-            c0 = max(boxes[g, 0], tx0)
-            c1 = min(boxes[g, 1], tx1)
-            r0 = max(boxes[g, 2], ty0)
-            r1 = min(boxes[g, 3], ty1)
-            if c0 > c1 or r0 > r1:
-                continue
-            mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
-            level = params[g, _LEVEL]
-            is_elliptic = params[g, _ELLIPTIC] > 0.0
-            if rgb:
-                red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
-            weight_sum = 0.0
-            if record:
-                record_start[k] = cursor
-            for row in range(r0, r1 + 1):
-                dy = row + 0.5 - my
-                col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
-                for col in range(col0, col1 + 1):
+    # rgb and record are compile-time constants of the kernel (closure variables; numba keys its cache on them):
+    # each specialisation carries neither the other cases' code nor their registers (~4% of a training step)
+
+    @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
+    def forward_kernel(
+        tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x,
+        record_offsets,
+    ):  # pragma: no cover - numba
+        n_tiles = offsets.shape[0] - 1
+        channels = colors.shape[1]
+        red, green, blue = 0.0, 0.0, 0.0
+        n_pixels = width * height
+        out_color = np.empty((n_pixels, channels))
+        out_transmittance = np.empty(n_pixels)
+        out_depth = np.empty(n_pixels)
+        slot_weight = np.zeros(entries.shape[0])
+        visited = np.zeros(n_tiles, dtype=np.int64)
+        n_records = record_offsets[-1] if record else 0
+        record_pixel = np.empty(n_records, dtype=np.uint8)
+        record_alpha = np.empty(n_records)
+        record_start = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
+        record_stop = np.zeros(entries.shape[0] if record else 0, dtype=np.int64)
+        for tile_rank in prange(n_tiles):
+            tile = tile_order[tile_rank]
+            tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
+            n_tile_pixels = (tx1 - tx0 + 1) * (ty1 - ty0 + 1)
+            transmittance = np.ones(TILE_SIZE * TILE_SIZE)
+            acc = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+            acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+            done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
+            n_done = 0
+            n_visited = 0
+            cursor = record_offsets[tile] if record else 0
+            for k in range(offsets[tile], offsets[tile + 1]):
+                if n_done == n_tile_pixels:
+                    break
+                g = entries[k]
+                c0 = max(boxes[g, 0], tx0)
+                c1 = min(boxes[g, 1], tx1)
+                r0 = max(boxes[g, 2], ty0)
+                r1 = min(boxes[g, 3], ty1)
+                if c0 > c1 or r0 > r1:
+                    continue
+                mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
+                level = params[g, _LEVEL]
+                is_elliptic = params[g, _ELLIPTIC] > 0.0
+                if rgb:
+                    red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
+                weight_sum = 0.0
+                if record:
+                    record_start[k] = cursor
+                for row in range(r0, r1 + 1):
+                    dy = row + 0.5 - my
+                    col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
+                    for col in range(col0, col1 + 1):
+                        # unsigned: numba indexes it without the wrap-around test of negative indices (~5% here)
+                        li = np.uint64((row - ty0) * TILE_SIZE + (col - tx0))
+                        if done[li]:
+                            continue
+                        n_visited += 1
+                        dx = col + 0.5 - mx
+                        power, gauss = _falloff(dx, dy, ca, cb, cc)
+                        if power > 0.0:
+                            continue
+                        raw_alpha = opacity * gauss
+                        alpha = min(ALPHA_MAX, raw_alpha)
+                        if alpha < ALPHA_MIN:
+                            continue
+                        t = transmittance[li]
+                        next_t = t * (1.0 - alpha)
+                        if next_t < TRANSMITTANCE_MIN:
+                            done[li] = True
+                            n_done += 1
+                            continue
+                        w = alpha * t
+                        if rgb:
+                            acc[li, 0] += w * red
+                            acc[li, 1] += w * green
+                            acc[li, 2] += w * blue
+                        else:
+                            for ch in range(channels):
+                                acc[li, ch] += w * colors[g, ch]
+                        acc_depth[li] += w * z
+                        weight_sum += w
+                        transmittance[li] = next_t
+                        if record:
+                            record_pixel[cursor] = li
+                            record_alpha[cursor] = raw_alpha
+                            cursor += 1
+                if record:
+                    record_stop[k] = cursor
+                slot_weight[entry_slots[k]] = weight_sum
+            visited[tile] = n_visited
+            for row in range(ty0, ty1 + 1):
+                for col in range(tx0, tx1 + 1):
                     li = (row - ty0) * TILE_SIZE + (col - tx0)
-                    if done[li]:
-                        continue
-                    n_visited += 1
-                    dx = col + 0.5 - mx
-                    power, gauss = _falloff(dx, dy, ca, cb, cc)
-                    if power > 0.0:
-                        continue
-                    raw_alpha = opacity * gauss
-                    alpha = min(ALPHA_MAX, raw_alpha)
-                    if alpha < ALPHA_MIN:
-                        continue
+                    pi = row * width + col
                     t = transmittance[li]
-                    next_t = t * (1.0 - alpha)
-                    if next_t < TRANSMITTANCE_MIN:
-                        done[li] = True
-                        n_done += 1
-                        continue
-                    w = alpha * t
-                    if rgb:
-                        acc[li, 0] += w * red
-                        acc[li, 1] += w * green
-                        acc[li, 2] += w * blue
-                    else:
-                        for ch in range(channels):
-                            acc[li, ch] += w * colors[g, ch]
-                    acc_depth[li] += w * z
-                    weight_sum += w
-                    transmittance[li] = next_t
-                    if record:
-                        record_pixel[cursor] = li
-                        record_alpha[cursor] = raw_alpha
-                        cursor += 1
-            if record:
-                record_stop[k] = cursor
-            slot_weight[entry_slots[k]] = weight_sum
-        visited[tile] = n_visited
-        for row in range(ty0, ty1 + 1):
-            for col in range(tx0, tx1 + 1):
-                li = (row - ty0) * TILE_SIZE + (col - tx0)
-                pi = row * width + col
-                t = transmittance[li]
-                for ch in range(channels):
-                    out_color[pi, ch] = acc[li, ch] + t * background[ch]
-                out_transmittance[pi] = t
-                out_depth[pi] = acc_depth[li]
-    return out_color, out_transmittance, out_depth, slot_weight, visited, record_pixel, record_alpha, record_start, record_stop
+                    for ch in range(channels):
+                        out_color[pi, ch] = acc[li, ch] + t * background[ch]
+                    out_transmittance[pi] = t
+                    out_depth[pi] = acc_depth[li]
+        return out_color, out_transmittance, out_depth, slot_weight, visited, record_pixel, record_alpha, record_start, record_stop
+
+    return forward_kernel
 
 
-@njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
-def _backward_kernel(
-    tile_order, offsets, entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance,
-    record_pixel, record_alpha, record_start, record_stop, grad_color, grad_alpha, grad_depth,
-):  # pragma: no cover - numba
+@functools.cache
+def _backward_kernel(rgb: bool):
     """Back-to-front over the forward's records, recovering each contribution's transmittance by division.
 
     Only the recorded pairs (those that contributed) are visited, so the skip and stop decisions are the
     forward's by construction; no exponential or footprint is evaluated again.
     """
-    n_tiles = offsets.shape[0] - 1
-    channels = colors.shape[1]
-    n_entries = entries.shape[0]
-    rgb = channels == 3  # as in the forward
-    red, green, blue = 0.0, 0.0, 0.0
-    # per entry, at its slot (grouped by Gaussian): d/d(mx, my, a, b, c, opacity, depth, colour 0..D-1)
-    slot_grad = np.zeros((n_entries, 7 + channels))
-    for tile_rank in prange(n_tiles):
-        tile = tile_order[tile_rank]
-        tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
-        transmittance = np.ones(TILE_SIZE * TILE_SIZE)
-        t_final = np.ones(TILE_SIZE * TILE_SIZE)
-        g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
-        g_depth = np.zeros(TILE_SIZE * TILE_SIZE)
-        # dL/dT_final summed over outputs: -dL/dalpha_out + background . dL/dcolor
-        g_final = np.zeros(TILE_SIZE * TILE_SIZE)
-        behind = np.zeros((TILE_SIZE * TILE_SIZE, channels))
-        behind_depth = np.zeros(TILE_SIZE * TILE_SIZE)
-        for row in range(ty0, ty1 + 1):
-            for col in range(tx0, tx1 + 1):
-                li = (row - ty0) * TILE_SIZE + (col - tx0)
-                pi = row * width + col
-                t = final_transmittance[pi]
-                transmittance[li] = t
-                t_final[li] = t
-                bg_dot = 0.0
-                for ch in range(channels):
-                    g_color[li, ch] = grad_color[pi, ch]
-                    bg_dot += background[ch] * grad_color[pi, ch]
-                g_depth[li] = grad_depth[pi]
-                g_final[li] = bg_dot - grad_alpha[pi]
-        for k in range(offsets[tile + 1] - 1, offsets[tile] - 1, -1):
-            if record_stop[k] == record_start[k]:
-                continue
-            g = entries[k]
-            slot = entry_slots[k]
-            mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
-            g_mx = 0.0
-            g_my = 0.0
-            g_a = 0.0
-            g_b = 0.0
-            g_c = 0.0
-            g_opacity = 0.0
-            g_z = 0.0
-            g_red, g_green, g_blue = 0.0, 0.0, 0.0
-            if rgb:
-                red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
-            for r in range(record_start[k], record_stop[k]):
-                li = np.int64(record_pixel[r])
-                raw_alpha = record_alpha[r]
-                dx = tx0 + (li % TILE_SIZE) + 0.5 - mx
-                dy = ty0 + (li // TILE_SIZE) + 0.5 - my
-                alpha = min(ALPHA_MAX, raw_alpha)
-                one_minus = 1.0 - alpha
-                t = transmittance[li] / one_minus
-                w = alpha * t
-                if rgb:
-                    gc_red, gc_green, gc_blue = g_color[li, 0], g_color[li, 1], g_color[li, 2]
-                    behind_red, behind_green, behind_blue = behind[li, 0], behind[li, 1], behind[li, 2]
-                    g_red += w * gc_red
-                    g_green += w * gc_green
-                    g_blue += w * gc_blue
-                    g_alpha = (red - behind_red) * gc_red + (green - behind_green) * gc_green + (blue - behind_blue) * gc_blue
-                    behind[li, 0] = alpha * red + one_minus * behind_red
-                    behind[li, 1] = alpha * green + one_minus * behind_green
-                    behind[li, 2] = alpha * blue + one_minus * behind_blue
-                else:
-                    g_alpha = 0.0
+    # rgb is a compile-time constant, as in _forward_kernel; returns the kernel (tile_order, offsets, entries,
+    # entry_slots, params, colors, background, width, height, tiles_x, final_transmittance, *records, grad_color,
+    # grad_alpha, grad_depth) -> per-entry gradients at their slots [E, 7 + D]
+
+    @njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
+    def backward_kernel(
+        tile_order, offsets, entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance,
+        record_pixel, record_alpha, record_start, record_stop, grad_color, grad_alpha, grad_depth,
+    ):  # pragma: no cover - numba
+        n_tiles = offsets.shape[0] - 1
+        channels = colors.shape[1]
+        n_entries = entries.shape[0]
+        red, green, blue = 0.0, 0.0, 0.0
+        # per entry, at its slot (grouped by Gaussian): d/d(mx, my, a, b, c, opacity, depth, colour 0..D-1)
+        slot_grad = np.zeros((n_entries, 7 + channels))
+        for tile_rank in prange(n_tiles):
+            tile = tile_order[tile_rank]
+            tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
+            transmittance = np.ones(TILE_SIZE * TILE_SIZE)
+            t_final = np.ones(TILE_SIZE * TILE_SIZE)
+            g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+            g_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+            # dL/dT_final summed over outputs: -dL/dalpha_out + background . dL/dcolor
+            g_final = np.zeros(TILE_SIZE * TILE_SIZE)
+            behind = np.zeros((TILE_SIZE * TILE_SIZE, channels))
+            behind_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+            for row in range(ty0, ty1 + 1):
+                for col in range(tx0, tx1 + 1):
+                    li = (row - ty0) * TILE_SIZE + (col - tx0)
+                    pi = row * width + col
+                    t = final_transmittance[pi]
+                    transmittance[li] = t
+                    t_final[li] = t
+                    bg_dot = 0.0
                     for ch in range(channels):
-                        gc_pix = g_color[li, ch]
-                        slot_grad[slot, 7 + ch] += w * gc_pix
-                        color = colors[g, ch]
-                        g_alpha += (color - behind[li, ch]) * gc_pix
-                        behind[li, ch] = alpha * color + one_minus * behind[li, ch]
-                g_alpha *= t
-                g_alpha += g_depth[li] * t * (z - behind_depth[li])
-                behind_depth[li] = alpha * z + one_minus * behind_depth[li]
-                g_alpha -= t_final[li] / one_minus * g_final[li]
-                g_z += w * g_depth[li]
-                transmittance[li] = t
-                if raw_alpha <= ALPHA_MAX:
-                    g_opacity += raw_alpha / opacity * g_alpha
-                    g_power = alpha * g_alpha
-                    g_a -= 0.5 * dx * dx * g_power
-                    g_b -= dx * dy * g_power
-                    g_c -= 0.5 * dy * dy * g_power
-                    g_mx += (ca * dx + cb * dy) * g_power
-                    g_my += (cb * dx + cc * dy) * g_power
-            slot_grad[slot, 0] = g_mx
-            slot_grad[slot, 1] = g_my
-            slot_grad[slot, 2] = g_a
-            slot_grad[slot, 3] = g_b
-            slot_grad[slot, 4] = g_c
-            slot_grad[slot, 5] = g_opacity
-            slot_grad[slot, 6] = g_z
-            if rgb:
-                slot_grad[slot, 7] = g_red
-                slot_grad[slot, 8] = g_green
-                slot_grad[slot, 9] = g_blue
-    return slot_grad
+                        g_color[li, ch] = grad_color[pi, ch]
+                        bg_dot += background[ch] * grad_color[pi, ch]
+                    g_depth[li] = grad_depth[pi]
+                    g_final[li] = bg_dot - grad_alpha[pi]
+            for k in range(offsets[tile + 1] - 1, offsets[tile] - 1, -1):
+                if record_stop[k] == record_start[k]:
+                    continue
+                g = entries[k]
+                slot = entry_slots[k]
+                mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
+                g_mx = 0.0
+                g_my = 0.0
+                g_a = 0.0
+                g_b = 0.0
+                g_c = 0.0
+                g_opacity = 0.0
+                g_z = 0.0
+                g_red, g_green, g_blue = 0.0, 0.0, 0.0
+                if rgb:
+                    red, green, blue = colors[g, 0], colors[g, 1], colors[g, 2]
+                for r in range(record_start[k], record_stop[k]):
+                    li = np.int64(record_pixel[r])
+                    pixel = np.uint64(li)  # unsigned indexing, as in the forward
+                    raw_alpha = record_alpha[r]
+                    dx = tx0 + (li % TILE_SIZE) + 0.5 - mx
+                    dy = ty0 + (li // TILE_SIZE) + 0.5 - my
+                    alpha = min(ALPHA_MAX, raw_alpha)
+                    one_minus = 1.0 - alpha
+                    t = transmittance[pixel] / one_minus
+                    w = alpha * t
+                    if rgb:
+                        gc_red, gc_green, gc_blue = g_color[pixel, 0], g_color[pixel, 1], g_color[pixel, 2]
+                        behind_red, behind_green, behind_blue = behind[pixel, 0], behind[pixel, 1], behind[pixel, 2]
+                        g_red += w * gc_red
+                        g_green += w * gc_green
+                        g_blue += w * gc_blue
+                        g_alpha = (red - behind_red) * gc_red + (green - behind_green) * gc_green + (blue - behind_blue) * gc_blue
+                        behind[pixel, 0] = alpha * red + one_minus * behind_red
+                        behind[pixel, 1] = alpha * green + one_minus * behind_green
+                        behind[pixel, 2] = alpha * blue + one_minus * behind_blue
+                    else:
+                        g_alpha = 0.0
+                        for ch in range(channels):
+                            gc_pix = g_color[pixel, ch]
+                            slot_grad[slot, 7 + ch] += w * gc_pix
+                            color = colors[g, ch]
+                            g_alpha += (color - behind[pixel, ch]) * gc_pix
+                            behind[pixel, ch] = alpha * color + one_minus * behind[pixel, ch]
+                    g_alpha *= t
+                    g_alpha += g_depth[pixel] * t * (z - behind_depth[pixel])
+                    behind_depth[pixel] = alpha * z + one_minus * behind_depth[pixel]
+                    g_alpha -= t_final[pixel] / one_minus * g_final[pixel]
+                    g_z += w * g_depth[pixel]
+                    transmittance[pixel] = t
+                    if raw_alpha <= ALPHA_MAX:
+                        g_opacity += raw_alpha / opacity * g_alpha
+                        g_power = alpha * g_alpha
+                        g_a -= 0.5 * dx * dx * g_power
+                        g_b -= dx * dy * g_power
+                        g_c -= 0.5 * dy * dy * g_power
+                        g_mx += (ca * dx + cb * dy) * g_power
+                        g_my += (cb * dx + cc * dy) * g_power
+                slot_grad[slot, 0] = g_mx
+                slot_grad[slot, 1] = g_my
+                slot_grad[slot, 2] = g_a
+                slot_grad[slot, 3] = g_b
+                slot_grad[slot, 4] = g_c
+                slot_grad[slot, 5] = g_opacity
+                slot_grad[slot, 6] = g_z
+                if rgb:
+                    slot_grad[slot, 7] = g_red
+                    slot_grad[slot, 8] = g_green
+                    slot_grad[slot, 9] = g_blue
+        return slot_grad
+
+    return backward_kernel
 
 
 @njit(parallel=True, cache=True)
@@ -678,9 +698,10 @@ class _RasterizeFunction(torch.autograd.Function):
                 if record
                 else np.zeros(1, dtype=np.int64)
             )
-            color, transmittance, depth, slot_weight, visited, *records = _forward_kernel(
+            forward_kernel = _forward_kernel(colors64.shape[1] == 3, record)
+            color, transmittance, depth, slot_weight, visited, *records = forward_kernel(
                 p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, colors64, background64, width,
-                height, p.tiles_x, record, record_offsets,
+                height, p.tiles_x, record_offsets,
             )  # fmt: skip
         if with_contrib:
             contrib_t = p.per_gaussian(slot_weight[:, None], colors.dtype)[:, 0].to(colors.device)
@@ -708,7 +729,7 @@ class _RasterizeFunction(torch.autograd.Function):
         g_alpha = as64(grad_alpha, (n_pixels,))
         g_depth = as64(grad_depth, (n_pixels,))
         with _threads_for(len(p.entries)):
-            slot_grad = _backward_kernel(
+            slot_grad = _backward_kernel(channels == 3)(
                 p.tile_order, p.offsets, p.entries, p.entry_slots, p.params, ctx.colors64, ctx.background64, p.width,
                 p.height, p.tiles_x, ctx.transmittance, *ctx.records, g_color, g_alpha, g_depth,
             )  # fmt: skip
@@ -744,9 +765,9 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     with _threads_for(len(p.entries)):
         # the forward (one zero channel) records the composited pairs; the weights are read off its records
         record_offsets = _record_capacity(p.tile_order, p.offsets, p.entries, p.boxes, width, height, p.tiles_x)
-        records = _forward_kernel(
+        records = _forward_kernel(False, True)(
             p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, np.zeros((len(p.order), 1)),
-            np.zeros(1), width, height, p.tiles_x, True, record_offsets,
+            np.zeros(1), width, height, p.tiles_x, record_offsets,
         )[5:]  # fmt: skip
         counts = _weights_kernel(
             p.tile_order, p.offsets, p.entries, p.order, width, p.tiles_x, *records, min_weight,
