@@ -129,6 +129,12 @@ def _project_backward_kernel(
     grad_quats = np.zeros((n, 4))
     grad_log_scales = np.zeros((n, 3))
     for g in prange(n):
+        # a Gaussian on no tile gets no gradient from the rasteriser, so it passes none on (zeros, as computed)
+        if (
+            grad_means2d[g, 0] == 0.0 and grad_means2d[g, 1] == 0.0 and grad_conics[g, 0] == 0.0
+            and grad_conics[g, 1] == 0.0 and grad_conics[g, 2] == 0.0 and grad_depths[g] == 0.0
+        ):  # fmt: skip
+            continue
         # ---- forward, keeping what the backward needs
         x, y, z = _to_camera(means[g], rotation, translation)
         in_front = z >= near
