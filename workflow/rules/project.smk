@@ -50,6 +50,9 @@ rule project:
     benchmark:
         bench_path("project", per_part=True)
     threads: 2
+    # projections first: a project job takes both cores of `-j2`, and one scheduled between fits leaves a part's fit
+    # to run alone at the end (seen on a 4-part demo room: p1's projection waited for p0's fit, then p1 fitted alone)
+    priority: 1
     resources:
         mem_mb=6000,
         runtime=20,
