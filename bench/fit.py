@@ -33,10 +33,18 @@ def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path
     from pointgs_stages.io import write_h5
     from pointgs_stages.partition import PartitionConfig, partition_points
 
+    from pointgs_stages.provenance import module_hash
+
     points, parts, views = workdir / "points.h5", workdir / "parts.h5", workdir / part / "views.h5"
-    if views.exists():
+    # cached inputs are reused only while the code that made them is unchanged (views made by an older project
+    # stage once gave p0 26.1 dB where fresh ones give 31.9)
+    room_key = {"points": n_points, **{m: module_hash(m) for m in ("pointgs_stages.datasets.synthetic", "partition")}}
+    views_key = {**room_key, "project": module_hash("project")}
+    room_stamp, views_stamp = workdir / "inputs.json", workdir / part / "inputs.json"
+    if views.exists() and _stamp_matches(views_stamp, views_key):
         return points, views
-    if not (points.exists() and parts.exists()):  # the room and its partition serve every part
+    if not (points.exists() and parts.exists() and _stamp_matches(room_stamp, room_key)):
+        # the room and its partition serve every part
         workdir.mkdir(parents=True, exist_ok=True)
         _, files = generate_room("default", 0, 0, n_points)
         table = np.concatenate([rows for _, rows in files])
@@ -44,11 +52,20 @@ def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path
                  attrs={"dataset": "synthetic", "scene": "room_0", "source": "bench/fit.py"})  # fmt: skip
         part_of_point, descriptions = partition_points(table[:, :3], PartitionConfig())
         write_h5(parts, "partition", {"part_of_point": part_of_point}, attrs={"parts": descriptions})
+        room_stamp.write_text(json.dumps(room_key))
     start = time.perf_counter()
     project.run(project.ProjectConfig(), threads, points=points, parts=parts, views=views,
                 contact_sheet=workdir / part / "views.png", part=part)  # fmt: skip
+    views_stamp.write_text(json.dumps(views_key))
     print(f"prepared {views} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     return points, views
+
+
+def _stamp_matches(stamp: Path, key: dict) -> bool:
+    try:
+        return json.loads(stamp.read_text()) == key
+    except (OSError, ValueError):
+        return False
 
 
 def fit_command(args, points: Path, views: Path, part: str) -> list[str]:
