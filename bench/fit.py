@@ -7,7 +7,8 @@ prints a table: iterations/s, wall time, peak RSS, held-out and train PSNR, Gaus
     .venv/bin/python bench/fit.py [--points 100000] [--threads 2] [--workdir /tmp/bench_fit] [--config '{...}']
     .venv/bin/python bench/fit.py --part all     # every part of the room in turn, and the room's total
 
-The inputs are cached in ``--workdir``; the fit runs in a fresh subprocess so its peak RSS is its own.
+The inputs are cached in ``--workdir`` (rebuilt when the generator, partition or project code changes); the fit
+runs in a fresh subprocess so its peak RSS is its own.
 """
 
 from __future__ import annotations
