@@ -7,9 +7,10 @@
 # The dataset that `snakemake` with no target runs (PointGS + the geometric baseline).
 default_dataset: demo
 datasets_dir: config/datasets
-# Roots referenced by the dataset files as "{s3dis_root}" and "{scannet_root}".
+# Roots referenced by the dataset files as "{s3dis_root}", "{scannet_root}" and "{scannet_sample_root}".
 s3dis_root: data/s3dis/Stanford3dDataset_v1.2_Aligned_Version
 scannet_root: data/scannet
+scannet_sample_root: ../shared/data/scannet_sample
 
 # The paper's main parameters, at their defaults (the schema documents every key of every stage).
 project:

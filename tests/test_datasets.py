@@ -23,6 +23,16 @@ SHARED = Path(__file__).resolve().parents[2] / "shared"
 S3DIS_SAMPLE = SHARED / "data" / "s3dis_sample"
 
 
+SCANNET_SAMPLE = SHARED / "data" / "scannet_sample"
+
+
+@pytest.fixture
+def scannet_sample() -> Path:
+    if not SCANNET_SAMPLE.is_dir():
+        pytest.skip("shared data folder absent")
+    return SCANNET_SAMPLE
+
+
 @pytest.fixture
 def s3dis_sample() -> Path:
     if not S3DIS_SAMPLE.is_dir():
@@ -50,6 +60,29 @@ def _s3dis_room(root: Path, area: str, room: str, files: dict[str, str]) -> Path
     for name, text in files.items():
         (folder / name).write_text(text)
     return folder
+
+
+@pytest.mark.shared
+def test_read_shared_real_scannet_scans(scannet_sample):
+    """The three real ScanNet v2 scans in the raw layout, listed by scenes.txt (config/datasets/scannet_sample.yaml)."""
+    scans = scannet_sample / "scans"
+    ids = discover_scenes("scannet", scans, str(scannet_sample / "scenes.txt"))
+    assert ids == ["scene0000_00", "scene0000_01", "scene0000_02"]
+    for scene_id, points in zip(ids, (81_369, 80_583, 86_001)):
+        scene = read_scene("scannet", scans, scene_id, SCANNET20_CLASSES)
+        assert len(scene) == points and scene.xyz.shape == (points, 3) and scene.rgb.shape == (points, 3)
+        assert scene.xyz.dtype == np.float32 and scene.rgb.dtype == np.uint8 and scene.labels.dtype == np.int32
+        # NYU40 ids outside the 20 benchmark classes (and 0 = unannotated) become the ignore label
+        assert scene.labels.min() == -1 and scene.labels.max() <= 19
+        annotated = float((scene.labels >= 0).mean())
+        assert 0.72 < annotated < 0.79, annotated
+        assert len(np.unique(scene.labels[scene.labels >= 0])) in (14, 15)
+        # a room of metres, z up from the floor
+        extent = scene.xyz.max(0) - scene.xyz.min(0)
+        assert (extent > 2.5).all() and (extent < 10).all() and abs(float(scene.xyz[:, 2].min())) < 0.2
+    first = read_scene("scannet", scans, "scene0000_00", SCANNET20_CLASSES)
+    np.testing.assert_allclose(first.xyz[0], [-3.4102957, 1.2260485, 0.19869943], atol=1e-6)
+    assert first.rgb[0].tolist() == [101, 107, 90]
 
 
 @pytest.mark.shared

@@ -138,6 +138,34 @@ def test_per_scene_variants():
     assert per_scene["mean"]["num_scenes"] == 2
 
 
+def test_oracle_grouping_hand_example():
+    # scene A: segment 5 holds {a, a, b} -> a; segment 6 holds {b} -> b; segment 9 only ignore points -> no class.
+    # scene B: segment 0 holds {a, b} (a tie, goes to the lower id a); segment -1 is unassigned (an error).
+    gt = {"A": np.array([0, 0, 1, 1, -1, -1]), "B": np.array([0, 1, 1])}
+    segments = {"A": np.array([5, 5, 5, 6, 9, 9]), "B": np.array([0, 0, -1])}
+    oracle = evaluate.oracle_grouping(gt, segments, ["a", "b"])
+    # predictions: A -> [a, a, a, b], B -> [a, a, unassigned]; tp a = 3, tp b = 1 of 7 evaluated points
+    assert oracle["oacc"] == pytest.approx(100 * 4 / 7)
+    # IoU a = 3 / (3 gt + 5 pred - 3); IoU b = 1 / (4 gt + 1 pred - 1)
+    assert oracle["per_class_iou"] == pytest.approx({"a": 60.0, "b": 25.0})
+    assert oracle["macc"] == pytest.approx(100 * (3 / 3 + 1 / 4) / 2)
+    assert oracle["segments_per_scene"] == pytest.approx((3 + 1) / 2)
+    assert "ground truth" in oracle["diagnostic"]
+
+
+def test_oracle_grouping_bounds_the_dataset_result():
+    rng = np.random.default_rng(3)
+    gt = {s: rng.integers(0, 4, 300) for s in "AB"}
+    segments = {s: rng.integers(0, 25, 300) for s in "AB"}
+    pred = {s: segments[s] % 4 for s in "AB"}
+    metrics, *_ = evaluate.evaluate_dataset(gt, pred, list("abcd"), 4, segments)
+    # a grouping maps each segment to one class, so it cannot get more points right than the majority vote
+    assert metrics["oracle_grouping"]["oacc"] >= metrics["oacc"]
+    # segments equal to the classes make the oracle perfect
+    perfect = evaluate.oracle_grouping(gt, {s: gt[s] + 10 for s in gt}, list("abcd"))
+    assert perfect["miou"] == pytest.approx(100.0) and perfect["oacc"] == pytest.approx(100.0)
+
+
 # ------------------------------------------------------------------------------------------------------ CLI
 
 
@@ -193,6 +221,9 @@ def test_cli_end_to_end(tmp_path):
     assert set(metrics["per_class_iou"]) == {"ceiling", "floor", "wall", "clutter"}
     assert metrics["matching"] == {"0": "floor", "1": "ceiling", "2": "wall", "3": "clutter"}
     assert set(metrics["per_scene_matched"]) == {"num_scenes", "segments", "pred"}
+    # segments: room_a [0,0 | 1,1 | 2 | 3,3(ignore)] and room_b [4,4 | 5 | 6] are each pure: the oracle is perfect
+    assert metrics["oracle_grouping"]["oacc"] == pytest.approx(100.0)
+    assert metrics["oracle_grouping"]["segments_per_scene"] == pytest.approx(3.5)
     assert "Hungarian" in metrics["protocol"]
     per_scene = json.loads((out / "per_scene.json").read_text())
     assert set(per_scene["scenes"]) == {"room_a", "room_b"}

@@ -140,7 +140,9 @@ def test_metrics_table(tmp_path):
                 "per_class_iou": {"floor": 90.0, "wall": float("nan")}, "per_class_acc": {"floor": 95.0}}  # fmt: skip
 
     (tmp_path / "m.json").write_text(json.dumps(metrics(42.25)))
-    (tmp_path / "b.json").write_text(json.dumps(metrics(12.0)))
+    base = metrics(12.0)
+    base["oracle_grouping"] = {"miou": 77.7, "oacc": 90.0, "macc": 80.0, "segments_per_scene": 95.0}
+    (tmp_path / "b.json").write_text(json.dumps(base))
     fit = tmp_path / "results" / "room_1" / "p0" / "fit.json"
     fit.parent.mkdir(parents=True)
     fit.write_text(json.dumps({"psnr_heldout": 24.56, "psnr_train": 26.0, "n_final": 900}))
@@ -149,6 +151,9 @@ def test_metrics_table(tmp_path):
                                baseline=tmp_path / "b.json", fit=[fit], table=table, summary=summary)  # fmt: skip
     assert tables["summary"][1][:2] == ["PointGS", "42.2"] and tables["summary"][2][1] == "12.0"
     assert tables["per_class"][2] == ["wall", "–", "–", "–", "–"]
+    # as run beside the oracle grouping; a miou.json without it (older runs) shows dashes
+    assert tables["summary"][0][6:] == ["oracle mIoU", "oracle oAcc", "oracle mAcc", "segments per scene"]
+    assert tables["summary"][2][6:] == ["77.7", "90.0", "80.0", "95.0"] and tables["summary"][1][6] == "–"
     assert tables["fit"][1][:4] == ["room_1", "p0", "24.6", "26.0"]
     page = table.read_text()
     assert "<table>" in page and "room_1" in page and "geometric baseline" in page

@@ -140,6 +140,67 @@ def test_dry_run_s3dis_needs_its_root(tmp_path):
     assert "/nonexistent/s3dis" in proc.stdout + proc.stderr
 
 
+def _fake_roots(tmp_path: Path) -> list[str]:
+    """Folders that scene discovery accepts for scannet_val and s3dis_area5 (a dry run reads no file)."""
+    scan = tmp_path / "scannet" / "scans" / "scene0011_00"
+    scan.mkdir(parents=True)
+    (scan / "scene0011_00_vh_clean_2.ply").touch()
+    (tmp_path / "scannet" / "scannetv2_val.txt").write_text("scene0011_00\n")
+    room = tmp_path / "s3dis" / "Area_5" / "office_1" / "Annotations"
+    room.mkdir(parents=True)
+    (room / "wall_1.txt").touch()
+    return [f"scannet_root={tmp_path / 'scannet'}", f"s3dis_root={tmp_path / 's3dis'}"]
+
+
+def planned_num_classes(proc: subprocess.CompletedProcess) -> dict[tuple[str, str], int]:
+    """(stage, dataset) -> the num_classes in the params of its planned group / baseline job (dry run with -p)."""
+    found = {}
+    pattern = r"pointgs_stages\.(group|baseline) .*?--classes results/(\S+?)/(?:baseline/)?classes\.h5.*?\"num_classes\": (\d+)"
+    for stage, ds, k in re.findall(pattern, proc.stdout + proc.stderr):
+        found[(stage, ds)] = int(k)
+    return found
+
+
+def test_dry_run_k_comes_from_the_dataset(tmp_path):
+    """K is the dataset's class count (ScanNet 20, S3DIS 13): the schema's default 13 must not shadow it."""
+    targets = [f"results/{ds}/{m}miou.json" for ds in ("scannet_val", "s3dis_area5") for m in ("", "baseline/")]
+    proc = snakemake(tmp_path, "-n", "-p", *targets, "--config", *_fake_roots(tmp_path))
+    assert planned_num_classes(proc) == {
+        ("group", "scannet_val"): 20, ("baseline", "scannet_val"): 20,
+        ("group", "s3dis_area5"): 13, ("baseline", "s3dis_area5"): 13,
+    }  # fmt: skip
+
+
+def test_dry_run_explicit_k_wins(tmp_path):
+    """A dataset override or a variant that sets K explicitly beats the class count."""
+    extra = tmp_path / "k.yaml"
+    extra.write_text("datasets:\n  scannet_val:\n    overrides:\n      baseline: {num_classes: 30}\n")
+    targets = ["results/scannet_val~group.num_classes=25/miou.json", "results/scannet_val/baseline/miou.json"]
+    proc = snakemake(tmp_path, "-n", "-p", *targets, "--configfile", str(extra), "--config", *_fake_roots(tmp_path))
+    found = planned_num_classes(proc)
+    assert found[("group", "scannet_val~group.num_classes=25")] == 25
+    assert found[("baseline", "scannet_val")] == 30
+
+
+@pytest.mark.shared
+def test_dry_run_scannet_sample_plans_its_three_scans(tmp_path, shared_data):
+    targets = ["results/scannet_sample/miou.json", "results/scannet_sample/baseline/miou.json"]
+    proc = snakemake(tmp_path, "-n", "-p", *targets, "--config", f"scannet_sample_root={shared_data / 'scannet_sample'}")
+    assert planned_rules(proc)["ingest"] == 3
+    assert planned_num_classes(proc) == {("group", "scannet_sample"): 20, ("baseline", "scannet_sample"): 20}
+
+
+def test_dry_run_seed_sweeps_reuse_what_they_may(tmp_path):
+    """seeds_group reruns only group and evaluate per extra seed; the whole-pipeline sweep refits."""
+    group_only = planned_rules(snakemake(tmp_path, "-n", "results/tiny/sweeps/seeds_group.tsv"))
+    assert group_only["group"] == 3 and group_only["evaluate"] == 3 and group_only["transfer"] == 1
+    assert "baseline" not in group_only
+    whole = planned_rules(snakemake(tmp_path, "-n", "results/tiny/sweeps/seeds.tsv"))
+    # three seeds of both methods: three transfers (fit onwards is per seed), one ingest, three baselines
+    assert whole["transfer"] == 3 and whole["baseline"] == 3 and whole["evaluate_baseline"] == 3
+    assert whole["ingest"] == 1 and whole["sweep"] == 1
+
+
 @pytest.mark.shared
 def test_dry_run_shared_s3dis_room(tmp_path, shared_data):
     proc = snakemake(tmp_path, "-n", "results/s3dis_area5/baseline/miou.json", "--config",

@@ -28,6 +28,11 @@ classes, one-to-one, so every segment beyond the K matched ones is an error) or 
 (an upper bound showing how much the dataset-level grouping loses against a per-scene oracle grouping). Both are
 reported per scene and averaged over scenes (the plain mean of the per-scene mIoU / oAcc / mAcc).
 
+The oracle grouping (``oracle_grouping``; a diagnostic that reads the ground truth, never a result): every per-scene
+segment takes the majority ground-truth class of its labelled points, and the same metrics are computed with no
+match (the segment's class is its prediction). It bounds what any grouping of these segments into classes can reach,
+so ``miou`` against ``oracle_grouping.miou`` says how much the grouping loses and how much the segments allow.
+
 CLI::
 
     python -m pointgs_stages.evaluate --classes results/{ds}/classes.h5 --gt a/gt.h5 --gt b/gt.h5 \
@@ -274,6 +279,45 @@ def drop_class(gt: np.ndarray, class_names: Sequence[str], name: str) -> tuple[n
     return gt, names[:dropped] + names[dropped + 1 :]
 
 
+def oracle_grouping(
+    gt_by_scene: dict[str, np.ndarray], segments_by_scene: dict[str, np.ndarray], class_names: Sequence[str]
+) -> dict[str, Any]:
+    """The metrics when every per-scene segment takes its majority ground-truth class (a diagnostic bound).
+
+    Args:
+        gt_by_scene: scene -> class per point (-1 ignore). {scene: [N_s]}.
+        segments_by_scene: scene -> raw per-scene segment id per point (negative = unassigned, an error).
+            {scene: [N_s]}.
+        class_names: class names. [C].
+
+    Returns:
+        The dict of :func:`metrics_from_histogram` (identity matching: predicted id c is class c) plus
+        ``segments_per_scene`` (mean number of segments) and ``diagnostic`` (what it is). Ties between classes go
+        to the lower class id; a segment without labelled points holds no evaluated point and takes no class.
+    """
+    num_classes = len(class_names)
+    hist = np.zeros((num_classes, num_classes), np.int64)
+    unassigned = np.zeros(num_classes, np.int64)
+    segment_counts = []
+    for scene, gt in gt_by_scene.items():
+        gt = np.asarray(gt).reshape(-1).astype(np.int64)
+        segments, num_segments = compact_ids(segments_by_scene[scene])
+        segment_counts.append(num_segments)
+        labelled = (gt >= 0) & (segments >= 0)
+        votes = np.bincount(segments[labelled] * num_classes + gt[labelled], minlength=num_segments * num_classes)
+        majority = votes.reshape(num_segments, num_classes).argmax(axis=1) if num_segments else np.zeros(0, np.int64)
+        pred = np.where(segments >= 0, majority[np.maximum(segments, 0)] if num_segments else -1, -1)
+        hist += confusion_histogram(gt, pred, num_classes, num_classes)
+        unassigned += unassigned_per_class(gt, pred, num_classes)
+    metrics = metrics_from_histogram(hist, class_names, np.arange(num_classes), unassigned)
+    metrics["segments_per_scene"] = float(np.mean(segment_counts)) if segment_counts else 0.0
+    metrics["diagnostic"] = (
+        "reads the ground truth: each per-scene segment takes its majority true class (no matching); the bound a "
+        "grouping of these segments can reach, not a result"
+    )
+    return metrics
+
+
 def evaluate_dataset(
     gt_by_scene: dict[str, np.ndarray],
     pred_by_scene: dict[str, np.ndarray],
@@ -292,7 +336,7 @@ def evaluate_dataset(
 
     Returns:
         ``(metrics, per_scene, hist, mapping)``: the dataset-level dict of :func:`metrics_from_histogram` with an
-        added ``per_scene_matched`` summary; the per-scene dict (``scenes`` -> {``pred``, ``segments``} metrics,
+        added ``per_scene_matched`` summary and, with segments, ``oracle_grouping`` (:func:`oracle_grouping`); the per-scene dict (``scenes`` -> {``pred``, ``segments``} metrics,
         ``mean`` -> averages); the dataset histogram [C, K] and its matching [K].
     """
     num_classes = len(class_names)
@@ -322,6 +366,8 @@ def evaluate_dataset(
         if variant == "segments":
             mean[variant]["mean_num_segments"] = float(np.mean([row["num_pred"] for row in rows]))
     metrics["per_scene_matched"] = mean
+    if segments_by_scene is not None:
+        metrics["oracle_grouping"] = oracle_grouping(gt_by_scene, segments_by_scene, class_names)
     return metrics, {"scenes": scenes, "mean": mean}, hist, mapping
 
 
@@ -503,6 +549,10 @@ def run(
     )
     plot_confusion(confusion, hist, mapping, class_names, title)
     psm = result["per_scene_matched"]
+    if "oracle_grouping" in result:
+        oracle = result["oracle_grouping"]
+        log.info("oracle grouping (diagnostic, reads the ground truth; %.1f segments per scene): mIoU %.2f oAcc %.2f "
+                 "mAcc %.2f", oracle["segments_per_scene"], oracle["miou"], oracle["oacc"], oracle["macc"])  # fmt: skip
     log.info(
         "%d scenes, %d points, %d classes (%d present), %d predicted ids: mIoU %.2f oAcc %.2f mAcc %.2f; "
         "per-scene matched: segments %s, pred %s; %.1f s",

@@ -1,6 +1,7 @@
 """Stage ``metrics_table``: the report's summary of one dataset, as an HTML page and a TSV.
 
-Three tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent), the
+Three tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent; as run
+beside evaluate's oracle grouping, each segment taking its majority true class), the
 IoU of every class for both, and the fit quality of every scene part (held-out and training PSNR, Gaussians, fit
 time) read from ``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no scene or part name, so both are taken from
 its path (``.../<scene>/<part>/fit.json``, the layout of docs/ARTIFACTS.md). Scenes whose Gaussians were trained
@@ -83,10 +84,18 @@ def build_tables(pointgs: dict, baseline: dict, fits: list[tuple[str, str, dict]
         ``{"summary": rows, "per_class": rows, "fit": rows}``.
     """
     methods = (("PointGS", pointgs), ("geometric baseline", baseline))
-    summary = [["method"] + [label for _, label in SUMMARY_KEYS] + ["predicted classes", "points"]]
+    # "as run" beside the oracle grouping (each segment takes its majority true class; evaluate's diagnostic), so
+    # the page shows what the grouping loses against what the segments allow
+    summary = [
+        ["method"] + [label for _, label in SUMMARY_KEYS] + ["predicted classes", "points"]
+        + [f"oracle {label}" for _, label in SUMMARY_KEYS] + ["segments per scene"]
+    ]  # fmt: skip
     for name, metrics in methods:
+        oracle = metrics.get("oracle_grouping") or {}
         summary.append([name] + [fmt(metrics[key], digits) for key, _ in SUMMARY_KEYS]
-                       + [fmt(metrics.get("num_pred"), digits), fmt(metrics.get("num_points"), digits)])  # fmt: skip
+                       + [fmt(metrics.get("num_pred"), digits), fmt(metrics.get("num_points"), digits)]
+                       + [fmt(oracle.get(key), digits) for key, _ in SUMMARY_KEYS]
+                       + [fmt(oracle.get("segments_per_scene"), digits)])  # fmt: skip
     classes = list(pointgs["per_class_iou"])
     per_class = [["class", "IoU PointGS", "IoU baseline", "acc PointGS", "acc baseline"]]
     for name in classes:
@@ -121,6 +130,8 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
         f"<style>{style}</style></head><body><h2>{html.escape(title)}</h2>"
         f"<p>Percent, one Hungarian match over the dataset ({html.escape(protocol)}).</p>"
         f"<h3>PointGS vs geometric baseline</h3>{html_table(tables['summary'])}"
+        "<p>oracle: a diagnostic that reads the ground truth (each per-scene segment takes its majority true class);"
+        " the bound any grouping of the segments into classes can reach, not a result.</p>"
         f"<h3>Per class</h3>{html_table(tables['per_class'])}"
         f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
     )

@@ -1,10 +1,18 @@
-"""Tables and plots of metrics over parameter sweeps and ablations.
+"""Tables and plots of metrics over parameter sweeps and ablations, with the spread over repeated seeds.
 
 The workflow runs every row of a sweep (or ablation) as a variant directory that reuses all artifacts upstream of the
-changed stage; this module only gathers the rows' ``miou.json`` files into one TSV and one PNG.
+changed stage; this module only gathers the rows' ``miou.json`` files (and, when asked, the geometric baseline's)
+into one TSV and one PNG.
 
-``python -m pointgs_stages.sweep --metrics a/miou.json --metrics b/miou.json --table sweep.tsv --plot sweep.png
---config '{"name": "scale_gate", "rows": [{"label": "0.2", "values": {"cluster.scale_gate": 0.2}}, ...]}'``
+Rows whose parameters differ only in ``*.seed`` keys are *repeats* of one setting (``row["setting"]``, the label of
+the non-seed values; ``""`` for a pure seed sweep). Every setting with two or more repeats gets a summary row,
+``mean ± std`` over its repeats (sample standard deviation, ``ddof=1``), in the table; the plot shows each setting's
+mean with its std as an error bar and the single repeats as dots. One run of a clustering pipeline proves little:
+compare settings by these rows.
+
+``python -m pointgs_stages.sweep --metrics a/miou.json --metrics b/miou.json [--baseline a/baseline/miou.json ...]
+--table sweep.tsv --plot sweep.png --config '{"name": "scale_gate", "rows": [{"label": "0.2", "values":
+{"cluster.scale_gate": 0.2}, "setting": "0.2"}, ...]}'``
 """
 
 from __future__ import annotations
@@ -13,10 +21,13 @@ import csv
 import io
 import json
 import logging
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from pointgs_stages.cli import run_stage
 from pointgs_stages.errors import InputError
@@ -24,6 +35,8 @@ from pointgs_stages.io.h5 import atomic_path
 
 log = logging.getLogger(__name__)
 METRICS = ("miou", "oacc", "macc")
+#: Columns read from a miou.json: the metrics, then the oracle grouping's mIoU (evaluate's diagnostic bound).
+ORACLE = "oracle_miou"
 
 
 @dataclass
@@ -32,7 +45,9 @@ class SweepConfig:
 
     Attributes:
         name: the sweep's (or ablation's) name, used as the plot title.
-        rows: one entry per ``--metrics`` file, in the same order: ``{"label": str, "values": {param: value}}``.
+        rows: one entry per ``--metrics`` file, in the same order: ``{"label": str, "values": {param: value},
+            "setting": str}``; rows with the same ``setting`` are repeats (they differ only in seeds). Without
+            ``setting`` a row is a setting of its own.
         description: free text shown under the title (e.g. which paper table it reproduces).
     """
 
@@ -41,86 +56,197 @@ class SweepConfig:
     description: str = ""
 
 
-def gather_rows(config: SweepConfig, metrics_paths: list[Path]) -> list[dict[str, Any]]:
+def read_metrics(path: Path, prefix: str = "") -> dict[str, float]:
+    """mIoU/oAcc/mAcc (and the oracle grouping's mIoU where the file has it) of one ``miou.json``, keys prefixed."""
+    try:
+        metrics = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable metrics ({exc})") from exc
+    missing = [m for m in METRICS if m not in metrics]
+    if missing:
+        raise InputError(f"{path}: metrics file lacks {missing}")
+    out = {prefix + m: _number(metrics[m]) for m in METRICS}
+    oracle = metrics.get("oracle_grouping") or {}
+    out[prefix + ORACLE] = _number(oracle.get("miou"))
+    return out
+
+
+def _number(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+def gather_rows(
+    config: SweepConfig, metrics_paths: list[Path], baseline_paths: list[Path] | None = None
+) -> list[dict[str, Any]]:
     """Reads each row's metrics.
 
     Args:
         config: the sweep definition.
-        metrics_paths: one ``miou.json`` per row. [R].
+        metrics_paths: one PointGS ``miou.json`` per row. [R].
+        baseline_paths: one baseline ``miou.json`` per row, or None. [R].
 
     Returns:
-        One dict per row: label, the swept values, mIoU/oAcc/mAcc.
+        One dict per row: label, setting, the swept values, mIoU/oAcc/mAcc and the oracle mIoU (``baseline_``
+        prefixed columns too, with baselines).
     """
     if len(metrics_paths) != len(config.rows):
         raise InputError(f"sweep {config.name}: {len(metrics_paths)} metrics files for {len(config.rows)} rows")
+    if baseline_paths and len(baseline_paths) != len(config.rows):
+        raise InputError(f"sweep {config.name}: {len(baseline_paths)} baseline files for {len(config.rows)} rows")
     table = []
-    for row, path in zip(config.rows, metrics_paths):
-        try:
-            metrics = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: unreadable metrics ({exc})") from exc
-        missing = [m for m in METRICS if m not in metrics]
-        if missing:
-            raise InputError(f"{path}: metrics file lacks {missing}")
-        table.append({"label": row["label"], **row.get("values", {}), **{m: float(metrics[m]) for m in METRICS}})
+    for i, (row, path) in enumerate(zip(config.rows, metrics_paths)):
+        entry = {"label": row["label"], "setting": row.get("setting", row["label"]), **row.get("values", {})}
+        entry.update(read_metrics(path))
+        if baseline_paths:
+            entry.update(read_metrics(baseline_paths[i], "baseline_"))
+        table.append(entry)
     return table
 
 
+def metric_columns(rows: list[dict[str, Any]]) -> list[str]:
+    """The metric columns present in the rows, in table order (oracle columns only where some row has a value)."""
+    columns = []
+    for prefix in ("", "baseline_"):
+        for name in METRICS + (ORACLE,):
+            key = prefix + name
+            if any(key in r for r in rows) and (name != ORACLE or any(np.isfinite(r.get(key, math.nan)) for r in rows)):
+                columns.append(key)
+    return columns
+
+
+def spread(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and sample std (ddof=1) over the repeats of each setting with at least two rows.
+
+    Returns:
+        One dict per such setting, in first-appearance order: ``setting``, ``n`` and per metric column
+        ``(mean, std)``.
+    """
+    columns = metric_columns(rows)
+    settings: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        settings.setdefault(row["setting"], []).append(row)
+    out = []
+    for setting, members in settings.items():
+        if len(members) < 2:
+            continue
+        entry: dict[str, Any] = {"setting": setting, "n": len(members)}
+        for key in columns:
+            values = np.array([m.get(key, math.nan) for m in members], np.float64)
+            values = values[np.isfinite(values)]
+            entry[key] = (float(values.mean()), float(values.std(ddof=1))) if len(values) >= 2 else (math.nan, math.nan)
+        out.append(entry)
+    return out
+
+
 def write_table(rows: list[dict[str, Any]], path: Path) -> None:
-    """Writes rows as a TSV (columns: label, every swept parameter, miou, oacc, macc), atomically."""
-    columns = ["label"] + [k for k in rows[0] if k not in ("label",) + METRICS] + list(METRICS)
+    """Writes rows as a TSV, atomically.
+
+    Columns: label, repeat_of (the setting of rows that are repeats, else empty), every swept parameter, the metric
+    columns. Each setting with repeats adds a row ``<setting> mean ± std (n=N)`` whose metric cells read
+    ``mean ± std``.
+    """
+    metrics = metric_columns(rows)
+    summaries = spread(rows)
+    repeated = {s["setting"] for s in summaries}
+    params = [k for k in rows[0] if k not in ("label", "setting") and k not in metrics and not k.startswith("baseline_")
+              and k != ORACLE]  # fmt: skip
+    columns = ["label", "repeat_of"] + params + metrics
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, columns, delimiter="\t", lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: (f"{v:.2f}" if k in METRICS else v) for k, v in row.items()})
+        cells = {k: v for k, v in row.items() if k in params or k == "label"}
+        cells["repeat_of"] = row["setting"] if row["setting"] in repeated else ""
+        cells.update({k: _cell(row.get(k, math.nan)) for k in metrics})
+        writer.writerow(cells)
+    for summary in summaries:
+        label = f"{summary['setting']} mean ± std (n={summary['n']})".strip()
+        cells = {"label": label, "repeat_of": summary["setting"]}
+        cells.update({k: f"{_cell(summary[k][0])} ± {_cell(summary[k][1])}" for k in metrics})
+        writer.writerow(cells)
     with atomic_path(path) as tmp:
         tmp.write_text(buffer.getvalue())
 
 
+def _cell(value: float) -> str:
+    return "nan" if not np.isfinite(value) else f"{value:.2f}"
+
+
 def plot_rows(rows: list[dict[str, Any]], config: SweepConfig, path: Path) -> None:
-    """Plots mIoU/oAcc/mAcc per row: a line over the value for a numeric one-parameter sweep, else grouped bars."""
+    """Plots mIoU/oAcc/mAcc per setting: each setting's mean (a line over the value for a numeric one-parameter
+    sweep, else grouped bars), its std over repeats as an error bar, and every repeat as a dot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    params = [k for k in rows[0] if k not in ("label",) + METRICS]
-    numeric = len(params) == 1 and all(isinstance(r[params[0]], (int, float)) for r in rows)
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    settings: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        settings.setdefault(row["setting"], []).append(row)
+    names = list(settings)
+    params = [k for k in rows[0] if "." in k and not k.endswith(".seed")]
+    numeric = len(params) == 1 and all(isinstance(r[params[0]], (int, float)) for r in rows) and len(names) > 1
+    series = [m for m in metric_columns(rows) if not m.endswith(ORACLE)]
+    stats = {
+        (name, m): (
+            float(np.nanmean([r[m] for r in members])),
+            float(np.nanstd([r[m] for r in members], ddof=1)) if len(members) > 1 else 0.0,
+        )
+        for name, members in settings.items()
+        for m in series
+    }
+    fig, ax = plt.subplots(figsize=(6.4 if len(series) <= 3 else 8.0, 4.0), dpi=120)
     if numeric:
-        order = sorted(range(len(rows)), key=lambda i: rows[i][params[0]])
-        xs = [rows[i][params[0]] for i in order]
-        for metric in METRICS:
-            ax.plot(xs, [rows[i][metric] for i in order], marker="o", label=metric)
+        xs = {name: settings[name][0][params[0]] for name in names}
+        order = sorted(names, key=lambda n: xs[n])
+        for metric in series:
+            line = ax.errorbar([xs[n] for n in order], [stats[(n, metric)][0] for n in order],
+                               yerr=[stats[(n, metric)][1] for n in order], marker="o", capsize=3, label=metric)  # fmt: skip
+            for name in order:
+                ax.plot([xs[name]] * len(settings[name]), [r[metric] for r in settings[name]], ".",
+                        color=line[0].get_color(), alpha=0.4)  # fmt: skip
         ax.set_xlabel(params[0])
     else:
-        width = 0.8 / len(METRICS)
-        for j, metric in enumerate(METRICS):
-            ax.bar([i + (j - 1) * width for i in range(len(rows))], [r[metric] for r in rows], width, label=metric)
-        ax.set_xticks(range(len(rows)), [r["label"] for r in rows], rotation=20, ha="right", fontsize=8)
+        width = 0.8 / len(series)
+        for j, metric in enumerate(series):
+            offset = (j - (len(series) - 1) / 2) * width
+            xs = [i + offset for i in range(len(names))]
+            ax.bar(xs, [stats[(n, metric)][0] for n in names], width, yerr=[stats[(n, metric)][1] for n in names],
+                   capsize=3, label=metric, hatch="//" if metric.startswith("baseline_") else None)  # fmt: skip
+            for x, name in zip(xs, names):
+                ax.plot([x] * len(settings[name]), [r[metric] for r in settings[name]], "k.", alpha=0.5, markersize=4)
+        ticks = [n if n else f"{len(settings[n])} seeds" for n in names]
+        ax.set_xticks(range(len(names)), ticks, rotation=20 if len(names) > 1 else 0, ha="right" if len(names) > 1 else "center", fontsize=8)  # fmt: skip
+    repeats = max(len(m) for m in settings.values())
+    note = f" (mean ± std over {repeats} seeds)" if repeats > 1 else ""
     ax.set_ylabel("%")
-    ax.set_title(config.name + (f"\n{config.description}" if config.description else ""), fontsize=9)
+    ax.set_title(config.name + note + (f"\n{config.description}" if config.description else ""), fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, ncol=2 if len(series) > 3 else 1)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
 
 
-def run(config: SweepConfig, threads: int, metrics: list[Path], table: Path, plot: Path) -> None:
+def run(
+    config: SweepConfig, threads: int, metrics: list[Path], table: Path, plot: Path, baseline: list[Path] | None = None
+) -> list[dict[str, Any]]:
     """Gathers the rows' metrics into a TSV table and a plot."""
-    rows = gather_rows(config, metrics)
+    rows = gather_rows(config, metrics, baseline)
     write_table(rows, table)
     plot_rows(rows, config, plot)
     best = max(rows, key=lambda r: r["miou"])
     log.info("%s: %d rows, best mIoU %.2f at %s", config.name, len(rows), best["miou"], best["label"])
+    for summary in spread(rows):
+        log.info("%s%s: mIoU %.2f ± %.2f over %d repeats", config.name, f" {summary['setting']}" if summary["setting"]
+                 else "", *summary["miou"], summary["n"])  # fmt: skip
+    return rows
 
 
 def main(argv=None) -> int:
     return run_stage("sweep", run, SweepConfig, inputs=["metrics"], outputs=["table", "plot"], argv=argv,
-                     multi=["metrics"])  # fmt: skip
+                     optional_inputs=["baseline"], multi=["metrics", "baseline"])  # fmt: skip
 
 
 if __name__ == "__main__":

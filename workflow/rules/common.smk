@@ -72,6 +72,14 @@ def _load_dataset_files():
 
 
 _load_dataset_files()
+# The stage keys the user's config really sets (config.yaml, --configfile, --config), taken before validation fills
+# in the schema's defaults: a key that a dataset decides (DATASET_DECIDED) must not be shadowed by a schema default.
+EXPLICIT_KEYS = {
+    (section, key)
+    for section, values in config.items()
+    if isinstance(values, dict) and section != "datasets"
+    for key in values
+}
 validate(config, str(WORKFLOW_ROOT / "schemas" / "config.schema.yaml"))
 with open(WORKFLOW_ROOT / "schemas" / "config.schema.yaml") as _fh:
     _SECTION_SCHEMAS = yaml.safe_load(_fh)["properties"]
@@ -152,14 +160,26 @@ def class_names(ds):
     return CLASS_SETS[classes] if isinstance(classes, str) else list(classes)
 
 
+# Stage keys whose value the dataset decides: (stage, key) -> value for a dataset variant. They take the schema's
+# default only in direct calls of a stage; in the workflow the dataset's value wins unless the config, the dataset's
+# overrides or a variant set the key explicitly.
+DATASET_DECIDED = {
+    ("group", "num_classes"): lambda ds: len(class_names(ds)),
+    ("baseline", "num_classes"): lambda ds: len(class_names(ds)),
+}
+
+
 def stage_config(ds, stage):
-    """The config section of `stage` for dataset variant `ds`: defaults <- dataset overrides <- variant overrides."""
-    section = _deep_merge(config.get(stage, {}), dataset(ds).get("overrides", {}).get(stage, {}))
-    for (s, key), value in parse_variant(ds)[1].items():
-        if s == stage:
-            section[key] = value
-    if stage in ("group", "baseline"):
-        section.setdefault("num_classes", len(class_names(ds)))
+    """The config section of `stage` for dataset variant `ds`: defaults <- dataset-decided values <- the config's
+    explicit keys <- dataset overrides <- variant overrides."""
+    dataset_overrides = dataset(ds).get("overrides", {}).get(stage, {})
+    variant_overrides = {key: value for (s, key), value in parse_variant(ds)[1].items() if s == stage}
+    section = _deep_merge(config.get(stage, {}), dataset_overrides)
+    for (s, key), value_of in DATASET_DECIDED.items():
+        explicit = (s, key) in EXPLICIT_KEYS or key in dataset_overrides or key in variant_overrides
+        if s == stage and not explicit:
+            section[key] = value_of(ds)
+    section.update(variant_overrides)
     return section
 
 

@@ -1,5 +1,6 @@
 # Sweeps and ablations: lists of variants (see common.smk), each reusing every artifact upstream of what it changes.
 #   snakemake -j2 results/demo/sweeps/scale_gate.tsv      # config/sweeps/scale_gate.yaml
+#   snakemake -j2 results/demo/sweeps/seeds.tsv           # the whole pipeline over 3 seeds: mean ± std
 #   snakemake -j2 results/demo/ablation.tsv               # config/ablation.yaml (paper Table 6)
 
 import itertools
@@ -32,30 +33,66 @@ def variant_of(ds, overrides):
     effective = {
         key: value
         for key, value in merged.items()
-        if value != _deep_merge(config[key[0]], dataset(base).get("overrides", {}).get(key[0], {})).get(key[1])
+        if value != stage_config(base, key[0]).get(key[1])
     }
     return variant_name(base, effective)
 
 
+def _describe(overrides):
+    """A row's label: `stage.key=value, ...`; seeds that all take one value read `seed=N` (stage, stage, ...)."""
+    seeds = {k: v for k, v in overrides.items() if k[1] == "seed"}
+    others = [f"{s}.{k}={v}" for (s, k), v in overrides.items() if k != "seed"]
+    if len(seeds) > 1 and len(set(seeds.values())) == 1:
+        others.append(f"seed={next(iter(seeds.values()))} ({', '.join(s for s, _ in seeds)})")
+    else:
+        others += [f"{s}.seed={v}" for (s, _), v in seeds.items()]
+    return ", ".join(others)
+
+
 def sweep_rows(ds, name):
+    """(spec, rows) of config/sweeps/<name>.yaml: per row its label, swept values, setting and variant name.
+
+    A row's `setting` names its non-seed values: rows that differ only in `*.seed` keys share it and are repeats
+    (the table and plot give their mean ± std). `mode: zip` pairs the value lists, the default `grid` crosses them
+    (e.g. a parameter crossed with seeds). `baseline: true` also gathers each row's baseline metrics.
+    """
     spec, path = _read_yaml(f"config/sweeps/{name}.yaml")
     params = spec.get("parameters") or {}
     if not params:
         raise ValueError(f"{path}: no parameters")
+    unknown = set(spec) - {"description", "parameters", "mode", "baseline"}
+    if unknown:
+        raise ValueError(f"{path}: unknown key {sorted(unknown)[0]!r} (known: description, parameters, mode, baseline)")
+    if spec.get("mode", "grid") not in ("grid", "zip"):
+        raise ValueError(f"{path}: mode must be grid or zip, got {spec['mode']!r}")
     keys = [_split_key(k, str(path)) for k in params]
     values = [v if isinstance(v, list) else [v] for v in params.values()]
+    if spec.get("mode", "grid") == "zip" and len({len(v) for v in values}) > 1:
+        raise ValueError(f"{path}: mode zip needs value lists of one length, got {[len(v) for v in values]}")
     combos = zip(*values) if spec.get("mode", "grid") == "zip" else itertools.product(*values)
     rows = []
     for combo in combos:
         overrides = dict(zip(keys, combo))
-        label = ", ".join(f"{s}.{k}={v}" for (s, k), v in overrides.items())
-        rows.append({"label": label, "values": {f"{s}.{k}": v for (s, k), v in overrides.items()}, "ds": variant_of(ds, overrides)})
+        rows.append({
+            "label": _describe(overrides),
+            "values": {f"{s}.{k}": v for (s, k), v in overrides.items()},
+            "setting": _describe({key: v for key, v in overrides.items() if key[1] != "seed"}),
+            "ds": variant_of(ds, overrides),
+        })  # fmt: skip
     return spec, rows
+
+
+def sweep_inputs(w):
+    spec, rows = sweep_rows(w.ds, w.name)
+    files = {"metrics": [f"results/{row['ds']}/miou.json" for row in rows]}
+    if spec.get("baseline"):
+        files["baseline"] = [f"results/{row['ds']}/baseline/miou.json" for row in rows]
+    return files
 
 
 rule sweep:
     input:
-        metrics=lambda w: [f"results/{row['ds']}/miou.json" for row in sweep_rows(w.ds, w.name)[1]],
+        unpack(sweep_inputs),
     output:
         table="results/{ds}/sweeps/{name}.tsv",
         plot=report(
@@ -70,9 +107,13 @@ rule sweep:
             {
                 "name": w.name,
                 "description": sweep_rows(w.ds, w.name)[0].get("description", ""),
-                "rows": [{"label": r["label"], "values": r["values"]} for r in sweep_rows(w.ds, w.name)[1]],
+                "rows": [
+                    {"label": r["label"], "values": r["values"], "setting": r["setting"]}
+                    for r in sweep_rows(w.ds, w.name)[1]
+                ],
             }
         ),
+        files=lambda w, input: cli_flags(input, ["metrics", "baseline"]),
         code=code("sweep"),
     log:
         "logs/{ds}/sweep/{name}.log",
@@ -83,4 +124,4 @@ rule sweep:
         mem_mb=1000,
         runtime=5,
     shell:
-        "{PY}.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+        "{PY}.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"

@@ -20,6 +20,11 @@ properties:
     type: string
     default: data/scannet
     description: ScanNet v2 root (holding scans/ and scannetv2_val.txt), referenced as {scannet_root}
+  scannet_sample_root:
+    type: string
+    default: ../shared/data/scannet_sample
+    description: the three real ScanNet v2 scans shipped beside the project (scans/ and scenes.txt), referenced by
+      config/datasets/scannet_sample.yaml as {scannet_sample_root}
   datasets:
     type: object
     default: {}
@@ -794,7 +799,9 @@ properties:
       num_classes:
         type: integer
         default: 13
-        description: K, the dataset's number of classes (13 for S3DIS, 20 for ScanNet).
+        description: K, the dataset's number of classes. Unless a dataset's overrides, a variant or the config
+          set it, the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet); this default
+          is the stage's own, for direct calls.
         minimum: 2
       seed:
         type: integer
@@ -853,7 +860,8 @@ properties:
       num_classes:
         type: integer
         default: 13
-        description: 'classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).'
+        description: 'classes K of the dataset-level k-means. Unless a dataset''s overrides, a variant or the config
+          set it, the workflow takes it from the dataset''s class list (13 for S3DIS, 20 for ScanNet).'
         minimum: 2
       voxel_size:
         type: number

@@ -1,0 +1,10 @@
+# Three real ScanNet v2 scans (one apartment room, train split) in the raw layout, shipped beside this project in
+# ../shared/data/scannet_sample (see its README). Same classes and overrides as scannet_val; not the val split, so
+# its numbers are a sample, not the benchmark. Point it elsewhere with --config scannet_sample_root=/path.
+scannet_sample:
+  format: scannet
+  root: "{scannet_sample_root}/scans"
+  scenes: "{scannet_sample_root}/scenes.txt"
+  classes: scannet20
+  overrides:
+    cluster: {scale_gate: 0.3}
