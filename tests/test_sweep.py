@@ -77,3 +77,24 @@ def test_mismatched_and_broken_files_name_the_file(tmp_path):
     broken.write_text('{"miou": 1}')
     with pytest.raises(InputError, match="broken.json.*lacks"):
         sweep.gather_rows(sweep.SweepConfig(rows=rows), [broken])
+
+
+def test_seed_spread_puts_the_sweeps_side_by_side(tmp_path):
+    tables = []
+    for name, mious in (("seeds", [40.0, 44.0, 42.0]), ("seeds_group", [41.0, 41.5, 42.0])):
+        rows = [{"label": f"seed={i}", "values": {"group.seed": i}, "setting": ""} for i in range(3)]
+        metrics = [_metrics(tmp_path / name / f"{i}.json", m) for i, m in enumerate(mious)]
+        table = tmp_path / f"{name}.tsv"
+        sweep.run(sweep.SweepConfig(name=name, rows=rows), 1, metrics=metrics, table=table, plot=tmp_path / "p.png")
+        tables.append(table)
+    out = tmp_path / "spread.tsv"
+    assert sweep.main(["spread", "--tables", *map(str, tables), "--spread", str(out),
+                       "--config", json.dumps({"names": ["seeds", "seeds_group"]})]) == 0  # fmt: skip
+    lines = _read_tsv(out)
+    assert [(line["sweep"], line["miou"]) for line in lines] == [("seeds", "42.00 ± 2.00"), ("seeds_group", "41.50 ± 0.50")]
+    # a table without a summary row (no repeats) is refused, naming the file
+    plain = tmp_path / "plain.tsv"
+    sweep.run(sweep.SweepConfig(rows=[{"label": "a", "values": {}}]), 1, metrics=[_metrics(tmp_path / "a.json", 1.0)],
+              table=plain, plot=tmp_path / "q.png")  # fmt: skip
+    with pytest.raises(InputError, match="plain.tsv: expected one 'mean ± std' row"):
+        sweep.read_summary(plain)

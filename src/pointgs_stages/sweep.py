@@ -229,6 +229,36 @@ def plot_rows(rows: list[dict[str, Any]], config: SweepConfig, path: Path) -> No
     plt.close(fig)
 
 
+def read_summary(path: Path) -> dict[str, str]:
+    """The ``mean ± std`` row of a seed sweep's TSV (a sweep of one setting; InputError naming the file if none)."""
+    try:
+        with open(path) as fh:
+            lines = list(csv.DictReader(fh, delimiter="\t"))
+    except OSError as exc:
+        raise InputError(f"{path}: unreadable sweep table ({exc})") from exc
+    summaries = [line for line in lines if "mean ± std (n=" in line.get("label", "")]
+    if len(summaries) != 1:
+        raise InputError(f"{path}: expected one 'mean ± std' row (a sweep over seeds only), found {len(summaries)}")
+    return summaries[0]
+
+
+def write_spread(names: list[str], tables: list[Path], out: Path) -> list[dict[str, str]]:
+    """One row per seed sweep (which stages' seeds vary) with its ``mean ± std`` cells: how much of the whole
+    pipeline's spread each stage's seed causes. Columns: sweep, then the metric columns of the first table."""
+    rows = []
+    for name, path in zip(names, tables):
+        summary = read_summary(path)
+        rows.append({"sweep": name, **{k: v for k, v in summary.items() if k not in ("label", "repeat_of") and " ± " in (v or "")}})
+    columns = ["sweep"] + [k for k in rows[0] if k != "sweep"]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, delimiter="\t", lineterminator="\n", extrasaction="ignore", restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    with atomic_path(out) as tmp:
+        tmp.write_text(buffer.getvalue())
+    return rows
+
+
 def run(
     config: SweepConfig, threads: int, metrics: list[Path], table: Path, plot: Path, baseline: list[Path] | None = None
 ) -> list[dict[str, Any]]:
@@ -244,7 +274,33 @@ def run(
     return rows
 
 
+@dataclass
+class SpreadConfig:
+    """The seed-spread table.
+
+    Attributes:
+        names: the seed sweeps' names, one per ``--tables`` file, in the same order (``seeds``, ``seeds_fit``, ...).
+    """
+
+    names: list[str] = field(default_factory=list)
+
+
+def run_spread(config: SpreadConfig, threads: int, tables: list[Path], spread: Path) -> list[dict[str, str]]:
+    """Writes the decomposition of the spread over seeds: one ``mean ± std`` row per seed sweep."""
+    if len(config.names) != len(tables):
+        raise InputError(f"seed spread: {len(config.names)} names for {len(tables)} tables")
+    rows = write_spread(config.names, tables, spread)
+    for row in rows:
+        log.info("%s: mIoU %s", row["sweep"], row.get("miou"))
+    return rows
+
+
 def main(argv=None) -> int:
+    """``python -m pointgs_stages.sweep`` (a table) or ``python -m pointgs_stages.sweep spread`` (the seed spread)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["spread"]:
+        return run_stage("sweep", run_spread, SpreadConfig, inputs=["tables"], outputs=["spread"], argv=argv[1:],
+                         multi=["tables"])  # fmt: skip
     return run_stage("sweep", run, SweepConfig, inputs=["metrics"], outputs=["table", "plot"], argv=argv,
                      optional_inputs=["baseline"], multi=["metrics", "baseline"])  # fmt: skip
 

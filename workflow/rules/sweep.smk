@@ -125,3 +125,30 @@ rule sweep:
         runtime=5,
     shell:
         "{PY}.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+
+
+# The seed sweeps whose spreads the decomposition puts side by side: the whole pipeline, then one stage at a time.
+SEED_SWEEPS = ["seeds", "seeds_fit", "seeds_distill", "seeds_cluster", "seeds_group"]
+
+
+ruleorder: seed_spread > sweep
+
+
+rule seed_spread:
+    input:
+        tables=expand("results/{{ds}}/sweeps/{name}.tsv", name=SEED_SWEEPS),
+    output:
+        spread="results/{ds}/sweeps/seed_spread.tsv",
+    params:
+        cfg=json.dumps({"names": SEED_SWEEPS}),
+        code=code("sweep"),
+    log:
+        "logs/{ds}/sweep/seed_spread.log",
+    benchmark:
+        "benchmarks/{ds}/sweep/seed_spread.tsv"
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    shell:
+        "{PY}.sweep spread --tables {input.tables} --spread {output.spread} --config {params.cfg:q} --log {log}"
