@@ -164,3 +164,24 @@ def test_point_features_of_a_floor_and_a_ceiling():
     assert np.median(features["height"][3000:]) == pytest.approx(1.0, abs=0.01)
     assert features["lab"][0, 0] < features["lab"][-1, 0]
     assert features["planarity"].shape == (6000,)
+
+
+@pytest.mark.parametrize("n, dims, scales", [(1, 1, [0.5]), (200, 3, [0.15, 0.4, 1.0]), (500, 5, [0.3])])
+def test_neighbourhood_context_matches_reference(n, dims, scales):
+    rng = np.random.default_rng(n)
+    xyz = rng.uniform(-1.0, 2.0, (n, 3))
+    values = rng.normal(size=(n, dims))
+    fast = features3d.neighbourhood_context(xyz, values, scales)
+    assert fast.shape == (n, 2 * dims * len(scales))
+    np.testing.assert_allclose(fast, features3d.neighbourhood_context_reference(xyz, values, scales), atol=1e-9)
+
+
+def test_neighbourhood_context_moves_with_the_scene():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(0, 3, (300, 3))
+    values = rng.normal(size=(300, 2))
+    np.testing.assert_allclose(features3d.neighbourhood_context(xyz + 10.37, values, [0.4]),
+                               features3d.neighbourhood_context(xyz, values, [0.4]), atol=1e-9)  # fmt: skip
+    # a cell holding one point has its own value as mean and no spread
+    single = features3d.neighbourhood_context(np.array([[0.0, 0, 0], [5.0, 5, 5]]), np.array([[1.0], [3.0]]), [1.0])
+    np.testing.assert_allclose(single, [[1.0, 0.0], [3.0, 0.0]])

@@ -107,3 +107,28 @@ def test_bad_inputs(tmp_path, capsys):
     assert "pair per scene" in capsys.readouterr().err
     with pytest.raises(Exception, match="feature_weights"):
         GroupConfig(feature_weights={"nope": 1.0})
+
+
+def test_context_columns_tell_identical_segments_by_their_surroundings():
+    """Two identical white panels, one with a red box beside it: only the context columns differ."""
+    rng = np.random.default_rng(4)
+    def panel(x0):
+        p = rng.uniform([x0, 1.0, 0.0], [x0 + 0.4, 1.0, 0.8], (400, 3))
+        return p
+    floor = rng.uniform([0, 0, 0], [6, 3, 0], (3000, 3))
+    box = rng.uniform([1.05, 1.02, 0.0], [1.35, 1.3, 0.8], (400, 3))
+    xyz = np.concatenate([floor, panel(1.0), panel(4.0), box])
+    rgb = np.concatenate([np.full((3000, 3), 100), np.full((800, 3), 240), np.tile([220, 20, 20], (400, 1))])
+    segments = np.repeat([0, 1, 2, 3], [3000, 400, 400, 400])
+    config = GroupConfig(context_scales=[0.4])
+    descriptors, sizes, groups = group.segment_descriptors(xyz, rgb.astype(np.uint8), segments, config)
+    context = np.array(groups) == "context"
+    assert context.sum() == 2 * 5  # mean and std of height, |n_up| and Lab at one scale
+    own = ~context & ~np.isin(groups, ["verticality", "normals"])  # normals differ slightly near the box
+    np.testing.assert_allclose(descriptors[1, own], descriptors[2, own], atol=0.05)
+    # the panel beside the red box sees red around it: its context colour (a*) is far from the other panel's
+    assert np.abs(descriptors[1, context] - descriptors[2, context]).max() > 0.1
+    # weight 0 builds no context columns at all
+    _, _, groups_off = group.segment_descriptors(xyz, rgb.astype(np.uint8), segments,
+                                                 GroupConfig(feature_weights={"context": 0.0}))  # fmt: skip
+    assert "context" not in groups_off

@@ -20,6 +20,8 @@ the synthetic rooms). Eigenvalues are sorted ascending (``l0 <= l1 <= l2``), so 
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -246,6 +248,51 @@ def segment_std(segments: np.ndarray, values: np.ndarray, num_segments: int | No
     mean = segment_mean(segments, values, num_segments)
     square = segment_mean(segments, np.asarray(values, dtype=np.float64) ** 2, num_segments)
     return np.sqrt(np.maximum(square - mean**2, 0.0))
+
+
+def neighbourhood_context(xyz: np.ndarray, values: np.ndarray, scales: Sequence[float]) -> np.ndarray:
+    """Mean and standard deviation of per-point values over the grid cell around each point, at several scales.
+
+    What a point's surroundings hold (how high the stuff near it stands, how much of it is horizontal, its colours)
+    at a few sizes, from a table leg (0.15 m) to a piece of furniture or a wall bay (1 m): the context that tells a
+    vertical cabinet front from a wall. Cells are those of an axis-aligned grid of edge ``scale`` anchored at the
+    cloud's minimum corner (a scene moved as a whole gets the same cells), one ``np.unique`` per scale.
+
+    Args:
+        xyz: points. [N, 3].
+        values: per-point values. [N, D].
+        scales: grid cell edges (metres). [L].
+
+    Returns:
+        Per point, for each scale in order, the D cell means then the D cell standard deviations (population).
+        [N, 2 * D * L] float64.
+    """
+    xyz = np.asarray(xyz, np.float64)
+    values = np.asarray(values, np.float64).reshape(len(xyz), -1)
+    corner = xyz.min(axis=0) if len(xyz) else np.zeros(3)
+    columns = []
+    for scale in scales:
+        _, cell = np.unique(np.floor((xyz - corner) / float(scale)).astype(np.int64), axis=0, return_inverse=True)
+        cell = cell.reshape(-1)
+        mean = segment_mean(cell, values)
+        std = segment_std(cell, values)
+        columns += [mean[cell], std[cell]]
+    return np.concatenate(columns, axis=1) if columns else np.zeros((len(xyz), 0))
+
+
+def neighbourhood_context_reference(xyz: np.ndarray, values: np.ndarray, scales: Sequence[float]) -> np.ndarray:
+    """Obviously-correct :func:`neighbourhood_context`: for each point, the points of the same cell by comparison."""
+    xyz = np.asarray(xyz, np.float64)
+    values = np.asarray(values, np.float64).reshape(len(xyz), -1)
+    out = []
+    for i in range(len(xyz)):
+        row = []
+        for scale in scales:
+            cells = np.floor((xyz - xyz.min(axis=0)) / float(scale))
+            same = (cells == cells[i]).all(axis=1)
+            row += [values[same].mean(axis=0), values[same].std(axis=0)]
+        out.append(np.concatenate(row) if row else np.zeros(0))
+    return np.array(out).reshape(len(xyz), -1)
 
 
 def segment_shape(

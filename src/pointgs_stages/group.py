@@ -16,7 +16,11 @@ columns sharing its weight; geometry from :mod:`pointgs_stages.features3d`, as t
 * ``extent_up``: normalised bottom and top of the segment;
 * ``colour``: mean CIE Lab and the standard deviation of L;
 * ``planarity``: of the segment's point covariance;
-* ``size``: log of the segment's two largest extents.
+* ``size``: log of the segment's two largest extents;
+* ``context``: what surrounds the segment's points: the mean over its points of the mean and standard deviation,
+  in the grid cell around each point at every scale of ``context_scales``, of height above the floor (metres),
+  ``|n_up|`` and Lab colour (:func:`pointgs_stages.features3d.neighbourhood_context`). A segment's own statistics
+  cannot tell a cabinet front from the wall beside it, or a bed from a table top; what stands around it can.
 
 Per-point normals are voxel normals (PCA of the ``normal_k`` nearest voxel centroids of a ``voxel_size`` grid),
 floor and ceiling come from the histogram of heights weighted by ``|n_up|`` (both as in the baseline). Points with a
@@ -50,12 +54,12 @@ from pointgs_stages.io import read_h5, write_h5
 log = logging.getLogger("pointgs.group")
 
 #: Feature groups of a segment descriptor, in column order.
-FEATURE_GROUPS = ("verticality", "normals", "height", "extent_up", "colour", "planarity", "size")
+FEATURE_GROUPS = ("verticality", "normals", "height", "extent_up", "colour", "planarity", "size", "context")
 
-#: Default weight of each group (the baseline's choices for the groups they share; normals added at 1).
+#: Default weight of each group (the baseline's choices for the groups they share; normals and context added at 1).
 DEFAULT_FEATURE_WEIGHTS = {
     "verticality": 2.0, "normals": 1.0, "height": 2.0, "extent_up": 2.0, "colour": 0.5, "planarity": 0.0,
-    "size": 0.0,
+    "size": 0.0, "context": 1.0,
 }  # fmt: skip
 
 
@@ -68,23 +72,30 @@ class GroupConfig:
         seed: k-means random state.
         feature_weights: Multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``); 0 drops a
             group; groups not named keep their default weight.
-        kmeans_init: k-means restarts (the lowest inertia wins).
+        kmeans_init: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of
+            near-equal inertia but very different classes: with 10 restarts the group seed alone moved the demo's
+            mIoU by 4.2 (std over 4 seeds; descriptors without context), with 100 by 0.2; a restart costs ms.
         voxel_size: Voxel edge (metres) of the grid the point normals are estimated on.
         normal_k: Voxels in each voxel normal's PCA neighbourhood.
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
+        context_scales: Grid cell edges (metres) of the ``context`` feature group, from part of an object to a
+            piece of furniture.
     """
 
     num_classes: int = 13
     seed: int = 0
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
-    kmeans_init: int = 10
+    kmeans_init: int = 100
     voxel_size: float = 0.05
     normal_k: int = 16
     up_axis: int = 2
+    context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
 
     def __post_init__(self) -> None:
         if self.num_classes < 1:
             raise ConfigError(f"config key group.num_classes must be >= 1, got {self.num_classes}")
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in self.context_scales):
+            raise ConfigError(f"config key group.context_scales must be lengths > 0, got {self.context_scales!r}")
         if self.kmeans_init < 1:
             raise ConfigError(f"config key group.kmeans_init must be >= 1, got {self.kmeans_init}")
         if self.voxel_size <= 0 or self.normal_k < 3:
@@ -138,6 +149,13 @@ def segment_descriptors(
     std_l = features3d.segment_std(segments, lab[:, 0], count)
     orientation = np.stack([n_up > 0.8, (n_up >= 0.3) & (n_up <= 0.8), n_up < 0.3], axis=1).astype(np.float64)
     histogram = features3d.segment_mean(segments, orientation, count)
+    # no grid cells are built for a group that takes no part (weight 0)
+    context = np.zeros((count, 0))
+    if {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}["context"] > 0 and config.context_scales:
+        surroundings = np.column_stack([xyz[:, up] - floor, n_up, lab / 100.0])
+        context = features3d.segment_mean(
+            segments, features3d.neighbourhood_context(xyz, surroundings, config.context_scales), count
+        ).reshape(count, -1)
     columns = [
         ("verticality", shape["verticality"]),
         ("verticality", features3d.segment_mean(segments, n_up, count)),
@@ -154,7 +172,7 @@ def segment_descriptors(
         ("planarity", shape["planarity"]),
         ("size", np.log(shape["extent"][:, 1] + 0.02)),
         ("size", np.log(shape["extent"][:, 2] + 0.02)),
-    ]
+    ] + [("context", context[:, j]) for j in range(context.shape[1])]
     descriptors = np.stack([np.asarray(values, np.float64) for _, values in columns], axis=1)
     return descriptors, shape["size"], [group for group, _ in columns]
 

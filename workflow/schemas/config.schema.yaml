@@ -817,12 +817,14 @@ properties:
           colour: 0.5
           planarity: 0.0
           size: 0.0
+          context: 1.0
         description: Multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``); 0 drops a group; groups
           not named keep their default weight.
       kmeans_init:
         type: integer
-        default: 10
-        description: k-means restarts (the lowest inertia wins).
+        default: 100
+        description: k-means restarts (the lowest inertia wins); with 10 the group seed alone moved the demo's mIoU
+          by 4.2 (std over 4 seeds; descriptors without context), with 100 by 0.2.
         minimum: 1
       voxel_size:
         type: number
@@ -836,6 +838,12 @@ properties:
         type: integer
         default: 2
         description: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
+      context_scales:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        default: [0.15, 0.4, 1.0]
+        description: Grid cell edges (metres) of the ``context`` feature group (what surrounds a segment's points),
+          from part of an object to a piece of furniture.
   evaluate:
     type: object
     additionalProperties: false
