@@ -240,6 +240,45 @@ def test_end_to_end_tiny(tiny_run):
     assert planned_rules(proc) == {}
 
 
+def _h5_datasets(path: Path) -> dict:
+    import h5py
+    import numpy as np
+
+    out = {}
+    with h5py.File(path, "r") as fh:
+        fh.visititems(lambda name, item: out.__setitem__(name, np.asarray(item[()])) if isinstance(item, h5py.Dataset) else None)
+    return out
+
+
+@pytest.mark.slow
+def test_rerun_from_scratch_is_identical(tiny_run, tmp_path):
+    """Same commit, config and machine: a second run from scratch gives the same artifacts and the same metrics
+    (every HDF5 dataset equal, PLYs byte-identical; only the timing attributes differ)."""
+    import numpy as np
+
+    run_snakemake(tmp_path, "-j2", "results/tiny/miou.json", "results/tiny/baseline/miou.json")
+    first, second = tiny_run / "results/tiny", tmp_path / "results/tiny"
+    for method in ("", "baseline/"):
+        a = json.loads((first / f"{method}miou.json").read_text())
+        b = json.loads((second / f"{method}miou.json").read_text())
+        assert a == b, method
+    compared = 0
+    # the fresh run holds exactly the two targets' artifacts; other tests may add more (figures) to tiny_run
+    for other in sorted(second.rglob("*")):
+        path = first / other.relative_to(second)
+        if path.suffix == ".ply":
+            assert path.read_bytes() == other.read_bytes(), path
+        elif path.suffix == ".h5":
+            left, right = _h5_datasets(path), _h5_datasets(other)
+            assert left.keys() == right.keys(), path
+            for name in left:
+                np.testing.assert_array_equal(left[name], right[name], err_msg=f"{path}:{name}")
+        else:
+            continue
+        compared += 1
+    assert compared >= 10
+
+
 @pytest.mark.slow
 def test_cluster_parameter_change_reruns_cluster_onwards_only(tiny_run):
     override = tiny_run / "cluster_override.yaml"
