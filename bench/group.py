@@ -1,0 +1,76 @@
+"""Benchmark of the group stage: wall time and peak memory per dataset size.
+
+Synthetic rooms (the demo's generator, 100,000 points each) whose instances are cut into 0.5 m cells stand in for
+the per-scene segments (about 1,000-1,300 per room: more than the 70-200 that PointGS gives, so the k-means side is not flattered). Each row runs in a fresh process, so its
+peak RSS is the stage's own (inputs included): scenes x points, segments, wall time of ``group_dataset``, the
+descriptor part of it, and the peak RSS.
+
+    .venv/bin/python bench/group.py [--rooms 1 3 10] [--points 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    from pointgs_stages.datasets.synthetic import generate_room
+
+    scenes = []
+    for index in range(rooms):
+        _, files = generate_room("default", 0, index, points)
+        table = np.concatenate([t for _, t in files])
+        instance = np.concatenate([np.full(len(t), i) for i, (_, t) in enumerate(files)])
+        cells = np.floor(table[:, :3] / 0.5).astype(np.int64)
+        _, segments = np.unique(np.column_stack([instance, cells]), axis=0, return_inverse=True)
+        scenes.append((table[:, :3].astype(np.float32), table[:, 3:6].astype(np.uint8), segments.reshape(-1)))
+    return scenes
+
+
+def child(rooms: int, points: int) -> dict:
+    from pointgs_stages import group
+
+    scenes = make_scenes(rooms, points)
+    config = group.GroupConfig(num_classes=13)
+    start = time.perf_counter()
+    for xyz, rgb, segments in scenes:
+        group.segment_descriptors(xyz, rgb, group.compact_segments(segments)[0], config)
+    descriptors = time.perf_counter() - start
+    start = time.perf_counter()
+    group.group_dataset(scenes, config)
+    total = time.perf_counter() - start
+    return {
+        "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
+        "segments": sum(group.compact_segments(s[2])[1] for s in scenes), "seconds": total,
+        "descriptor_seconds": descriptors, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rooms", type=int, nargs="+", default=[1, 3, 10])
+    parser.add_argument("--points", type=int, default=100_000)
+    parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child is not None:
+        print(json.dumps(child(args.child, args.points)))
+        return 0
+    print(f"{'scenes':>6} {'points':>10} {'segments':>9} {'group s':>8} {'descr. s':>9} {'peak RSS MiB':>13}")
+    for rooms in args.rooms:
+        out = subprocess.run([sys.executable, __file__, "--child", str(rooms), "--points", str(args.points)],
+                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+        row = json.loads(out.strip().splitlines()[-1])
+        print(f"{row['scenes']:>6} {row['points']:>10} {row['segments']:>9} {row['seconds']:>8.1f} "
+              f"{row['descriptor_seconds']:>9.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
