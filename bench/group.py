@@ -1,9 +1,9 @@
 """Benchmark of the group stage: wall time and peak memory per dataset size.
 
 Synthetic rooms (the demo's generator, 100,000 points each) whose instances are cut into 0.5 m cells stand in for
-the per-scene segments (about 1,000-1,300 per room: more than the 70-200 that PointGS gives, so the k-means side is not flattered). Each row runs in a fresh process, so its
-peak RSS is the stage's own (inputs included): scenes x points, segments, wall time of ``group_dataset``, the
-descriptor part of it, and the peak RSS.
+the per-scene segments (about 1,000-1,300 per room: more than the 70-200 that PointGS gives, so the k-means part is
+not flattered). Each row runs in a fresh process, so its peak RSS is the stage's own (inputs included): scenes x
+points, segments, wall time of ``group_dataset``, the descriptor part of it, and the peak RSS.
 
     .venv/bin/python bench/group.py [--rooms 1 3 10] [--points 100000]
 """
