@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import sys
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -220,7 +221,8 @@ def plot_rows(rows: list[dict[str, Any]], config: SweepConfig, path: Path) -> No
     repeats = max(len(m) for m in settings.values())
     note = f" (mean ± std over {repeats} seeds)" if repeats > 1 else ""
     ax.set_ylabel("%")
-    ax.set_title(config.name + note + (f"\n{config.description}" if config.description else ""), fontsize=9)
+    description = "\n".join(textwrap.wrap(config.description, 90))
+    ax.set_title(config.name + note + (f"\n{description}" if description else ""), fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2 if len(series) > 3 else 1)
     fig.tight_layout()
