@@ -74,7 +74,7 @@ class GroupConfig:
             group; groups not named keep their default weight.
         kmeans_init: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of
             near-equal inertia but very different classes: with 10 restarts the group seed alone moved the demo's
-            mIoU by 4.2 (std over 4 seeds; descriptors without context), with 100 by 0.2; a restart costs ms.
+            mIoU by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2; a restart costs ms.
         voxel_size: Voxel edge (metres) of the grid the point normals are estimated on.
         normal_k: Voxels in each voxel normal's PCA neighbourhood.
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).

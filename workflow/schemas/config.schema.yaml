@@ -824,7 +824,7 @@ properties:
         type: integer
         default: 100
         description: k-means restarts (the lowest inertia wins); with 10 the group seed alone moved the demo's mIoU
-          by 4.2 (std over 4 seeds; descriptors without context), with 100 by 0.2.
+          by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2.
         minimum: 1
       voxel_size:
         type: number
