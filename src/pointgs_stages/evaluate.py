@@ -305,8 +305,9 @@ def oracle_grouping(
         segment_counts.append(num_segments)
         labelled = (gt >= 0) & (segments >= 0)
         votes = np.bincount(segments[labelled] * num_classes + gt[labelled], minlength=num_segments * num_classes)
-        majority = votes.reshape(num_segments, num_classes).argmax(axis=1) if num_segments else np.zeros(0, np.int64)
-        pred = np.where(segments >= 0, majority[np.maximum(segments, 0)] if num_segments else -1, -1)
+        # one extra "class" -1 at index S for unassigned points (segments == -1 indexes it)
+        majority = np.append(votes.reshape(num_segments, num_classes).argmax(axis=1), -1)
+        pred = majority[segments]
         hist += confusion_histogram(gt, pred, num_classes, num_classes)
         unassigned += unassigned_per_class(gt, pred, num_classes)
     metrics = metrics_from_histogram(hist, class_names, np.arange(num_classes), unassigned)

@@ -243,11 +243,19 @@ def segment_mean(segments: np.ndarray, values: np.ndarray, num_segments: int | N
     return means.reshape((num_segments,) + values.shape[1:])
 
 
-def segment_std(segments: np.ndarray, values: np.ndarray, num_segments: int | None = None) -> np.ndarray:
-    """Population standard deviation of per-point values over each segment. Shapes as :func:`segment_mean`."""
+def segment_mean_std(
+    segments: np.ndarray, values: np.ndarray, num_segments: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and population standard deviation of per-point values over each segment, from one pass each over the
+    values and their squares. Shapes as :func:`segment_mean`."""
     mean = segment_mean(segments, values, num_segments)
     square = segment_mean(segments, np.asarray(values, dtype=np.float64) ** 2, num_segments)
-    return np.sqrt(np.maximum(square - mean**2, 0.0))
+    return mean, np.sqrt(np.maximum(square - mean**2, 0.0))
+
+
+def segment_std(segments: np.ndarray, values: np.ndarray, num_segments: int | None = None) -> np.ndarray:
+    """Population standard deviation of per-point values over each segment. Shapes as :func:`segment_mean`."""
+    return segment_mean_std(segments, values, num_segments)[1]
 
 
 def neighbourhood_context(xyz: np.ndarray, values: np.ndarray, scales: Sequence[float]) -> np.ndarray:
@@ -274,8 +282,7 @@ def neighbourhood_context(xyz: np.ndarray, values: np.ndarray, scales: Sequence[
     for scale in scales:
         _, cell = np.unique(np.floor((xyz - corner) / float(scale)).astype(np.int64), axis=0, return_inverse=True)
         cell = cell.reshape(-1)
-        mean = segment_mean(cell, values)
-        std = segment_std(cell, values)
+        mean, std = segment_mean_std(cell, values)
         columns += [mean[cell], std[cell]]
     return np.concatenate(columns, axis=1) if columns else np.zeros((len(xyz), 0))
 

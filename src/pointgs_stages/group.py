@@ -91,6 +91,11 @@ class GroupConfig:
     up_axis: int = 2
     context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
 
+    @property
+    def weights(self) -> dict[str, float]:
+        """The weight of every feature group: the defaults with ``feature_weights`` applied."""
+        return {**DEFAULT_FEATURE_WEIGHTS, **self.feature_weights}
+
     def __post_init__(self) -> None:
         if self.num_classes < 1:
             raise ConfigError(f"config key group.num_classes must be >= 1, got {self.num_classes}")
@@ -108,7 +113,7 @@ class GroupConfig:
         for name, weight in self.feature_weights.items():
             if isinstance(weight, bool) or not isinstance(weight, (int, float)) or weight < 0:
                 raise ConfigError(f"config key group.feature_weights.{name} must be a number >= 0, got {weight!r}")
-        if not any({**DEFAULT_FEATURE_WEIGHTS, **self.feature_weights}.values()):
+        if not any(self.weights.values()):
             raise ConfigError("config key group.feature_weights: every group has weight 0, nothing to cluster on")
 
 
@@ -151,7 +156,7 @@ def segment_descriptors(
     histogram = features3d.segment_mean(segments, orientation, count)
     # no grid cells are built for a group that takes no part (weight 0)
     context = np.zeros((count, 0))
-    if {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}["context"] > 0 and config.context_scales:
+    if config.weights["context"] > 0 and config.context_scales:
         surroundings = np.column_stack([xyz[:, up] - floor, n_up, lab / 100.0])
         context = features3d.segment_mean(
             segments, features3d.neighbourhood_context(xyz, surroundings, config.context_scales), count
@@ -195,7 +200,7 @@ def group_segments(
 
     sizes = np.asarray(sizes, np.float64)
     scaled = weighted_standardise(descriptors, sizes)
-    weight_of = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
+    weight_of = config.weights
     columns_of = {g: list(groups).count(g) for g in set(groups)}
     # a group's columns share its weight, so a four-column group (colour) does not outweigh a one-column one
     column_weight = np.array([float(weight_of[g]) / np.sqrt(columns_of[g]) for g in groups])
