@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 METRICS = ("miou", "oacc", "macc")
 #: Columns read from a miou.json: the metrics, then the oracle grouping's mIoU (evaluate's diagnostic bound).
 ORACLE = "oracle_miou"
+#: Every metric column a row may hold: PointGS's, then the baseline's (``baseline_`` prefixed).
+METRIC_KEYS = tuple(prefix + name for prefix in ("", "baseline_") for name in METRICS + (ORACLE,))
 
 
 @dataclass
@@ -106,13 +108,27 @@ def gather_rows(
 
 def metric_columns(rows: list[dict[str, Any]]) -> list[str]:
     """The metric columns present in the rows, in table order (oracle columns only where some row has a value)."""
-    columns = []
-    for prefix in ("", "baseline_"):
-        for name in METRICS + (ORACLE,):
-            key = prefix + name
-            if any(key in r for r in rows) and (name != ORACLE or any(np.isfinite(r.get(key, math.nan)) for r in rows)):
-                columns.append(key)
-    return columns
+    return [
+        key for key in METRIC_KEYS
+        if any(key in r for r in rows) and (not key.endswith(ORACLE) or any(np.isfinite(r.get(key, math.nan)) for r in rows))
+    ]  # fmt: skip
+
+
+def by_setting(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """The rows of each setting (repeats share one), settings in first-appearance order."""
+    settings: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        settings.setdefault(row["setting"], []).append(row)
+    return settings
+
+
+def mean_std(members: list[dict[str, Any]], key: str) -> tuple[float, float]:
+    """Mean and sample std (ddof=1) of one column over rows, NaN cells left out; NaN std with fewer than 2 values."""
+    values = np.array([m.get(key, math.nan) for m in members], np.float64)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return math.nan, math.nan
+    return float(values.mean()), float(values.std(ddof=1)) if len(values) >= 2 else math.nan
 
 
 def spread(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -123,18 +139,15 @@ def spread(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         ``(mean, std)``.
     """
     columns = metric_columns(rows)
-    settings: dict[str, list[dict[str, Any]]] = {}
-    for row in rows:
-        settings.setdefault(row["setting"], []).append(row)
     out = []
-    for setting, members in settings.items():
+    for setting, members in by_setting(rows).items():
         if len(members) < 2:
             continue
         entry: dict[str, Any] = {"setting": setting, "n": len(members)}
         for key in columns:
-            values = np.array([m.get(key, math.nan) for m in members], np.float64)
-            values = values[np.isfinite(values)]
-            entry[key] = (float(values.mean()), float(values.std(ddof=1))) if len(values) >= 2 else (math.nan, math.nan)
+            mean, std = mean_std(members, key)
+            # a column with fewer than two values has no spread to report, and no mean of the repeats either
+            entry[key] = (mean, std) if np.isfinite(std) else (math.nan, math.nan)
         out.append(entry)
     return out
 
@@ -149,8 +162,7 @@ def write_table(rows: list[dict[str, Any]], path: Path) -> None:
     metrics = metric_columns(rows)
     summaries = spread(rows)
     repeated = {s["setting"] for s in summaries}
-    params = [k for k in rows[0] if k not in ("label", "setting") and k not in metrics and not k.startswith("baseline_")
-              and k != ORACLE]  # fmt: skip
+    params = [k for k in rows[0] if k not in ("label", "setting") + METRIC_KEYS]
     columns = ["label", "repeat_of"] + params + metrics
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, columns, delimiter="\t", lineterminator="\n", extrasaction="ignore")
@@ -181,21 +193,14 @@ def plot_rows(rows: list[dict[str, Any]], config: SweepConfig, path: Path) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings: dict[str, list[dict[str, Any]]] = {}
-    for row in rows:
-        settings.setdefault(row["setting"], []).append(row)
+    settings = by_setting(rows)
     names = list(settings)
     params = [k for k in rows[0] if "." in k and not k.endswith(".seed")]
     numeric = len(params) == 1 and all(isinstance(r[params[0]], (int, float)) for r in rows) and len(names) > 1
     series = [m for m in metric_columns(rows) if not m.endswith(ORACLE)]
-    stats = {
-        (name, m): (
-            float(np.nanmean([r[m] for r in members])),
-            float(np.nanstd([r[m] for r in members], ddof=1)) if len(members) > 1 else 0.0,
-        )
-        for name, members in settings.items()
-        for m in series
-    }
+    # a setting without repeats has no spread: no error bar (0)
+    stats = {(name, m): mean_std(members, m) for name, members in settings.items() for m in series}
+    stats = {key: (mean, 0.0 if math.isnan(std) else std) for key, (mean, std) in stats.items()}
     fig, ax = plt.subplots(figsize=(6.4 if len(series) <= 3 else 8.0, 4.0), dpi=120)
     if numeric:
         xs = {name: settings[name][0][params[0]] for name in names}

@@ -3,6 +3,7 @@
 #   snakemake -j2 results/demo/sweeps/seeds.tsv           # the whole pipeline over 3 seeds: mean ± std
 #   snakemake -j2 results/demo/ablation.tsv               # config/ablation.yaml (paper Table 6)
 
+import functools
 import itertools
 
 
@@ -49,12 +50,14 @@ def _describe(overrides):
     return ", ".join(others)
 
 
+@functools.lru_cache(maxsize=None)
 def sweep_rows(ds, name):
     """(spec, rows) of config/sweeps/<name>.yaml: per row its label, swept values, setting and variant name.
 
     A row's `setting` names its non-seed values: rows that differ only in `*.seed` keys share it and are repeats
     (the table and plot give their mean ± std). `mode: zip` pairs the value lists, the default `grid` crosses them
-    (e.g. a parameter crossed with seeds). `baseline: true` also gathers each row's baseline metrics.
+    (e.g. a parameter crossed with seeds). `baseline: true` also gathers each row's baseline metrics. Cached: the
+    rule's input and params functions ask for it several times per job.
     """
     spec, path = _read_yaml(f"config/sweeps/{name}.yaml")
     params = spec.get("parameters") or {}
