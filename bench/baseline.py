@@ -57,7 +57,7 @@ def bench(name: str, scenes, seeds: int, threads: int) -> None:
             pred
             for pred, _ in baseline.segment_dataset(
                 [(x, c) for x, c, _ in scenes], baseline.BaselineConfig(seed=seed), threads
-            )
+            )[0]
         ],
     }
     for method, predict in methods.items():

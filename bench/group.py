@@ -1,11 +1,12 @@
-"""Benchmark of the group stage: wall time and peak memory per dataset size.
+"""Benchmark of the group stage: wall time and peak memory per dataset size, for both grouping methods.
 
 Synthetic rooms (the demo's generator, 100,000 points each) whose instances are cut into 0.5 m cells stand in for
 the per-scene segments (about 1,000-1,300 per room: more than the 70-200 that PointGS gives, so the k-means part is
-not flattered). Each row runs in a fresh process, so its peak RSS is the stage's own (inputs included): scenes x
-points, segments, wall time of ``group_dataset``, the descriptor part of it, and the peak RSS.
+not flattered). Each row runs in a fresh process, so its peak RSS is the stage's own (inputs included): method,
+scenes x points, segments, wall time of ``group_dataset``, the per-scene preparation part of it (descriptors, or
+the learned grouping's voxels and inputs), and the peak RSS. Two threads, as the workflow's group rule.
 
-    .venv/bin/python bench/group.py [--rooms 1 3 10] [--points 100000]
+    .venv/bin/python bench/group.py [--rooms 1 3 10] [--points 100000] [--methods descriptors learned]
 """
 
 from __future__ import annotations
@@ -34,20 +35,27 @@ def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, n
     return scenes
 
 
-def child(rooms: int, points: int) -> dict:
-    from pointgs_stages import group
+def child(method: str, rooms: int, points: int) -> dict:
+    from pointgs_stages import group, learned_grouping
+    from pointgs_stages.cli import set_threads
 
+    set_threads(2)
     scenes = make_scenes(rooms, points)
-    config = group.GroupConfig(num_classes=13)
+    config = group.GroupConfig(num_classes=13, method=method)
     start = time.perf_counter()
     for xyz, rgb, segments in scenes:
-        group.segment_descriptors(xyz, rgb, group.compact_segments(segments)[0], config)
+        compact, count = group.compact_segments(segments)
+        if method == "learned":
+            learned_grouping.scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
+                                          config.up_axis, config.learned)  # fmt: skip
+        else:
+            group.segment_descriptors(xyz, rgb, compact, config)
     descriptors = time.perf_counter() - start
     start = time.perf_counter()
     group.group_dataset(scenes, config)
     total = time.perf_counter() - start
     return {
-        "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
+        "method": method, "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
         "segments": sum(group.compact_segments(s[2])[1] for s in scenes), "seconds": total,
         "descriptor_seconds": descriptors, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }  # fmt: skip
@@ -57,18 +65,21 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rooms", type=int, nargs="+", default=[1, 3, 10])
     parser.add_argument("--points", type=int, default=100_000)
+    parser.add_argument("--methods", nargs="+", default=["descriptors", "learned"], choices=["descriptors", "learned"])
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--method", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
-        print(json.dumps(child(args.child, args.points)))
+        print(json.dumps(child(args.method, args.child, args.points)))
         return 0
-    print(f"{'scenes':>6} {'points':>10} {'segments':>9} {'group s':>8} {'descr. s':>9} {'peak RSS MiB':>13}")
-    for rooms in args.rooms:
-        out = subprocess.run([sys.executable, __file__, "--child", str(rooms), "--points", str(args.points)],
-                             capture_output=True, text=True, check=True).stdout  # fmt: skip
-        row = json.loads(out.strip().splitlines()[-1])
-        print(f"{row['scenes']:>6} {row['points']:>10} {row['segments']:>9} {row['seconds']:>8.1f} "
-              f"{row['descriptor_seconds']:>9.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
+    print(f"{'method':<12} {'scenes':>6} {'points':>10} {'segments':>9} {'group s':>8} {'prep. s':>8} {'peak RSS MiB':>13}")
+    for method in args.methods:
+        for rooms in args.rooms:
+            command = [sys.executable, __file__, "--child", str(rooms), "--points", str(args.points), "--method", method]
+            out = subprocess.run(command, capture_output=True, text=True, check=True).stdout
+            row = json.loads(out.strip().splitlines()[-1])
+            print(f"{method:<12} {row['scenes']:>6} {row['points']:>10} {row['segments']:>9} {row['seconds']:>8.1f} "
+                  f"{row['descriptor_seconds']:>8.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
     return 0
 
 

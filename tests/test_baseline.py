@@ -93,7 +93,7 @@ def _trivial_scores(gt):
 
 def test_beats_a_trivial_predictor_on_known_planes():
     xyz, rgb, gt = box_room()
-    [(pred, superpoints)] = baseline.segment_dataset([(xyz, rgb)], _config())
+    [(pred, superpoints)], _ = baseline.segment_dataset([(xyz, rgb)], _config())
     assert pred.shape == gt.shape and superpoints.shape == gt.shape
     ours = evaluate.evaluate_labels(gt, pred, BOX_CLASSES, 4)
     trivial = _trivial_scores(gt)
@@ -105,8 +105,8 @@ def test_beats_a_trivial_predictor_on_known_planes():
 
 def test_deterministic_and_k_classes():
     xyz, rgb, _ = box_room(seed=2)
-    first = baseline.segment_dataset([(xyz, rgb)], _config(seed=5))
-    second = baseline.segment_dataset([(xyz, rgb)], _config(seed=5))
+    first, _ = baseline.segment_dataset([(xyz, rgb)], _config(seed=5))
+    second, _ = baseline.segment_dataset([(xyz, rgb)], _config(seed=5))
     np.testing.assert_array_equal(first[0][0], second[0][0])
     np.testing.assert_array_equal(first[0][1], second[0][1])
     pred = first[0][0]
@@ -121,7 +121,7 @@ def test_pooled_scenes_share_classes():
     # and ceiling fall into the same classes as those of the first room
     a = box_room(seed=3)
     b = box_room(seed=4, offset=(20.0, -7.0, 6.5))
-    results = baseline.segment_dataset([(a[0], a[1]), (b[0], b[1])], _config())
+    results, _ = baseline.segment_dataset([(a[0], a[1]), (b[0], b[1])], _config())
     assert [len(r[0]) for r in results] == [len(a[0]), len(b[0])]
     for label in (0, 1):  # ceiling, floor
         class_a = np.bincount(results[0][0][a[2] == label]).argmax()
@@ -171,7 +171,7 @@ def test_cli_writes_classes_and_never_opens_ground_truth(tmp_path, monkeypatch):
 
     monkeypatch.setattr(h5py, "File", recording_file)
     out = tmp_path / "baseline" / "classes.h5"
-    argv = ["--points", str(paths[0]), "--points", str(paths[1]), "--classes", str(out)]
+    argv = ["--points", str(paths[0]), "--points", str(paths[1]), "--classes", str(out), "--model", str(out.with_name("model.h5"))]
     assert baseline.main(argv + ["--config", '{"num_classes": 4, "kmeans_init": 2}']) == 0
     monkeypatch.setattr(h5py, "File", real_file)
     assert opened and not any(name.startswith("gt") for name in opened)
@@ -187,14 +187,14 @@ def test_cli_writes_classes_and_never_opens_ground_truth(tmp_path, monkeypatch):
 def test_cli_bad_input(tmp_path, capsys):
     empty = _write_points(tmp_path / "e" / "points.h5", np.zeros((0, 3)), np.zeros((0, 3), np.uint8), "empty")
     out = tmp_path / "classes.h5"
-    assert baseline.main(["--points", str(empty), "--classes", str(out)]) == 2
+    assert baseline.main(["--points", str(empty), "--classes", str(out), "--model", str(out.with_name("model.h5"))]) == 2
     assert str(empty) in capsys.readouterr().err
     assert not out.exists()
     xyz, rgb, _ = box_room(density=50)
     good = _write_points(tmp_path / "g" / "points.h5", xyz, rgb, "g")
-    assert baseline.main(["--points", str(good), "--classes", str(out), "--config", '{"num_clases": 4}']) == 2
+    assert baseline.main(["--points", str(good), "--classes", str(out), "--model", str(out.with_name("model.h5")), "--config", '{"num_clases": 4}']) == 2
     assert "num_clases" in capsys.readouterr().err
-    assert baseline.main(["--points", str(good), "--points", str(good), "--classes", str(out)]) == 2
+    assert baseline.main(["--points", str(good), "--points", str(good), "--classes", str(out), "--model", str(out.with_name("model.h5"))]) == 2
     assert "twice" in capsys.readouterr().err
     assert not out.exists()
 
@@ -216,7 +216,7 @@ def shared_room():
 @pytest.mark.slow
 def test_beats_the_kmeans_yardstick_on_the_shared_room(shared_room):
     room, names = shared_room
-    [(pred, superpoints)] = baseline.segment_dataset([(room.xyz, room.rgb)], baseline.BaselineConfig(), threads=2)
+    [(pred, superpoints)], _ = baseline.segment_dataset([(room.xyz, room.rgb)], baseline.BaselineConfig(), threads=2)
     metrics = evaluate.evaluate_labels(room.labels, pred, names, 13)
     # per-point k-means on |n_z| + height: mIoU 48.0 at best over seeds (mean about 41)
     assert metrics["miou"] >= 48.0
@@ -227,7 +227,7 @@ def test_beats_the_kmeans_yardstick_on_the_shared_room(shared_room):
 def test_up_axis_option():
     xyz, rgb, gt = box_room(seed=7)
     y_up = xyz[:, [0, 2, 1]]
-    [(pred, _)] = baseline.segment_dataset([(y_up, rgb)], _config(up_axis=1))
+    [(pred, _)], _ = baseline.segment_dataset([(y_up, rgb)], _config(up_axis=1))
     metrics = evaluate.evaluate_labels(gt, pred, BOX_CLASSES, 4)
     assert metrics["per_class_iou"]["floor"] > 90 and metrics["per_class_iou"]["ceiling"] > 90
     with pytest.raises(ValueError):

@@ -44,7 +44,8 @@ def _run(paths, out, **config):
         argv += ["--points", str(points)]
     for _, labels in paths:
         argv += ["--point-labels", str(labels)]
-    return group.main(argv + ["--classes", str(out), "--config", json.dumps(config)])
+    return group.main(argv + ["--classes", str(out), "--model", str(out.with_name(out.stem + "_model.h5")),
+                              "--config", json.dumps(config)])
 
 
 @pytest.mark.slow
@@ -103,7 +104,7 @@ def test_bad_inputs(tmp_path, capsys):
     assert _run([(points, labels), (points, labels)], tmp_path / "c.h5") == 2
     assert "given twice" in capsys.readouterr().err
     argv = ["--points", str(points), "--points", str(points), "--point-labels", str(labels)]
-    assert group.main(argv + ["--classes", str(tmp_path / "c.h5")]) == 2
+    assert group.main(argv + ["--classes", str(tmp_path / "c.h5"), "--model", str(tmp_path / "m.h5")]) == 2
     assert "pair per scene" in capsys.readouterr().err
     with pytest.raises(Exception, match="feature_weights"):
         GroupConfig(feature_weights={"nope": 1.0})

@@ -182,6 +182,30 @@ def test_dry_run_explicit_k_wins(tmp_path):
     assert found[("baseline", "scannet_val")] == 30
 
 
+def planned_params(proc: subprocess.CompletedProcess, stage: str) -> dict[str, dict]:
+    """dataset (variant) -> the --config JSON of its planned `stage` job (group or baseline; dry run with -p)."""
+    found = {}
+    pattern = rf"pointgs_stages\.{stage} .*?--classes results/(\S+?)/(?:baseline/)?classes\.h5.*?--config '(.*?)'"
+    for ds, params in re.findall(pattern, proc.stdout + proc.stderr):
+        found[ds] = json.loads(params)
+    return found
+
+
+def test_dry_run_learned_grouping_params_reach_only_the_stages_that_learn(tmp_path):
+    """group.learned is in the group job's params only with method learned, and the baseline's learned grouping
+    is the group stage's unless baseline.learned is set; a descriptors baseline does not see it."""
+    targets = ["results/tiny~group.method=learned/miou.json", "results/tiny/miou.json",
+               "results/tiny~baseline.grouping=learned/baseline/miou.json", "results/tiny/baseline/miou.json"]
+    extra = tmp_path / "learned.yaml"
+    extra.write_text("group:\n  learned: {rounds: 2}\n")
+    proc = snakemake(tmp_path, "-n", "-p", *targets, "--configfile", str(extra))
+    group_params, baseline_params = planned_params(proc, "group"), planned_params(proc, "baseline")
+    assert group_params["tiny~group.method=learned"]["learned"]["rounds"] == 2
+    assert "learned" not in group_params["tiny"]
+    assert baseline_params["tiny~baseline.grouping=learned"]["learned"]["rounds"] == 2
+    assert "learned" not in baseline_params["tiny"]
+
+
 @pytest.mark.shared
 def test_dry_run_scannet_sample_plans_its_three_scans(tmp_path, shared_data):
     targets = ["results/scannet_sample/miou.json", "results/scannet_sample/baseline/miou.json"]

@@ -23,7 +23,10 @@ fixed ``seed``. ``segments`` in the output are the per-scene superpoint ids.
 CLI::
 
     python -m pointgs_stages.baseline --points a/points.h5 --points b/points.h5 \
-        --classes results/{ds}/baseline/classes.h5 --config '{"num_classes": 13}'
+        --classes results/{ds}/baseline/classes.h5 --model results/{ds}/baseline/group_model.h5 \
+        --config '{"num_classes": 13}'
+
+``grouping: learned`` replaces step 5 and the k-means by the group stage's learned grouping on the superpoints.
 """
 
 from __future__ import annotations
@@ -33,15 +36,17 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 from numba import njit
 
 from pointgs_stages import features3d
+from pointgs_stages.features3d import voxelise, weighted_standardise  # noqa: F401 (re-exported: group and tests use them from here)
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.learned_grouping import LearnedConfig, learned_grouping, scene_voxels
 
 log = logging.getLogger("pointgs.baseline")
 
@@ -77,6 +82,10 @@ class BaselineConfig:
         kmeans_init: k-means restarts (the best inertia wins).
         seed: random seed of k-means.
         up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
+        grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
+            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.learned_grouping`, on these
+            superpoints; with it, the baseline against PointGS measures what PointGS's segments contribute).
+        learned: parameters of the learned grouping (the workflow passes the group stage's ``learned``).
     """
 
     num_classes: int = 13
@@ -91,6 +100,8 @@ class BaselineConfig:
     kmeans_init: int = 10
     seed: int = 0
     up_axis: int = 2
+    grouping: Literal["descriptors", "learned"] = "descriptors"
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
 
     def __post_init__(self) -> None:
         if self.num_classes < 1:
@@ -111,32 +122,12 @@ class BaselineConfig:
             raise ValueError("up_axis must be 0, 1 or 2")
         if self.kmeans_init < 1:
             raise ValueError("kmeans_init must be >= 1")
+        if self.grouping not in ("descriptors", "learned"):
+            raise ValueError(f"grouping must be 'descriptors' or 'learned', got {self.grouping!r}")
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # superpoints
-
-
-def voxelise(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
-    """Assigns every point to a voxel of a regular grid.
-
-    Args:
-        xyz: points. [N, 3].
-        voxel_size: voxel edge (metres).
-
-    Returns:
-        ``(voxel_of_point [N] int64, number of occupied voxels)``; voxels are numbered in lexicographic order of
-        their grid cell.
-    """
-    if len(xyz) == 0:
-        return np.zeros(0, np.int64), 0
-    cells = np.floor((xyz - xyz.min(axis=0)) / voxel_size).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    # One int64 key per cell (row-major over the grid): a 1-D unique is far faster than a row-wise one.
-    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-    _, voxel_of_point = np.unique(keys, return_inverse=True)
-    voxel_of_point = voxel_of_point.reshape(-1).astype(np.int64)
-    return voxel_of_point, int(voxel_of_point.max()) + 1
 
 
 @njit(cache=True)
@@ -367,17 +358,9 @@ def superpoint_features(
     return features, shape["size"], [group for group, _ in columns]
 
 
-def weighted_standardise(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Columns shifted and scaled to zero mean and unit standard deviation under sample weights. [S, F]."""
-    weights = weights / max(weights.sum(), 1e-12)
-    mean = weights @ features
-    std = np.sqrt(np.maximum(weights @ (features - mean) ** 2, 0.0))
-    return (features - mean) / np.where(std > 1e-9, std, 1.0)
-
-
 def cluster_superpoints(
     features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig, threads: int = 1
-) -> np.ndarray:
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Dataset-level k-means of the pooled superpoints into ``num_classes`` classes.
 
     Args:
@@ -385,33 +368,21 @@ def cluster_superpoints(
         sizes: point count of each superpoint (k-means sample weight). [S].
         groups: the feature group of each column. [F].
         config: the baseline parameters.
-        threads: OpenMP / BLAS threads of k-means; used only beyond 50,000 superpoints (below that, threads
-            only add synchronisation: 4.6 s instead of 0.2 s for 800 superpoints on a busy 2-core machine).
+        threads: k-means threads (used beyond 50,000 superpoints).
 
     Returns:
-        Class per superpoint in ``0..num_classes-1``. [S] int64.
+        ``(class per superpoint in 0..num_classes-1 [S] int64, model)``
+        (:func:`pointgs_stages.features3d.kmeans_of_feature_groups`).
     """
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
-
-    sizes = np.asarray(sizes, np.float64)
-    scaled = weighted_standardise(features, sizes)
-    group_weight = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
-    column_weight = np.array([float(group_weight[g]) for g in groups], np.float64)
-    # A group's columns share its weight, so a 3-column group (colour) does not outweigh a 1-column one.
-    group_columns = {g: groups.count(g) for g in set(groups)}
-    column_weight = column_weight / np.sqrt([group_columns[g] for g in groups])
-    keep = column_weight > 0
-    data = scaled[:, keep] * column_weight[keep]
-    num_clusters = min(config.num_classes, len(data))
-    kmeans = KMeans(num_clusters, n_init=config.kmeans_init, random_state=config.seed)
-    with threadpool_limits(limits=max(1, threads) if len(data) > 50_000 else 1):
-        return kmeans.fit_predict(data, sample_weight=sizes).astype(np.int64)
+    return features3d.kmeans_of_feature_groups(
+        features, sizes, groups, {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}, config.num_classes,
+        config.kmeans_init, config.seed, threads,
+    )  # fmt: skip
 
 
 def segment_dataset(
     scenes: Sequence[tuple[np.ndarray, np.ndarray]], config: BaselineConfig, threads: int = 1
-) -> list[tuple[np.ndarray, np.ndarray]]:
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict[str, np.ndarray]]:
     """The whole baseline on in-memory scenes.
 
     Args:
@@ -420,28 +391,39 @@ def segment_dataset(
         threads: kd-tree threads.
 
     Returns:
-        ``(pred [N_s] int32 in 0..K-1, superpoints [N_s] int32)`` per scene.
+        ``(per scene (pred [N_s] int32 in 0..K-1, superpoints [N_s] int32), model)``: the model is the grouping's
+        (:func:`cluster_superpoints` or :func:`pointgs_stages.learned_grouping.learned_grouping`).
     """
     if not scenes:
         raise ValueError("no scene given")
-    geometries, features, sizes = [], [], []
+    geometries, features, sizes, voxels = [], [], [], []
     groups: list[str] = []
     for index, (xyz, rgb) in enumerate(scenes):
         if len(xyz) == 0:
             raise ValueError(f"scene {index} has no points")
         geometry = scene_superpoints(xyz, rgb, config, threads)
-        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
         geometries.append(geometry)
+        if config.grouping == "learned":
+            voxels.append(scene_voxels(xyz, rgb, geometry.superpoint_of_point, geometry.num_superpoints,
+                                       config.voxel_size, config.normal_k, config.up_axis, config.learned))  # fmt: skip
+        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
         features.append(scene_features)
         sizes.append(scene_sizes)
-    classes = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config, threads)
-    out, offset = [], 0
-    for geometry in geometries:
-        scene_classes = classes[offset : offset + geometry.num_superpoints]
-        offset += geometry.num_superpoints
+    if config.grouping == "learned":
+        matrix = None
+        if config.learned.descriptor_weight > 0:
+            weights = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
+            matrix = features3d.feature_group_matrix(np.concatenate(features), np.concatenate(sizes), groups, weights)[0]
+        per_scene, model = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
+    else:
+        classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config, threads)
+        offsets = np.cumsum([0] + [g.num_superpoints for g in geometries])
+        per_scene = [classes[offsets[i] : offsets[i + 1]] for i in range(len(geometries))]
+    out = []
+    for geometry, scene_classes in zip(geometries, per_scene):
         superpoints = geometry.superpoint_of_point
         out.append((scene_classes[superpoints].astype(np.int32), superpoints.astype(np.int32)))
-    return out
+    return out, model
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -465,7 +447,7 @@ def read_points(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
     return scene, xyz, rgb
 
 
-def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path) -> None:
+def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path, model: Path) -> None:
     """Geometric + colour baseline: FH superpoints per scene, dataset-level k-means on handcrafted features."""
     start = time.perf_counter()
     if not points:
@@ -480,7 +462,7 @@ def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path)
         scenes.append((xyz, rgb))
     total = sum(len(xyz) for xyz, _ in scenes)
     log.info("%d scene(s), %d points, K = %d", len(scenes), total, config.num_classes)
-    results = segment_dataset(scenes, config, threads)
+    results, checkpoint = segment_dataset(scenes, config, threads)
     datasets = {}
     for scene, (pred, superpoints) in zip(names, results):
         datasets[f"scenes/{scene}/pred"] = pred
@@ -493,13 +475,14 @@ def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path)
         params=config_to_dict(config),
         attrs={"scenes": names, "num_classes": config.num_classes},
     )
+    write_h5(model, "baseline", checkpoint, params=config_to_dict(config), attrs={"grouping": config.grouping})
     log.info("wrote %s in %.1f s", classes, time.perf_counter() - start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m pointgs_stages.baseline``."""
     return run_stage(
-        "baseline", run, BaselineConfig, inputs=["points"], outputs=["classes"], multi=["points"], argv=argv
+        "baseline", run, BaselineConfig, inputs=["points"], outputs=["classes", "model"], multi=["points"], argv=argv
     )
 
 

@@ -9,6 +9,8 @@ Library functions shared by the geometric ``baseline`` and by the ``group`` stag
   (:func:`estimate_floor_ceiling`) and the height normalised between them (:func:`normalised_height`);
 * colour: sRGB -> CIE Lab (D65) (:func:`rgb_to_lab`);
 * all per-point features at once: :func:`point_features`;
+* voxels: :func:`voxelise`, per-point normals from the voxel grid (:func:`voxel_normals`), and columns
+  standardised under sample weights (:func:`weighted_standardise`);
 * per-segment statistics: means and standard deviations of any per-point values (:func:`segment_mean`,
   :func:`segment_std`) and the shape of each segment from its own covariance (:func:`segment_shape`: centroid,
   normal, extents, planarity, vertical range, size).
@@ -27,6 +29,124 @@ from scipy.spatial import cKDTree
 
 #: Points per chunk in the kNN covariance computation (bounds memory to ~chunk * k * 3 doubles).
 _CHUNK = 65536
+
+
+def voxelise(xyz: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Assigns every point to a voxel of a regular grid.
+
+    Args:
+        xyz: points. [N, 3].
+        voxel_size: voxel edge (metres).
+
+    Returns:
+        ``(voxel_of_point [N] int64, number of occupied voxels)``; voxels are numbered in lexicographic order of
+        their grid cell.
+    """
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64), 0
+    cells = np.floor((xyz - xyz.min(axis=0)) / voxel_size).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    # One int64 key per cell (row-major over the grid): a 1-D unique is far faster than a row-wise one.
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, voxel_of_point = np.unique(keys, return_inverse=True)
+    voxel_of_point = voxel_of_point.reshape(-1).astype(np.int64)
+    return voxel_of_point, int(voxel_of_point.max()) + 1
+
+
+def weighted_mean_std(features: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Column means and standard deviations under sample weights; a constant column gets std 1. [F] each."""
+    weights = np.asarray(weights, np.float64) / max(float(np.sum(weights)), 1e-12)
+    mean = weights @ features
+    std = np.sqrt(np.maximum(weights @ (features - mean) ** 2, 0.0))
+    return mean, np.where(std > 1e-9, std, 1.0)
+
+
+def weighted_standardise(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Columns shifted and scaled to zero mean and unit standard deviation under sample weights. [S, F]."""
+    mean, std = weighted_mean_std(features, weights)
+    return (features - mean) / std
+
+
+def feature_group_matrix(
+    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], group_weights: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Segment features as :func:`kmeans_of_feature_groups` clusters them.
+
+    Args:
+        features: raw features of every segment. [S, F].
+        sizes: points per segment (the standardisation's sample weight). [S].
+        groups: feature group of each column. [F].
+        group_weights: weight of every group named in ``groups``.
+
+    Returns:
+        ``(data [S, F_kept], mean [F], std [F], column_weight [F])``: the standardised columns of non-zero weight,
+        each times its group's weight over the square root of the group's column count.
+    """
+    mean, std = weighted_mean_std(features, np.asarray(sizes, np.float64))
+    columns_of = {g: list(groups).count(g) for g in set(groups)}
+    column_weight = np.array([float(group_weights[g]) / np.sqrt(columns_of[g]) for g in groups])
+    keep = column_weight > 0
+    return ((features - mean) / std)[:, keep] * column_weight[keep], mean, std, column_weight
+
+
+def kmeans_of_feature_groups(
+    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], group_weights: dict[str, float],
+    num_clusters: int, restarts: int, seed: int, threads: int = 1,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:  # fmt: skip
+    """k-means of segments described by feature groups, each segment weighted by its point count.
+
+    The columns are standardised under the point-count weights (so k-means optimises what a point-level metric
+    counts), then scaled by their group's weight over the square root of the group's column count, so a
+    four-column group (colour) does not outweigh a one-column one. Groups of weight 0 are dropped.
+
+    Args:
+        features: raw features of every segment. [S, F].
+        sizes: points per segment (the sample weight). [S].
+        groups: feature group of each column. [F].
+        group_weights: weight of every group named in ``groups``.
+        num_clusters: clusters (at most S are made).
+        restarts: k-means restarts (the lowest inertia wins).
+        seed: k-means random state.
+        threads: OpenMP / BLAS threads; used only beyond 50,000 segments (below that, threads only add
+            synchronisation: 4.6 s instead of 0.2 s for 800 segments on a busy 2-core machine).
+
+    Returns:
+        ``(cluster per segment [S] int64, model)``: what classifies a new segment, ``descriptor_mean`` and
+        ``descriptor_std`` [F], ``column_weight`` [F] (0 for dropped columns) and ``centroids`` over the kept
+        columns [clusters, F_kept].
+    """
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
+
+    sizes = np.asarray(sizes, np.float64)
+    data, mean, std, column_weight = feature_group_matrix(features, sizes, groups, group_weights)
+    kmeans = KMeans(min(num_clusters, len(data)), n_init=restarts, random_state=seed)
+    with threadpool_limits(limits=max(1, threads) if len(data) > 50_000 else 1):
+        kmeans.fit(data, sample_weight=sizes)
+    model = {"descriptor_mean": mean, "descriptor_std": std, "column_weight": column_weight,
+             "centroids": kmeans.cluster_centers_}  # fmt: skip
+    return kmeans.labels_.astype(np.int64), model
+
+
+def voxel_normals(xyz: np.ndarray, voxel_size: float, normal_k: int, up_axis: int = 2) -> np.ndarray:
+    """Unit normal per point: the PCA normal of its voxel among the ``normal_k`` nearest voxel centroids.
+
+    Voxels first, so a dense patch of the scan does not get a smaller neighbourhood than a sparse one.
+
+    Args:
+        xyz: points. [N, 3].
+        voxel_size: voxel edge (metres).
+        normal_k: voxels in each PCA neighbourhood.
+        up_axis: index of the up coordinate; scenes of fewer than 3 voxels get the up vector.
+
+    Returns:
+        Normals. [N, 3].
+    """
+    voxel_of_point, num_voxels = voxelise(xyz, voxel_size)
+    if num_voxels < 3:
+        return np.tile(np.eye(3)[up_axis], (len(xyz), 1)).astype(np.float32)
+    voxel_xyz = segment_mean(voxel_of_point, np.asarray(xyz, np.float64), num_voxels)
+    return local_pca(voxel_xyz, normal_k)[0][voxel_of_point]
 
 
 def knn_indices(xyz: np.ndarray, k: int, threads: int = 1) -> np.ndarray:

@@ -31,7 +31,9 @@ CLI (``--points`` and ``--point-labels`` repeated, one pair per scene in the sam
 
     python -m pointgs_stages.group --points a/points.h5 --points b/points.h5 \
         --point-labels a/point_labels.h5 --point-labels b/point_labels.h5 \
-        --classes results/{ds}/classes.h5 --config '{"num_classes": 13}'
+        --classes results/{ds}/classes.h5 --model results/{ds}/group_model.h5 --config '{"num_classes": 13}'
+
+``--model`` receives the checkpoint: what classifies a new segment (:func:`group_dataset`).
 """
 
 from __future__ import annotations
@@ -41,15 +43,16 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 
 from pointgs_stages import features3d
-from pointgs_stages.baseline import read_points, voxelise, weighted_standardise
+from pointgs_stages.baseline import read_points
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.learned_grouping import LearnedConfig, learned_grouping, scene_voxels
 
 log = logging.getLogger("pointgs.group")
 
@@ -80,6 +83,10 @@ class GroupConfig:
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
         context_scales: Grid cell edges (metres) of the ``context`` feature group, from part of an object to a
             piece of furniture.
+        method: ``descriptors`` (k-means of the handcrafted descriptors above) or ``learned`` (a network trained
+            across the dataset's scenes, :mod:`pointgs_stages.learned_grouping`; it uses ``voxel_size``,
+            ``normal_k``, ``up_axis`` and ``seed`` from here).
+        learned: parameters of the learned grouping.
     """
 
     num_classes: int = 13
@@ -90,6 +97,8 @@ class GroupConfig:
     normal_k: int = 16
     up_axis: int = 2
     context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
+    method: Literal["descriptors", "learned"] = "descriptors"
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
 
     @property
     def weights(self) -> dict[str, float]:
@@ -105,6 +114,8 @@ class GroupConfig:
             raise ConfigError(f"config key group.kmeans_init must be >= 1, got {self.kmeans_init}")
         if self.voxel_size <= 0 or self.normal_k < 3:
             raise ConfigError("config keys group.voxel_size must be > 0 and group.normal_k >= 3")
+        if self.method not in ("descriptors", "learned"):
+            raise ConfigError(f"config key group.method must be 'descriptors' or 'learned', got {self.method!r}")
         if self.up_axis not in (0, 1, 2):
             raise ConfigError(f"config key group.up_axis must be 0, 1 or 2, got {self.up_axis}")
         unknown = set(self.feature_weights) - set(FEATURE_GROUPS)
@@ -118,13 +129,8 @@ class GroupConfig:
 
 
 def point_normals(xyz: np.ndarray, config: GroupConfig) -> np.ndarray:
-    """Unit normal per point: the PCA normal of its voxel among the ``normal_k`` nearest voxels. [N, 3]."""
-    voxel_of_point, num_voxels = voxelise(xyz, config.voxel_size)
-    voxel_xyz = features3d.segment_mean(voxel_of_point, xyz, num_voxels)
-    if num_voxels < 3:
-        return np.tile(np.eye(3)[config.up_axis], (len(xyz), 1)).astype(np.float32)
-    normals = features3d.local_pca(voxel_xyz, config.normal_k)[0]
-    return normals[voxel_of_point]
+    """Unit normal per point from the ``voxel_size`` grid (:func:`pointgs_stages.features3d.voxel_normals`). [N, 3]."""
+    return features3d.voxel_normals(xyz, config.voxel_size, config.normal_k, config.up_axis)
 
 
 def segment_descriptors(
@@ -184,7 +190,7 @@ def segment_descriptors(
 
 def group_segments(
     descriptors: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: GroupConfig
-) -> np.ndarray:
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """k-means of the pooled segment descriptors into ``num_classes`` classes, weighted by point count.
 
     Args:
@@ -194,21 +200,12 @@ def group_segments(
         config: the stage parameters.
 
     Returns:
-        Class per segment in ``0..num_classes-1``. [S] int64.
+        ``(class per segment in 0..num_classes-1 [S] int64, checkpoint)``
+        (:func:`pointgs_stages.features3d.kmeans_of_feature_groups`).
     """
-    from sklearn.cluster import KMeans
-
-    sizes = np.asarray(sizes, np.float64)
-    scaled = weighted_standardise(descriptors, sizes)
-    weight_of = config.weights
-    columns_of = {g: list(groups).count(g) for g in set(groups)}
-    # a group's columns share its weight, so a four-column group (colour) does not outweigh a one-column one
-    column_weight = np.array([float(weight_of[g]) / np.sqrt(columns_of[g]) for g in groups])
-    keep = column_weight > 0
-    data = scaled[:, keep] * column_weight[keep]
-    clusters = min(config.num_classes, len(data))
-    kmeans = KMeans(clusters, n_init=config.kmeans_init, random_state=config.seed)
-    return kmeans.fit_predict(data, sample_weight=sizes).astype(np.int64)
+    return features3d.kmeans_of_feature_groups(
+        descriptors, sizes, groups, config.weights, config.num_classes, config.kmeans_init, config.seed
+    )
 
 
 def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
@@ -221,7 +218,7 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 def group_dataset(
     scenes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
-) -> list[np.ndarray]:
+) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
     """The stage on in-memory scenes.
 
     Args:
@@ -229,28 +226,42 @@ def group_dataset(
         config: the stage parameters.
 
     Returns:
-        Dataset-level class per point, ``0..K-1``, per scene. [N_s] int32 each.
+        ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, checkpoint)``: the checkpoint's
+        arrays are those of :func:`group_segments` (``descriptors``) or of
+        :func:`pointgs_stages.learned_grouping.learned_grouping` (``learned``).
     """
     if not scenes:
         raise InputError("no scene given to group")
-    compacts, descriptors, sizes, groups = [], [], [], []
+    learned = config.method == "learned"
+    with_descriptors = not learned or config.learned.descriptor_weight > 0
+    compacts, descriptors, sizes, voxels, groups = [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
-        scene_descriptors, scene_sizes, groups = segment_descriptors(xyz, rgb, compact, config)
         compacts.append(compact)
-        descriptors.append(scene_descriptors)
-        sizes.append(scene_sizes)
-    classes = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
-    out, offset = [], 0
-    for compact, scene_sizes in zip(compacts, sizes):
-        scene_classes = classes[offset : offset + len(scene_sizes)]
-        offset += len(scene_sizes)
-        out.append(scene_classes[compact].astype(np.int32))
-    return out
+        if learned:
+            voxels.append(scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
+                                       config.up_axis, config.learned))  # fmt: skip
+        if with_descriptors:
+            scene_descriptors, scene_sizes, groups = segment_descriptors(xyz, rgb, compact, config)
+            descriptors.append(scene_descriptors)
+            sizes.append(scene_sizes)
+    if learned:
+        matrix = None
+        if with_descriptors:
+            matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
+        per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
+    else:
+        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
+        offsets = np.cumsum([0] + [len(scene_sizes) for scene_sizes in sizes])
+        per_scene_classes = [classes[offsets[i] : offsets[i + 1]] for i in range(len(scenes))]
+    predictions = [scene_classes[compact].astype(np.int32) for scene_classes, compact in zip(per_scene_classes, compacts)]
+    return predictions, checkpoint
 
 
-def run(config: GroupConfig, threads: int, points: list[Path], point_labels: list[Path], classes: Path) -> None:
-    """Groups every scene's segments into K dataset-level classes by k-means over handcrafted descriptors."""
+def run(
+    config: GroupConfig, threads: int, points: list[Path], point_labels: list[Path], classes: Path, model: Path
+) -> None:
+    """Groups every scene's segments into K dataset-level classes (k-means of descriptors, or learned)."""
     start = time.perf_counter()
     if not points:
         raise InputError("no --points file given")
@@ -271,7 +282,7 @@ def run(config: GroupConfig, threads: int, points: list[Path], point_labels: lis
         raw_segments.append(segments.astype(np.int32))
     total_segments = sum(compact_segments(s)[1] for _, _, s in scenes)
     log.info("%d scene(s), %d segments, K = %d", len(scenes), total_segments, config.num_classes)
-    predictions = group_dataset(scenes, config)
+    predictions, checkpoint = group_dataset(scenes, config)
     datasets = {}
     for scene, pred, segments in zip(names, predictions, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred
@@ -282,13 +293,14 @@ def run(config: GroupConfig, threads: int, points: list[Path], point_labels: lis
         classes, "group", datasets, params=config_to_dict(config),
         attrs={"scenes": names, "num_classes": config.num_classes},
     )  # fmt: skip
+    write_h5(model, "group", checkpoint, params=config_to_dict(config), attrs={"method": config.method})
     log.info("wrote %s in %.1f s", classes, time.perf_counter() - start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m pointgs_stages.group --points P --point-labels L [...] --classes C --config JSON``."""
+    """``python -m pointgs_stages.group --points P --point-labels L [...] --classes C --model M --config JSON``."""
     return run_stage(
-        "group", run, GroupConfig, inputs=["points", "point_labels"], outputs=["classes"],
+        "group", run, GroupConfig, inputs=["points", "point_labels"], outputs=["classes", "model"],
         multi=["points", "point_labels"], argv=argv,
     )  # fmt: skip
 

@@ -147,6 +147,7 @@ rule group_projection:
         point_labels=lambda w: [f"{projection_dir(w.ds, 'vote')}/{sc}/projection_labels.h5" for sc in scenes(w.ds)],
     output:
         classes="results/{ds}/projection/classes.h5",
+        model="results/{ds}/projection/group_model.h5",
     params:
         cfg=lambda w: stage_json(w.ds, "group"),
         code=code("group"),
@@ -160,6 +161,7 @@ rule group_projection:
         runtime=30,
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
+        " --model {output.model}"
         " --config {params.cfg:q} --threads {threads} --log {log}"
 
 

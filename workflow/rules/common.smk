@@ -140,6 +140,9 @@ def stage_dir(ds, stage):
         return f"results/{base}"
     if stage in SIDE_STAGES:
         kept = {k: v for k, v in overrides.items() if k[0] == stage}
+        if stage == "baseline" and stage_config(ds, "baseline").get("grouping") == "learned":
+            # the baseline's learned grouping takes group.learned: a variant of it is a variant of the baseline
+            kept.update({k: v for k, v in overrides.items() if k == ("group", "learned")})
     else:
         limit = STAGE_ORDER.index(stage)
         kept = {k: v for k, v in overrides.items() if k[0] in STAGE_ORDER and STAGE_ORDER.index(k[0]) <= limit}
@@ -180,6 +183,25 @@ def stage_config(ds, stage):
         if s == stage and not explicit:
             section[key] = value_of(ds)
     section.update(variant_overrides)
+    return _grouping_params(ds, stage, section, dataset_overrides, variant_overrides)
+
+
+# The stages whose grouping of segments into classes may be the learned one: (stage, key naming the method).
+GROUPING_METHOD = {"group": "method", "baseline": "grouping"}
+
+
+def _grouping_params(ds, stage, section, dataset_overrides, variant_overrides):
+    """The learned grouping's parameters reach a stage's params only where that stage uses them, so editing
+    group.learned reruns neither a descriptors grouping nor a baseline that does not learn; the baseline's learned
+    grouping is the group stage's (group.learned) unless baseline.learned itself is set."""
+    if stage not in GROUPING_METHOD:
+        return section
+    if section.get(GROUPING_METHOD[stage], "descriptors") != "learned":
+        section.pop("learned", None)
+    elif stage == "baseline":
+        explicit = ("baseline", "learned") in EXPLICIT_KEYS or "learned" in dataset_overrides or "learned" in variant_overrides
+        if not explicit:
+            section["learned"] = stage_config(ds, "group").get("learned", config["group"]["learned"])
     return section
 
 

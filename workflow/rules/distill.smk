@@ -78,6 +78,7 @@ rule group:
         unpack(group_inputs),
     output:
         classes="results/{ds}/classes.h5",
+        model="results/{ds}/group_model.h5",
     params:
         cfg=lambda w: stage_json(w.ds, "group"),
         code=code("group"),
@@ -91,4 +92,5 @@ rule group:
         runtime=30,
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
+        " --model {output.model}"
         " --config {params.cfg:q} --threads {threads} --log {log}"

@@ -46,6 +46,7 @@ rule baseline:
         points=lambda w: [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
     output:
         classes="results/{ds}/baseline/classes.h5",
+        model="results/{ds}/baseline/group_model.h5",
     params:
         cfg=lambda w: stage_json(w.ds, "baseline"),
         code=code("baseline"),
@@ -58,7 +59,8 @@ rule baseline:
         mem_mb=8000,
         runtime=30,
     shell:
-        "{PY}.baseline --points {input.points} --classes {output.classes} --config {params.cfg:q}"
+        "{PY}.baseline --points {input.points} --classes {output.classes} --model {output.model}"
+        " --config {params.cfg:q}"
         " --threads {threads} --log {log}"
 
 

@@ -844,6 +844,97 @@ properties:
         default: [0.15, 0.4, 1.0]
         description: Grid cell edges (metres) of the ``context`` feature group (what surrounds a segment's points),
           from part of an object to a piece of furniture.
+      method:
+        type: string
+        enum: [descriptors, learned]
+        default: descriptors
+        description: How segments become the dataset's K classes. ``descriptors``, k-means of handcrafted segment
+          descriptors (the feature groups above); ``learned``, a small network trained across all the dataset's
+          scenes on k-means pseudo-labels of the segments (GrowSP-style; group.learned), then k-means of the
+          segments' learned features.
+      learned: &learned_grouping
+        type: object
+        additionalProperties: false
+        description: Parameters of the learned grouping (pointgs_stages.learned_grouping.LearnedConfig), also used
+          by the baseline with grouping set to learned.
+        default:
+          rounds: 3
+          steps_per_round: 100
+          primitives_per_class: 3
+          hidden: 64
+          embedding_dim: 32
+          input_scales: [0.15, 0.4, 1.0]
+          pool_scales: [0.3, 1.0]
+          learning_rate: 0.003
+          temperature: 1.0
+          max_train_voxels: 30000
+          scenes_per_step: 8
+          input_weight: 0.5
+          descriptor_weight: 0.0
+          network_colour: false
+          kmeans_init: 100
+        properties:
+          rounds:
+            type: integer
+            minimum: 1
+            description: pseudo-label rounds (k-means of the segment features then training).
+          steps_per_round:
+            type: integer
+            minimum: 1
+            description: Adam steps per round.
+          primitives_per_class:
+            type: integer
+            minimum: 1
+            description: pseudo-classes per dataset class in each round.
+          hidden:
+            type: integer
+            minimum: 1
+            description: width of the network's layers.
+          embedding_dim:
+            type: integer
+            minimum: 1
+            description: size of the learned unit-length feature per voxel.
+          input_scales:
+            type: array
+            items: {type: number, exclusiveMinimum: 0}
+            description: grid cell edges (metres) of the input context statistics.
+          pool_scales:
+            type: array
+            items: {type: number, exclusiveMinimum: 0}
+            description: grid cell edges (metres) the network mean-pools over.
+          learning_rate:
+            type: number
+            exclusiveMinimum: 0
+            description: Adam step size.
+          temperature:
+            type: number
+            exclusiveMinimum: 0
+            description: temperature of the cosine classifier's logits.
+          max_train_voxels:
+            type: integer
+            minimum: 1
+            description: per scene, the voxels a round trains on (a fixed random sample).
+          scenes_per_step:
+            type: integer
+            minimum: 1
+            description: scenes in each step's batch.
+          input_weight:
+            type: number
+            minimum: 0
+            description: weight of the standardised input statistics beside the learned features in the final k-means.
+          descriptor_weight:
+            type: number
+            minimum: 0
+            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the
+              baseline's) beside the learned features in the final k-means.
+          network_colour:
+            type: boolean
+            description: whether the network sees the colour inputs (without, it learns from geometry and colour
+              enters through the segments' input statistics only).
+          kmeans_init:
+            type: integer
+            minimum: 1
+            description: restarts of the final k-means (each round's takes a tenth, at least 3).
   evaluate:
     type: object
     additionalProperties: false
@@ -927,6 +1018,15 @@ properties:
         type: integer
         default: 2
         description: 'index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).'
+      grouping:
+        type: string
+        enum: [descriptors, learned]
+        default: descriptors
+        description: How the superpoints become K classes. ``descriptors``, k-means of the handcrafted features;
+          ``learned``, the group stage's learned grouping on the superpoints (beside PointGS with the same grouping,
+          it shows what PointGS's segments contribute). With ``learned``, the workflow passes group.learned as
+          baseline.learned unless the config sets baseline.learned itself.
+      learned: *learned_grouping
   figures:
     type: object
     additionalProperties: false

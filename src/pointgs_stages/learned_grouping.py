@@ -1,0 +1,407 @@
+"""Learned dataset-level grouping: a small network trained across every scene of a dataset, no labels.
+
+The ``group`` stage's ``method: learned`` (and the geometric baseline's ``grouping: learned``). Handcrafted segment
+descriptors clustered by k-means lose most of what good segments allow (ScanNet sample: 17 mIoU as run against a
+60 mIoU oracle), because a segment's own statistics cannot tell a cabinet front from the wall beside it. This
+module learns, across the dataset, per-voxel features that see each voxel's surroundings, in the way of GrowSP
+(Zhang et al., CVPR 2023): superpoint features from a 3D network, k-means pseudo-labels over the superpoints of the
+whole dataset, the network retrained on them for a few rounds. What differs, to run on a CPU in minutes:
+
+* the network is a point MLP over 5 cm voxels with mean pooling over grid cells at ``pool_scales`` (each voxel
+  sees what surrounds it at 0.3 m and 1 m; a sparse-convolution U-Net is out of reach on two cores). Its inputs are
+  geometric: height above the floor, height between floor and ceiling, ``|n_up|`` and the mean and std of height
+  and ``|n_up|`` in the cells around the voxel at ``input_scales``
+  (:func:`pointgs_stages.features3d.neighbourhood_context`);
+* colour (CIE Lab and its cell statistics) is left out of the network's inputs (``network_colour``) and enters
+  the final clustering through the segments' input statistics only. Rooms differ as a whole in colour (paint,
+  light), and a network fed with colour learns to tell the rooms apart: on the three synthetic demo rooms 73 % of
+  the round-0 primitives' weight fell in one room (37 % by chance), 85 % after two rounds, and the demo's mIoU
+  fell from 48 on one room to 28 on three; without colour in the network, 45 on three;
+* the superpoints are the given per-scene segments (PointGS segments, or the baseline's superpoints) and stay
+  fixed; GrowSP grows its superpoints over rounds because its initial ones are tiny, ours are objects already;
+* pseudo-labels: ``primitives_per_class * K`` k-means primitives of the segment features (round 0: the segments'
+  mean and std of the input features; later rounds: the learned features), every voxel taking its segment's
+  primitive; cross-entropy with a cosine classifier and inverse-frequency class weights. The classifier's
+  ``temperature`` is 1, not the 0.1 usual in contrastive work: at 0.1 the features collapse onto P equidistant
+  primitive directions, so the final k-means can no longer tell which primitives are alike (demo 24, ScanNet
+  sample 25 mIoU, against 28 and 29 at 1, each with colour in the network);
+* finally the segments' learned features, beside the standardised input statistics (``input_weight``) and, if
+  asked, the calling stage's handcrafted descriptors (``descriptor_weight``), are clustered into the dataset's K
+  classes.
+
+Every k-means here weights a segment by the square root of its point count. With point-count weights k-means
+spends most of its K on the few classes that hold most points (walls and floors, split by position and colour)
+and leaves the small classes, which count as much in mIoU, to share clusters; unweighted, a few-point fragment
+counts as much as a wall. The square root sits between.
+
+Deterministic for a fixed seed and thread count (torch's CPU reductions depend on the number of threads).
+
+Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
+so its cost does not grow with the dataset beyond the per-scene preparation and the final pass over all voxels.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from pointgs_stages import features3d
+from pointgs_stages.errors import ConfigError
+
+log = logging.getLogger("pointgs.group")
+
+
+@dataclass
+class LearnedConfig:
+    """Parameters of the learned grouping (``group.learned``; the baseline's learned grouping uses the same).
+
+    Attributes:
+        rounds: pseudo-label rounds (k-means of the segment features, then training on the primitives).
+        steps_per_round: Adam steps per round.
+        primitives_per_class: pseudo-classes per dataset class in each round (P = this * K): more than K, so that
+            a round's k-means need not merge two classes yet (GrowSP clusters into 300 primitives for 20 classes).
+        hidden: width of the network's layers.
+        embedding_dim: size of the learned (unit-length) feature per voxel.
+        input_scales: grid cell edges (metres) of the input context statistics.
+        pool_scales: grid cell edges (metres) the network mean-pools its hidden features over.
+        learning_rate: Adam step size.
+        temperature: of the cosine classifier's logits.
+        max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
+            embedded for the clustering.
+        scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
+        input_weight: weight of the standardised input statistics beside the learned features in the final
+            k-means (0 clusters the learned features alone).
+        descriptor_weight: weight of the calling stage's handcrafted segment descriptors beside the learned
+            features in the final k-means (0: none; the descriptors are computed only when it is above 0).
+        network_colour: whether the network sees the colour inputs. Without them it learns from geometry alone,
+            and colour enters the grouping only through the segments' input statistics (``input_weight``).
+        kmeans_init: restarts of the final k-means (each round's takes a tenth, at least 3); see
+            ``group.kmeans_init`` for why a hundred.
+    """
+
+    rounds: int = 3
+    steps_per_round: int = 100
+    primitives_per_class: int = 3
+    hidden: int = 64
+    embedding_dim: int = 32
+    input_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
+    pool_scales: list = field(default_factory=lambda: [0.3, 1.0])
+    learning_rate: float = 3e-3
+    temperature: float = 1.0
+    max_train_voxels: int = 30000
+    scenes_per_step: int = 8
+    input_weight: float = 0.5
+    descriptor_weight: float = 0.0
+    network_colour: bool = False
+    kmeans_init: int = 100
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
+                     "max_train_voxels", "scenes_per_step", "kmeans_init"):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
+        for name in ("input_scales", "pool_scales"):
+            value = getattr(self, name)
+            if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in value):
+                raise ConfigError(f"config key group.learned.{name} must be lengths > 0, got {value!r}")
+        if self.learning_rate <= 0 or self.temperature <= 0:
+            raise ConfigError("config keys group.learned.learning_rate and group.learned.temperature must be > 0")
+        for name in ("input_weight", "descriptor_weight"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class SceneVoxels:
+    """One scene reduced to what the grouping needs: voxels, their inputs and segments.
+
+    Attributes:
+        inputs: raw input features per voxel. [V, D] float32.
+        voxel_xyz: voxel centroids. [V, 3] float64.
+        voxel_segment: compact segment of each voxel (its points' majority). [V] int64.
+        voxel_points: points per voxel. [V] int64.
+        segment_of_point: compact segment id per point. [N] int64.
+        segment_sizes: points per segment. [S] int64.
+    """
+
+    inputs: np.ndarray
+    voxel_xyz: np.ndarray
+    voxel_segment: np.ndarray
+    voxel_points: np.ndarray
+    segment_of_point: np.ndarray
+    segment_sizes: np.ndarray
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.segment_sizes)
+
+
+def majority(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
+    """The most frequent value per group (ties to the smallest value). [num_groups] int64 (-1 for empty groups)."""
+    groups = np.asarray(groups, np.int64)
+    values = np.asarray(values, np.int64)
+    out = np.full(num_groups, -1, np.int64)
+    if len(groups) == 0:
+        return out
+    span = int(values.max()) + 1
+    pairs, counts = np.unique(groups * span + values, return_counts=True)
+    group, value = pairs // span, pairs % span
+    # per group, the pair with most points; np.lexsort's last key is the primary one
+    order = np.lexsort((value, -counts, group))
+    first = np.r_[True, group[order][1:] != group[order][:-1]]
+    out[group[order][first]] = value[order][first]
+    return out
+
+
+def majority_reference(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
+    """Obviously-correct :func:`majority`: one group at a time."""
+    out = np.full(num_groups, -1, np.int64)
+    for g in range(num_groups):
+        members = np.asarray(values)[np.asarray(groups) == g]
+        if len(members):
+            counts = np.bincount(members)
+            out[g] = int(np.argmax(counts))  # argmax takes the first (smallest) value among ties
+    return out
+
+
+#: The per-voxel values whose cell statistics the inputs carry, in order.
+SURROUNDING_VALUES = ("height", "n_up", "L", "a", "b")
+#: Colour values: they differ from room to room as a whole (paint, light, white balance).
+COLOUR_VALUES = ("L", "a", "b")
+
+
+def input_columns(config: LearnedConfig) -> list[str]:
+    """Name of every column of :attr:`SceneVoxels.inputs`: ``height`` (above the floor, m), ``height_norm``
+    (between floor and ceiling), ``n_up``, ``L``, ``a``, ``b``, then ``{mean|std}_{value}@{scale}`` per input scale."""
+    names = ["height", "height_norm", "n_up", "L", "a", "b"]
+    for scale in config.input_scales:
+        names += [f"{stat}_{value}@{scale:g}" for stat in ("mean", "std") for value in SURROUNDING_VALUES]
+    return names
+
+
+def is_colour(column: str) -> bool:
+    """Whether an input column is a colour value or a cell statistic of one."""
+    return column.split("@")[0].split("_")[-1] in COLOUR_VALUES
+
+
+def scene_voxels(
+    xyz: np.ndarray, rgb: np.ndarray, segments: np.ndarray, num_segments: int, voxel_size: float, normal_k: int,
+    up_axis: int, config: LearnedConfig,
+) -> SceneVoxels:  # fmt: skip
+    """Voxels of one scene with their input features.
+
+    Args:
+        xyz: points (metres). [N, 3].
+        rgb: colours uint8. [N, 3].
+        segments: compact segment id per point, ``0..num_segments-1``. [N].
+        num_segments: S.
+        voxel_size: voxel edge (metres).
+        normal_k: voxels in each normal's PCA neighbourhood.
+        up_axis: index of the up coordinate.
+        config: the learned grouping's parameters.
+
+    Returns:
+        The scene's :class:`SceneVoxels`; ``inputs`` columns: height above the floor (m), height between floor and
+        ceiling, ``|n_up|``, L/100, a/100, b/100, then per ``input_scales`` entry the cell means and stds of
+        (height above the floor, ``|n_up|``, Lab/100).
+    """
+    xyz = np.asarray(xyz, np.float64)
+    voxel_of_point, num_voxels = features3d.voxelise(xyz, voxel_size)
+    voxel_points = np.bincount(voxel_of_point, minlength=num_voxels)
+    voxel_xyz = features3d.segment_mean(voxel_of_point, xyz, num_voxels)
+    lab = features3d.segment_mean(voxel_of_point, features3d.rgb_to_lab(rgb).astype(np.float64), num_voxels) / 100.0
+    if num_voxels >= 3:
+        n_up = np.abs(features3d.local_pca(voxel_xyz, min(normal_k, num_voxels))[0][:, up_axis]).astype(np.float64)
+    else:
+        n_up = np.ones(num_voxels)
+    up = voxel_xyz[:, up_axis]
+    floor, ceiling = features3d.estimate_floor_ceiling(up, n_up)
+    surroundings = np.column_stack([up - floor, n_up, lab])
+    inputs = np.column_stack([
+        up - floor, features3d.normalised_height(up, floor, ceiling), n_up, lab,
+        features3d.neighbourhood_context(voxel_xyz, surroundings, config.input_scales),
+    ])  # fmt: skip
+    segments = np.asarray(segments, np.int64).reshape(-1)
+    return SceneVoxels(
+        inputs=inputs.astype(np.float32),
+        voxel_xyz=voxel_xyz,
+        voxel_segment=majority(voxel_of_point, segments, num_voxels),
+        voxel_points=voxel_points,
+        segment_of_point=segments,
+        segment_sizes=np.bincount(segments, minlength=num_segments),
+    )
+
+
+def cell_index(xyz: np.ndarray, scale: float) -> tuple[Tensor, int]:
+    """Grid cell (edge ``scale``, anchored at the minimum corner) of every point: ``(cell [V] int64, cells)``."""
+    if len(xyz) == 0:
+        return torch.zeros(0, dtype=torch.int64), 0
+    _, cell = np.unique(np.floor((xyz - xyz.min(axis=0)) / scale).astype(np.int64), axis=0, return_inverse=True)
+    cell = cell.reshape(-1)
+    return torch.from_numpy(cell.astype(np.int64)), int(cell.max()) + 1
+
+
+def pool_mean(values: Tensor, index: Tensor, count: int) -> Tensor:
+    """Mean of ``values`` over each index group, broadcast back to the rows. [V, C]."""
+    sums = values.new_zeros(count, values.shape[1]).index_add_(0, index, values)
+    sizes = torch.bincount(index, minlength=count).clamp_min(1).to(values.dtype)
+    return (sums / sizes[:, None])[index]
+
+
+def pool_mean_reference(values: Tensor, index: Tensor, count: int) -> Tensor:
+    """Obviously-correct :func:`pool_mean`: one group at a time."""
+    out = torch.zeros_like(values)
+    for group in range(count):
+        rows = index == group
+        if rows.any():
+            out[rows] = values[rows].mean(dim=0)
+    return out
+
+
+class GroupingNet(nn.Module):
+    """Point MLP with multi-scale cell pooling: unit-length features per voxel.
+
+    Args:
+        in_channels: input features per voxel.
+        hidden: layer width.
+        embedding_dim: output feature size.
+        num_pools: number of pooling scales.
+    """
+
+    def __init__(self, in_channels: int, hidden: int, embedding_dim: int, num_pools: int) -> None:
+        super().__init__()
+        self.encode = nn.Sequential(
+            nn.Linear(in_channels, hidden), nn.LayerNorm(hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.decode = nn.Sequential(nn.Linear(hidden * (1 + num_pools), hidden), nn.ReLU(), nn.Linear(hidden, embedding_dim))
+
+    def forward(self, inputs: Tensor, cells: Sequence[tuple[Tensor, int]]) -> Tensor:
+        """Features of the voxels of one scene (or one sample of it).
+
+        Args:
+            inputs: standardised input features. [V, in_channels].
+            cells: per pooling scale, the cell of each voxel and the number of cells. [V] each.
+
+        Returns:
+            Unit-length features. [V, embedding_dim].
+        """
+        hidden = self.encode(inputs)
+        pooled = [pool_mean(hidden, cell, count) for cell, count in cells]
+        return F.normalize(self.decode(torch.cat([hidden, *pooled], dim=1)), dim=1)
+
+
+def segment_features(features: Tensor, voxels: SceneVoxels) -> np.ndarray:
+    """Unit-length mean of the voxel features of each segment, voxels weighted by their points. [S, C] float64."""
+    weights = torch.from_numpy(voxels.voxel_points.astype(np.float32))[:, None]
+    index = torch.from_numpy(voxels.voxel_segment)
+    sums = features.new_zeros(voxels.num_segments, features.shape[1]).index_add_(0, index, features * weights)
+    return F.normalize(sums, dim=1).double().numpy()
+
+
+def _kmeans(data: np.ndarray, weights: np.ndarray, clusters: int, restarts: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    from sklearn.cluster import KMeans
+
+    kmeans = KMeans(min(clusters, len(data)), n_init=restarts, random_state=seed).fit(data, sample_weight=weights)
+    return kmeans.labels_.astype(np.int64), kmeans.cluster_centers_
+
+
+def learned_grouping(
+    scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig,
+    descriptors: np.ndarray | None = None,
+) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+    """Trains the grouping network on every scene and clusters the segments' features into K classes.
+
+    Args:
+        scenes: every scene of the dataset (:func:`scene_voxels`).
+        num_classes: K.
+        seed: seeds the network, the samples and every k-means.
+        descriptors: optional handcrafted descriptors of every segment of every scene in order, standardised and
+            weighted as the descriptors grouping clusters them, joined to the final k-means' features with weight
+            ``descriptor_weight``. [S, F].
+        config: the learned grouping's parameters.
+
+    Returns:
+        ``(class per segment [S_s] int64 per scene, checkpoint)``; the checkpoint maps names to arrays: the network's
+        ``model/...`` parameters, ``input_mean``/``input_std`` (input standardisation), ``final_mean``/``final_std``
+        (of the input statistics in the final k-means) and the final k-means ``centroids``.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    all_inputs = np.concatenate([s.inputs for s in scenes]).astype(np.float64)
+    input_mean, input_std = features3d.weighted_mean_std(all_inputs, np.ones(len(all_inputs)))
+    del all_inputs
+    network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
+    standardised = [
+        torch.from_numpy(((s.inputs - input_mean) / input_std)[:, network_columns].astype(np.float32)) for s in scenes
+    ]
+    samples = []  # per scene, the training voxels and their pooling cells
+    for scene, inputs in zip(scenes, standardised):
+        rows = np.arange(len(scene.inputs))
+        if len(rows) > config.max_train_voxels:
+            rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
+        cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]
+        samples.append((inputs[rows], cells, torch.from_numpy(scene.voxel_segment[rows])))
+    all_cells = [[cell_index(s.voxel_xyz, scale) for scale in config.pool_scales] for s in scenes]
+    sizes = np.concatenate([s.segment_sizes for s in scenes]).astype(np.float64)
+    weights = np.sqrt(sizes)
+    offsets = np.cumsum([0] + [s.num_segments for s in scenes])
+    # the segments' own statistics of the inputs: round 0's features, and beside the learned ones at the end
+    statistics = np.concatenate([
+        np.column_stack(features3d.segment_mean_std(s.voxel_segment, s.inputs.astype(np.float64), s.num_segments))
+        for s in scenes
+    ])  # fmt: skip
+    final_mean, final_std = features3d.weighted_mean_std(statistics, weights)
+    statistics = (statistics - final_mean) / final_std
+    network = GroupingNet(standardised[0].shape[1], config.hidden, config.embedding_dim, len(config.pool_scales))
+    features = statistics
+    primitives = config.primitives_per_class * num_classes
+    for round_index in range(config.rounds):
+        start = time.perf_counter()
+        segment_primitive, _ = _kmeans(features, weights, primitives, max(3, config.kmeans_init // 10), seed + round_index)
+        found = len(np.unique(segment_primitive))
+        # a primitive's weight is the inverse of its share, so the many wall and floor voxels do not drown the rest
+        share = np.bincount(segment_primitive, weights=weights, minlength=found) + 1e-6
+        class_weight = torch.tensor(share.sum() / (found * share), dtype=torch.float32)
+        classifier = nn.Linear(config.embedding_dim, found, bias=False)
+        optimiser = torch.optim.Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
+        targets = [torch.from_numpy(segment_primitive[offsets[i] : offsets[i + 1]])[segment] for i, (_, _, segment) in enumerate(samples)]
+        for _ in range(config.steps_per_round):
+            batch = np.arange(len(scenes))
+            if len(batch) > config.scenes_per_step:
+                batch = np.sort(rng.choice(batch, config.scenes_per_step, replace=False))
+            loss = torch.zeros(())
+            for i in batch:
+                inputs, cells, _ = samples[i]
+                logits = network(inputs, cells) @ F.normalize(classifier.weight, dim=1).T / config.temperature
+                loss = loss + F.cross_entropy(logits, targets[i], weight=class_weight)
+            loss = loss / len(batch)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        with torch.no_grad():
+            features = np.concatenate([
+                segment_features(network(inputs, cells), scene)
+                for scene, inputs, cells in zip(scenes, standardised, all_cells)
+            ])  # fmt: skip
+        log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
+                 float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
+    final = features
+    if config.input_weight > 0:
+        final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
+    if descriptors is not None and config.descriptor_weight > 0:
+        final = np.column_stack([final, config.descriptor_weight * descriptors / np.sqrt(np.sum(descriptors.var(axis=0)))])
+    classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
+    log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
+    checkpoint = {f"model/{name}": value.detach().numpy() for name, value in network.state_dict().items()}
+    checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std, final_mean=final_mean, final_std=final_std,
+                      centroids=centroids)  # fmt: skip
+    return [classes[offsets[i] : offsets[i + 1]] for i in range(len(scenes))], checkpoint
+

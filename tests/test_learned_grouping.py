@@ -1,0 +1,125 @@
+"""Tests of the learned grouping: kernels against their references, K classes, determinism, the stage wiring."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pointgs_stages import baseline, group, learned_grouping
+from pointgs_stages.errors import ConfigError
+from pointgs_stages.learned_grouping import LearnedConfig
+
+from test_group import _box_room, _run, _write_scene
+
+#: Small and fast: the tests check behaviour, not accuracy.
+FAST = {"rounds": 2, "steps_per_round": 5, "hidden": 16, "embedding_dim": 8, "kmeans_init": 4}
+
+
+@pytest.mark.parametrize("groups,values_max,size", [(1, 1, 5), (7, 3, 200), (50, 20, 3000)])
+def test_majority_matches_reference(groups, values_max, size):
+    rng = np.random.default_rng(groups)
+    index = rng.integers(0, groups, size)
+    values = rng.integers(0, values_max + 1, size)
+    np.testing.assert_array_equal(
+        learned_grouping.majority(index, values, groups + 2),  # two empty groups at the end
+        learned_grouping.majority_reference(index, values, groups + 2),
+    )
+
+
+def test_majority_breaks_ties_to_the_smallest_value():
+    assert learned_grouping.majority(np.array([0, 0, 1, 1]), np.array([5, 2, 7, 3]), 2).tolist() == [2, 3]
+
+
+@pytest.mark.parametrize("rows,channels,count", [(1, 1, 1), (40, 3, 7), (500, 16, 60)])
+def test_pool_mean_matches_reference_values_and_gradients(rows, channels, count):
+    generator = torch.Generator().manual_seed(rows)
+    values = torch.randn(rows, channels, generator=generator, dtype=torch.float64)
+    index = torch.randint(0, count, (rows,), generator=generator)
+    weights = torch.randn(rows, channels, generator=generator, dtype=torch.float64)
+    fast_in = values.clone().requires_grad_(True)
+    reference_in = values.clone().requires_grad_(True)
+    fast = learned_grouping.pool_mean(fast_in, index, count)
+    reference = learned_grouping.pool_mean_reference(reference_in, index, count)
+    torch.testing.assert_close(fast, reference)
+    (fast * weights).sum().backward()
+    (reference * weights).sum().backward()
+    torch.testing.assert_close(fast_in.grad, reference_in.grad)
+
+
+def _voxels(xyz, rgb, segments, config):
+    compact, count = group.compact_segments(segments)
+    return learned_grouping.scene_voxels(xyz, rgb, compact, count, 0.05, 16, 2, config)
+
+
+def test_scene_voxels_inputs_are_translation_invariant_and_segments_majority():
+    rng = np.random.default_rng(3)
+    xyz, rgb, segments = _box_room(rng, n=600)
+    # scan noise, so no point sits exactly on a height-histogram bin edge (where rounding picks the bin)
+    xyz = xyz + rng.normal(0.0, 0.003, xyz.shape).astype(np.float32)
+    config = LearnedConfig(**FAST)
+    a = _voxels(xyz, rgb, segments, config)
+    b = _voxels(xyz.astype(np.float64) + 8.0, rgb, segments, config)  # exact: the same relative positions
+    np.testing.assert_allclose(a.inputs, b.inputs, atol=1e-4)
+    assert a.inputs.shape[1] == len(learned_grouping.input_columns(config)) == 6 + 2 * 5 * len(config.input_scales)
+    assert sum(map(learned_grouping.is_colour, learned_grouping.input_columns(config))) == 3 + 2 * 3 * 3
+    assert np.isfinite(a.inputs).all()
+    np.testing.assert_array_equal(a.segment_sizes, np.bincount(segments))
+    assert a.voxel_points.sum() == len(xyz) and a.voxel_segment.min() >= 0
+
+
+def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
+    rng = np.random.default_rng(0)
+    xyz, rgb, segments = _box_room(rng, n=800)
+    config = LearnedConfig(**FAST)
+    scenes = [_voxels(xyz, rgb, segments, config), _voxels(xyz + np.float32(10.0), rgb, segments, config)]
+    torch.set_num_threads(1)
+    classes, checkpoint = learned_grouping.learned_grouping(scenes, 3, 0, config)
+    again, _ = learned_grouping.learned_grouping(scenes, 3, 0, config)
+    assert [c.tolist() for c in classes] == [c.tolist() for c in again]
+    np.testing.assert_array_equal(classes[0], classes[1])  # the same room twice: the same classes
+    assert len(np.unique(np.concatenate(classes))) == 3
+    assert checkpoint["centroids"].shape[0] == 3 and any(k.startswith("model/") for k in checkpoint)
+
+
+def test_learned_config_refuses_bad_values():
+    with pytest.raises(ConfigError, match="group.learned.rounds"):
+        LearnedConfig(rounds=0)
+    with pytest.raises(ConfigError, match="group.learned.pool_scales"):
+        LearnedConfig(pool_scales=[0.3, -1.0])
+    with pytest.raises(ConfigError, match="group.method"):
+        group.GroupConfig(method="spectral")
+
+
+def test_group_stage_learned_writes_classes_and_checkpoint(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    xyz, rgb, segments = _box_room(rng, n=500)
+    a = _write_scene(tmp_path, "room_a", xyz, rgb, segments)
+    b = _write_scene(tmp_path, "room_b", xyz + np.float32(5.0), rgb, segments + 7)
+    out = tmp_path / "classes.h5"
+    assert _run([a, b], out, num_classes=3, method="learned", learned=FAST) == 0
+    with h5py.File(out) as f:
+        pred_a, pred_b = f["scenes/room_a/pred"][()], f["scenes/room_b/pred"][()]
+    np.testing.assert_array_equal(pred_a, pred_b)
+    for s in np.unique(segments):
+        assert len(np.unique(pred_a[segments == s])) == 1
+    with h5py.File(tmp_path / "classes_model.h5") as f:
+        assert f.attrs["method"] == "learned"
+        assert "model" in f and f["centroids"].shape[0] == 3
+        assert json.loads(f.attrs["params"])["learned"]["rounds"] == FAST["rounds"]
+    assert _run([a, b], tmp_path / "c.h5", num_classes=3, method="learned", learned={"nope": 1}) == 2
+    assert "group.learned.nope" in capsys.readouterr().err
+
+
+def test_baseline_learned_grouping():
+    rng = np.random.default_rng(6)
+    xyz, rgb, _ = _box_room(rng, n=500)
+    config = baseline.BaselineConfig(num_classes=3, grouping="learned", learned=LearnedConfig(**FAST))
+    [(pred, superpoints)], model = baseline.segment_dataset([(xyz, rgb)], config)
+    assert pred.shape == (len(xyz),) and pred.min() >= 0 and pred.max() < 3
+    for s in np.unique(superpoints):  # one class per superpoint
+        assert len(np.unique(pred[superpoints == s])) == 1
+    assert "centroids" in model and any(k.startswith("model/") for k in model)
