@@ -30,6 +30,16 @@ def test_majority_matches_reference(groups, values_max, size):
     )
 
 
+def test_column_mean_std_over_blocks_matches_the_concatenation():
+    rng = np.random.default_rng(9)
+    blocks = [rng.normal(3.0, 2.0, (n, 4)).astype(np.float32) for n in (5, 1, 300)]
+    blocks[1][:, 2] = blocks[0][0, 2]
+    whole = np.concatenate(blocks).astype(np.float64)
+    mean, std = learned_grouping._column_mean_std(blocks)
+    np.testing.assert_allclose(mean, whole.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(std, whole.std(axis=0), rtol=1e-10)
+
+
 def test_majority_breaks_ties_to_the_smallest_value():
     assert learned_grouping.majority(np.array([0, 0, 1, 1]), np.array([5, 2, 7, 3]), 2).tolist() == [2, 3]
 

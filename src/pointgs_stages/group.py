@@ -43,7 +43,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Iterable, Iterator, Literal, Sequence
 
 import numpy as np
 
@@ -217,12 +217,15 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def group_dataset(
-    scenes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
+    scenes: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
-    """The stage on in-memory scenes.
+    """The stage on scenes given one after the other.
+
+    Each scene is reduced to its segments' descriptors (or, for ``learned``, to its voxels) before the next is
+    taken, so a generator that reads one scene at a time holds one scene's points at a time.
 
     Args:
-        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int)`` per scene.
+        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int)`` per scene (any iterable).
         config: the stage parameters.
 
     Returns:
@@ -230,14 +233,12 @@ def group_dataset(
         arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.learned_grouping.learned_grouping` (``learned``).
     """
-    if not scenes:
-        raise InputError("no scene given to group")
     learned = config.method == "learned"
     with_descriptors = not learned or config.learned.descriptor_weight > 0
     compacts, descriptors, sizes, voxels, groups = [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
-        compacts.append(compact)
+        compacts.append(compact.astype(np.int32))
         if learned:
             voxels.append(scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
                                        config.up_axis, config.learned))  # fmt: skip
@@ -245,6 +246,10 @@ def group_dataset(
             scene_descriptors, scene_sizes, groups = segment_descriptors(xyz, rgb, compact, config)
             descriptors.append(scene_descriptors)
             sizes.append(scene_sizes)
+    if not compacts:
+        raise InputError("no scene given to group")
+    log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(int(c.max()) + 1 if c.size else 0 for c in compacts),
+             config.num_classes)  # fmt: skip
     if learned:
         matrix = None
         if with_descriptors:
@@ -253,9 +258,29 @@ def group_dataset(
     else:
         classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
         offsets = np.cumsum([0] + [len(scene_sizes) for scene_sizes in sizes])
-        per_scene_classes = [classes[offsets[i] : offsets[i + 1]] for i in range(len(scenes))]
+        per_scene_classes = [classes[offsets[i] : offsets[i + 1]] for i in range(len(compacts))]
     predictions = [scene_classes[compact].astype(np.int32) for scene_classes, compact in zip(per_scene_classes, compacts)]
     return predictions, checkpoint
+
+
+def read_scenes(
+    points: list[Path], point_labels: list[Path], names: list[str], raw_segments: list[np.ndarray]
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Reads ``(xyz, rgb, segments)`` one scene at a time, checking each pair; appends each scene's name and raw
+    segment ids (int32, as the output keeps them) to ``names`` and ``raw_segments``."""
+    seen: dict[str, Path] = {}
+    for points_path, labels_path in zip(points, point_labels):
+        scene, xyz, rgb = read_points(points_path)
+        if scene in seen:
+            raise InputError(f"{points_path}: scene {scene!r} given twice (also in {seen[scene]})")
+        seen[scene] = points_path
+        data, _ = read_h5(labels_path, "transfer", ["segments"])
+        segments = np.asarray(data["segments"]).reshape(-1)
+        if len(segments) != len(xyz):
+            raise InputError(f"{labels_path}: {len(segments)} segment ids but {points_path} holds {len(xyz)} points")
+        names.append(scene)
+        raw_segments.append(segments.astype(np.int32))
+        yield xyz, rgb, segments
 
 
 def run(
@@ -267,22 +292,9 @@ def run(
         raise InputError("no --points file given")
     if len(points) != len(point_labels):
         raise InputError(f"{len(points)} --points files but {len(point_labels)} --point-labels files; give one pair per scene")
-    scenes, names, raw_segments, seen = [], [], [], {}
-    for points_path, labels_path in zip(points, point_labels):
-        scene, xyz, rgb = read_points(points_path)
-        if scene in seen:
-            raise InputError(f"{points_path}: scene {scene!r} given twice (also in {seen[scene]})")
-        seen[scene] = points_path
-        data, _ = read_h5(labels_path, "transfer", ["segments"])
-        segments = np.asarray(data["segments"]).reshape(-1)
-        if len(segments) != len(xyz):
-            raise InputError(f"{labels_path}: {len(segments)} segment ids but {points_path} holds {len(xyz)} points")
-        names.append(scene)
-        scenes.append((xyz, rgb, segments))
-        raw_segments.append(segments.astype(np.int32))
-    total_segments = sum(compact_segments(s)[1] for _, _, s in scenes)
-    log.info("%d scene(s), %d segments, K = %d", len(scenes), total_segments, config.num_classes)
-    predictions, checkpoint = group_dataset(scenes, config)
+    names: list[str] = []
+    raw_segments: list[np.ndarray] = []
+    predictions, checkpoint = group_dataset(read_scenes(points, point_labels, names, raw_segments), config)
     datasets = {}
     for scene, pred, segments in zip(names, predictions, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred

@@ -313,6 +313,16 @@ def _kmeans(data: np.ndarray, weights: np.ndarray, clusters: int, restarts: int,
     return kmeans.labels_.astype(np.int64), kmeans.cluster_centers_
 
 
+def _column_mean_std(blocks: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (population; 1 for a constant column) of the rows of all blocks, one block at a time. [D] each."""
+    count = sum(len(b) for b in blocks)
+    total = sum(b.sum(axis=0, dtype=np.float64) for b in blocks)
+    mean = total / max(count, 1)
+    square = sum(((b.astype(np.float64) - mean) ** 2).sum(axis=0) for b in blocks)
+    std = np.sqrt(square / max(count, 1))
+    return mean, np.where(std > 1e-9, std, 1.0)
+
+
 def learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig,
     descriptors: np.ndarray | None = None,
@@ -335,21 +345,26 @@ def learned_grouping(
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    all_inputs = np.concatenate([s.inputs for s in scenes]).astype(np.float64)
-    input_mean, input_std = features3d.weighted_mean_std(all_inputs, np.ones(len(all_inputs)))
-    del all_inputs
+    input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
     network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
-    standardised = [
-        torch.from_numpy(((s.inputs - input_mean) / input_std)[:, network_columns].astype(np.float32)) for s in scenes
-    ]
+
+    def network_inputs(scene: SceneVoxels, rows: np.ndarray | slice = slice(None)) -> Tensor:
+        # standardised when needed, so the dataset's voxels are held once (float32 inputs), not twice
+        inputs = (scene.inputs[rows][:, network_columns] - input_mean[network_columns]) / input_std[network_columns]
+        return torch.from_numpy(inputs.astype(np.float32))
+
     samples = []  # per scene, the training voxels and their pooling cells
-    for scene, inputs in zip(scenes, standardised):
+    for scene in scenes:
         rows = np.arange(len(scene.inputs))
         if len(rows) > config.max_train_voxels:
             rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
         cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]
-        samples.append((inputs[rows], cells, torch.from_numpy(scene.voxel_segment[rows])))
-    all_cells = [[cell_index(s.voxel_xyz, scale) for scale in config.pool_scales] for s in scenes]
+        samples.append((rows, cells, torch.from_numpy(scene.voxel_segment[rows])))
+
+    def embed(scene: SceneVoxels) -> np.ndarray:
+        cells = [cell_index(scene.voxel_xyz, scale) for scale in config.pool_scales]
+        return segment_features(network(network_inputs(scene), cells), scene)
+
     sizes = np.concatenate([s.segment_sizes for s in scenes]).astype(np.float64)
     weights = np.sqrt(sizes)
     offsets = np.cumsum([0] + [s.num_segments for s in scenes])
@@ -360,7 +375,7 @@ def learned_grouping(
     ])  # fmt: skip
     final_mean, final_std = features3d.weighted_mean_std(statistics, weights)
     statistics = (statistics - final_mean) / final_std
-    network = GroupingNet(standardised[0].shape[1], config.hidden, config.embedding_dim, len(config.pool_scales))
+    network = GroupingNet(len(network_columns), config.hidden, config.embedding_dim, len(config.pool_scales))
     features = statistics
     primitives = config.primitives_per_class * num_classes
     for round_index in range(config.rounds):
@@ -379,18 +394,15 @@ def learned_grouping(
                 batch = np.sort(rng.choice(batch, config.scenes_per_step, replace=False))
             loss = torch.zeros(())
             for i in batch:
-                inputs, cells, _ = samples[i]
-                logits = network(inputs, cells) @ F.normalize(classifier.weight, dim=1).T / config.temperature
+                rows, cells, _ = samples[i]
+                logits = network(network_inputs(scenes[i], rows), cells) @ F.normalize(classifier.weight, dim=1).T / config.temperature
                 loss = loss + F.cross_entropy(logits, targets[i], weight=class_weight)
             loss = loss / len(batch)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
         with torch.no_grad():
-            features = np.concatenate([
-                segment_features(network(inputs, cells), scene)
-                for scene, inputs, cells in zip(scenes, standardised, all_cells)
-            ])  # fmt: skip
+            features = np.concatenate([embed(scene) for scene in scenes])
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
     final = features
@@ -401,7 +413,7 @@ def learned_grouping(
     classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
     log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
     checkpoint = {f"model/{name}": value.detach().numpy() for name, value in network.state_dict().items()}
-    checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std, final_mean=final_mean, final_std=final_std,
-                      centroids=centroids)  # fmt: skip
+    checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
+                      final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip
     return [classes[offsets[i] : offsets[i + 1]] for i in range(len(scenes))], checkpoint
 
