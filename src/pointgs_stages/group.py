@@ -6,6 +6,12 @@ describes each by handcrafted statistics of its points, and clusters the descrip
 classes with k-means weighted by each segment's point count (so k-means optimises what the point-level metric
 counts). Every point takes its segment's class.
 
+That is ``method: descriptors``, the default. ``method: learned`` instead trains a small network across the
+dataset's scenes on k-means pseudo-labels of the segments and clusters the segments' learned features
+(:mod:`pointgs_stages.learned_grouping`). On the shared data (mean over 3 seeds) it wins on the ScanNet sample
+(27.9 against 20.5 mIoU) and loses on the synthetic demo (40.5 against 50.6) and the S3DIS room (68.8 against
+74.4), so it is not the default.
+
 Descriptor of a segment (feature groups, each standardised over the dataset under point-count weights, a group's
 columns sharing its weight; geometry from :mod:`pointgs_stages.features3d`, as the geometric baseline uses):
 
