@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from pointgs_stages import features3d
-from pointgs_stages.features3d import voxelise, weighted_standardise  # noqa: F401 (re-exported: group and tests use them from here)
+from pointgs_stages.features3d import voxelise
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import read_h5, write_h5
@@ -396,6 +396,8 @@ def segment_dataset(
     """
     if not scenes:
         raise ValueError("no scene given")
+    learned = config.grouping == "learned"
+    with_features = not learned or config.learned.descriptor_weight > 0
     geometries, features, sizes, voxels = [], [], [], []
     groups: list[str] = []
     for index, (xyz, rgb) in enumerate(scenes):
@@ -403,22 +405,22 @@ def segment_dataset(
             raise ValueError(f"scene {index} has no points")
         geometry = scene_superpoints(xyz, rgb, config, threads)
         geometries.append(geometry)
-        if config.grouping == "learned":
+        if learned:
             voxels.append(scene_voxels(xyz, rgb, geometry.superpoint_of_point, geometry.num_superpoints,
                                        config.voxel_size, config.normal_k, config.up_axis, config.learned))  # fmt: skip
-        scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
-        features.append(scene_features)
-        sizes.append(scene_sizes)
-    if config.grouping == "learned":
+        if with_features:
+            scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
+            features.append(scene_features)
+            sizes.append(scene_sizes)
+    if learned:
         matrix = None
-        if config.learned.descriptor_weight > 0:
+        if with_features:
             weights = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
             matrix = features3d.feature_group_matrix(np.concatenate(features), np.concatenate(sizes), groups, weights)[0]
         per_scene, model = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
     else:
         classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config, threads)
-        offsets = np.cumsum([0] + [g.num_superpoints for g in geometries])
-        per_scene = [classes[offsets[i] : offsets[i + 1]] for i in range(len(geometries))]
+        per_scene = np.split(classes, np.cumsum([g.num_superpoints for g in geometries])[:-1])
     out = []
     for geometry, scene_classes in zip(geometries, per_scene):
         superpoints = geometry.superpoint_of_point

@@ -9,8 +9,9 @@ Library functions shared by the geometric ``baseline`` and by the ``group`` stag
   (:func:`estimate_floor_ceiling`) and the height normalised between them (:func:`normalised_height`);
 * colour: sRGB -> CIE Lab (D65) (:func:`rgb_to_lab`);
 * all per-point features at once: :func:`point_features`;
-* voxels: :func:`voxelise`, per-point normals from the voxel grid (:func:`voxel_normals`), and columns
-  standardised under sample weights (:func:`weighted_standardise`);
+* voxels: :func:`voxelise` and per-point normals from the voxel grid (:func:`voxel_normals`);
+* segments described by feature groups: column statistics under sample weights (:func:`weighted_mean_std`), the
+  weighted matrix (:func:`feature_group_matrix`) and its k-means (:func:`kmeans_of_feature_groups`);
 * per-segment statistics: means and standard deviations of any per-point values (:func:`segment_mean`,
   :func:`segment_std`) and the shape of each segment from its own covariance (:func:`segment_shape`: centroid,
   normal, extents, planarity, vertical range, size).
@@ -59,12 +60,6 @@ def weighted_mean_std(features: np.ndarray, weights: np.ndarray) -> tuple[np.nda
     mean = weights @ features
     std = np.sqrt(np.maximum(weights @ (features - mean) ** 2, 0.0))
     return mean, np.where(std > 1e-9, std, 1.0)
-
-
-def weighted_standardise(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Columns shifted and scaled to zero mean and unit standard deviation under sample weights. [S, F]."""
-    mean, std = weighted_mean_std(features, weights)
-    return (features - mean) / std
 
 
 def feature_group_matrix(

@@ -241,10 +241,11 @@ def group_dataset(
     """
     learned = config.method == "learned"
     with_descriptors = not learned or config.learned.descriptor_weight > 0
-    compacts, descriptors, sizes, voxels, groups = [], [], [], [], []
+    compacts, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
         compacts.append(compact.astype(np.int32))
+        counts.append(count)
         if learned:
             voxels.append(scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
                                        config.up_axis, config.learned))  # fmt: skip
@@ -254,8 +255,7 @@ def group_dataset(
             sizes.append(scene_sizes)
     if not compacts:
         raise InputError("no scene given to group")
-    log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(int(c.max()) + 1 if c.size else 0 for c in compacts),
-             config.num_classes)  # fmt: skip
+    log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(counts), config.num_classes)
     if learned:
         matrix = None
         if with_descriptors:
@@ -263,8 +263,7 @@ def group_dataset(
         per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
     else:
         classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
-        offsets = np.cumsum([0] + [len(scene_sizes) for scene_sizes in sizes])
-        per_scene_classes = [classes[offsets[i] : offsets[i + 1]] for i in range(len(compacts))]
+        per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
     predictions = [scene_classes[compact].astype(np.int32) for scene_classes, compact in zip(per_scene_classes, compacts)]
     return predictions, checkpoint
 

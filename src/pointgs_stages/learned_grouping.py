@@ -37,7 +37,8 @@ counts as much as a wall. The square root sits between.
 Deterministic for a fixed seed and thread count (torch's CPU reductions depend on the number of threads).
 
 Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
-so its cost does not grow with the dataset beyond the per-scene preparation and the final pass over all voxels.
+so its cost does not grow with the dataset beyond the per-scene preparation and one pass over all voxels per round
+(the segments' features for the next round's k-means, and for the final one).
 """
 
 from __future__ import annotations
@@ -387,7 +388,10 @@ def learned_grouping(
         class_weight = torch.tensor(share.sum() / (found * share), dtype=torch.float32)
         classifier = nn.Linear(config.embedding_dim, found, bias=False)
         optimiser = torch.optim.Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
-        targets = [torch.from_numpy(segment_primitive[offsets[i] : offsets[i + 1]])[segment] for i, (_, _, segment) in enumerate(samples)]
+        targets = [
+            torch.from_numpy(scene_primitive)[segment]
+            for scene_primitive, (_, _, segment) in zip(np.split(segment_primitive, offsets[1:-1]), samples)
+        ]
         for _ in range(config.steps_per_round):
             batch = np.arange(len(scenes))
             if len(batch) > config.scenes_per_step:
@@ -415,5 +419,5 @@ def learned_grouping(
     checkpoint = {f"model/{name}": value.detach().numpy() for name, value in network.state_dict().items()}
     checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
                       final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip
-    return [classes[offsets[i] : offsets[i + 1]] for i in range(len(scenes))], checkpoint
+    return np.split(classes, offsets[1:-1]), checkpoint
 

@@ -172,9 +172,9 @@ DATASET_DECIDED = {
 }
 
 
-def stage_config(ds, stage):
-    """The config section of `stage` for dataset variant `ds`: defaults <- dataset-decided values <- the config's
-    explicit keys <- dataset overrides <- variant overrides."""
+def _merged_section(ds, stage):
+    """`stage`'s section for `ds`: defaults <- dataset-decided values <- the config's explicit keys <- dataset
+    overrides <- variant overrides; with the dataset's and the variant's overrides of it."""
     dataset_overrides = dataset(ds).get("overrides", {}).get(stage, {})
     variant_overrides = {key: value for (s, key), value in parse_variant(ds)[1].items() if s == stage}
     section = _deep_merge(config.get(stage, {}), dataset_overrides)
@@ -183,7 +183,13 @@ def stage_config(ds, stage):
         if s == stage and not explicit:
             section[key] = value_of(ds)
     section.update(variant_overrides)
-    return _grouping_params(ds, stage, section, dataset_overrides, variant_overrides)
+    return section, dataset_overrides, variant_overrides
+
+
+def stage_config(ds, stage):
+    """The config section of `stage` for dataset variant `ds` (:func:`_merged_section`), holding the learned
+    grouping's parameters only where the stage uses them (:func:`_grouping_params`)."""
+    return _grouping_params(ds, stage, *_merged_section(ds, stage))
 
 
 # The stages whose grouping of segments into classes may be the learned one: (stage, key naming the method).
@@ -193,7 +199,7 @@ GROUPING_METHOD = {"group": "method", "baseline": "grouping"}
 def _grouping_params(ds, stage, section, dataset_overrides, variant_overrides):
     """The learned grouping's parameters reach a stage's params only where that stage uses them, so editing
     group.learned reruns neither a descriptors grouping nor a baseline that does not learn; the baseline's learned
-    grouping is the group stage's (group.learned) unless baseline.learned itself is set."""
+    grouping is the group stage's (group.learned, as merged for `ds`) unless baseline.learned itself is set."""
     if stage not in GROUPING_METHOD:
         return section
     if section.get(GROUPING_METHOD[stage], "descriptors") != "learned":
@@ -201,7 +207,7 @@ def _grouping_params(ds, stage, section, dataset_overrides, variant_overrides):
     elif stage == "baseline":
         explicit = ("baseline", "learned") in EXPLICIT_KEYS or "learned" in dataset_overrides or "learned" in variant_overrides
         if not explicit:
-            section["learned"] = stage_config(ds, "group").get("learned", config["group"]["learned"])
+            section["learned"] = _merged_section(ds, "group")[0]["learned"]
     return section
 
 
