@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 from sklearn.cluster import KMeans
 
-from pointgs_stages import baseline, features3d
+from pointgs_stages import baseline
+from pointgs_stages.geometry import features3d
 from pointgs_stages.datasets import S3DIS_CLASSES, read_scene
 from pointgs_stages.evaluate import evaluate_dataset
 
@@ -89,7 +90,7 @@ def main() -> None:
     else:
         print(f"shared room absent ({SHARED}); skipping the real-data table")
     try:
-        from pointgs_stages.datasets import synthetic
+        from pointgs_stages.datasets.synthetic import generate as synthetic
     except ImportError:
         print("synthetic generator not available; skipping the synthetic table")
         return

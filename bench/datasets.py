@@ -39,7 +39,8 @@ def main() -> int:
 
     from pointgs_stages.datasets import read_scene
     from pointgs_stages.datasets.s3dis import read_points_txt
-    from pointgs_stages.datasets.synthetic import format_rows, generate_dataset
+    from pointgs_stages.datasets.synthetic.generate import generate_dataset
+    from pointgs_stages.datasets.synthetic.text_format import format_rows
 
     rows = []
     if S3DIS_SAMPLE.is_dir():

@@ -5,10 +5,10 @@ ceiling, four walls, boxes of furniture, each box's top and sides), each view's 
 Gaussian with the largest compositing weight, and masks are written at three granularities (box face, box,
 group of boxes / whole wall) with the 3D diagonal of the part as the mask scale.
 
-Runs the stage exactly as the workflow does (``distill.run`` on files) and prints wall time (setup with the
-rasterizer's and the pooling's shares, training), seconds per iteration, CPU seconds, peak RSS and the stored
-weights' size. The machine may be shared: CPU seconds
-and the load average are printed next to the wall times.
+Runs the stage exactly as the workflow does (``pointgs_stages.distill.stage.run`` on files) and prints wall time
+(setup with the rasterizer's and the pooling's shares, training), seconds per iteration, CPU seconds, peak RSS and
+the stored weights' size. The machine may be shared: CPU seconds and the load average are printed next to the wall
+times.
 
     .venv/bin/python bench/distill.py                       # defaults: 100k Gaussians, 150 views, stage defaults
     .venv/bin/python bench/distill.py --gaussians 20000 --views 30 --iterations 200 --threads 2
@@ -104,7 +104,8 @@ def make_inputs(directory: Path, n_gaussians: int, n_views: int, size: int, seed
     """Writes gaussians.ply, renders.h5 and masks.h5 of the synthetic room; returns their paths and timings."""
     import torch
 
-    from pointgs_stages import distill, splat
+    from pointgs_stages import splat
+    from pointgs_stages.distill.view_weights import composite_view_weights
     from pointgs_stages.io import GaussianCloud, write_gaussians_ply, write_h5
     from pointgs_stages.io.masks import pack_masks
 
@@ -139,7 +140,7 @@ def make_inputs(directory: Path, n_gaussians: int, n_views: int, size: int, seed
     grp_of = table["group"][part_of]
     for v in range(n_views):
         camera = splat.Camera(torch.from_numpy(w2cs[v]), torch.from_numpy(K), size, size)
-        pixel, gauss, weight = distill.composite_view_weights(tensors, camera, backend, 1.0 / 255)
+        pixel, gauss, weight = composite_view_weights(tensors, camera, backend, 1.0 / 255)
         top = np.full(size * size, -1, np.int64)
         best = np.zeros(size * size, np.float32)
         order = np.argsort(weight, kind="stable")  # heaviest written last
@@ -173,11 +174,11 @@ def make_inputs(directory: Path, n_gaussians: int, n_views: int, size: int, seed
     return paths, {"masks": len(masks), "mask_gen_s": mask_s}
 
 
-def _time_stage_parts(distill) -> dict[str, float]:
-    """Wraps the stage's setup and training functions to time them (the stage itself only logs them)."""
+def _time_stage_parts(stage) -> dict[str, float]:
+    """Wraps the setup and training functions ``stage.run`` calls to time them (the stage itself only logs them)."""
     timings = {"prepare_s": 0.0, "composite_s": 0.0, "pool_s": 0.0, "train_s": 0.0, "train_iter_s": 0.0}
     prepare, composite, pool, train = (
-        distill.prepare_views, distill.composite_view_weights, distill.pool_weights, distill.train_features
+        stage.prepare_views, stage.composite_view_weights, stage.pool_weights, stage.train_features
     )
 
     def timed(key, function):
@@ -191,8 +192,8 @@ def _time_stage_parts(distill) -> dict[str, float]:
         return wrapper
 
     timed_composite = timed("composite_s", composite)
-    distill.pool_weights = timed("pool_s", pool)
-    distill.prepare_views = timed("prepare_s", lambda *a, **k: prepare(*a, composite=timed_composite, **k))
+    stage.pool_weights = timed("pool_s", pool)
+    stage.prepare_views = timed("prepare_s", lambda *a, **k: prepare(*a, composite=timed_composite, **k))
 
     def timed_train(*args, **kwargs):
         start = time.perf_counter()
@@ -201,7 +202,7 @@ def _time_stage_parts(distill) -> dict[str, float]:
         timings["train_iter_s"] += result.timings["train_s"]
         return result
 
-    distill.train_features = timed_train
+    stage.train_features = timed_train
     return timings
 
 
@@ -218,8 +219,9 @@ def main() -> int:
     args = parser.parse_args()
 
     # the package before torch, as in a stage's own process (pointgs_stages/__init__ sets the OpenMP wait policy)
-    from pointgs_stages import distill
     from pointgs_stages.cli import config_from_dict, set_threads, setup_logging
+    from pointgs_stages.distill import stage
+    from pointgs_stages.distill.config import DistillConfig
 
     set_threads(args.threads)
     setup_logging(None)
@@ -229,8 +231,8 @@ def main() -> int:
     extra.setdefault("backend", args.backend)
     if args.iterations is not None:
         extra["iterations"] = args.iterations
-    config = config_from_dict(distill.DistillConfig, extra, "distill")
-    timings = _time_stage_parts(distill)
+    config = config_from_dict(DistillConfig, extra, "distill")
+    timings = _time_stage_parts(stage)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
@@ -238,7 +240,7 @@ def main() -> int:
         gen_s = time.perf_counter() - t0
         rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        distill.run(config, args.threads, features=tmp / "features.h5", **paths)
+        stage.run(config, args.threads, features=tmp / "features.h5", **paths)
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
         data, attrs = read_h5(tmp / "features.h5", "distill")

@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path, Path]:
     """points.h5, parts.h5 and the part's views.h5 of synthetic room 0 (made once)."""
     from pointgs_stages import project
-    from pointgs_stages.datasets.synthetic import generate_room
+    from pointgs_stages.datasets.synthetic.generate import generate_room
     from pointgs_stages.io import write_h5
     from pointgs_stages.partition import PartitionConfig, partition_points
 

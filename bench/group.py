@@ -22,7 +22,7 @@ import numpy as np
 
 
 def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    from pointgs_stages.datasets.synthetic import generate_room
+    from pointgs_stages.datasets.synthetic.generate import generate_room
 
     scenes = []
     for index in range(rooms):
@@ -36,27 +36,28 @@ def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, n
 
 
 def child(method: str, rooms: int, points: int) -> dict:
-    from pointgs_stages import group, learned_grouping
+    from pointgs_stages.group import config as group_config
+    from pointgs_stages.group import descriptors, learned, stage
     from pointgs_stages.cli import set_threads
 
     set_threads(2)
     scenes = make_scenes(rooms, points)
-    config = group.GroupConfig(num_classes=13, method=method)
+    config = group_config.GroupConfig(num_classes=13, method=method)
     start = time.perf_counter()
     for xyz, rgb, segments in scenes:
-        compact, count = group.compact_segments(segments)
+        compact, count = stage.compact_segments(segments)
         if method == "learned":
-            learned_grouping.scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
-                                          config.up_axis, config.learned)  # fmt: skip
+            learned.scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
+                                 config.up_axis, config.learned)  # fmt: skip
         else:
-            group.segment_descriptors(xyz, rgb, compact, config)
+            descriptors.segment_descriptors(xyz, rgb, compact, config)
     descriptors = time.perf_counter() - start
     start = time.perf_counter()
-    group.group_dataset(scenes, config)
+    stage.group_dataset(scenes, config)
     total = time.perf_counter() - start
     return {
         "method": method, "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
-        "segments": sum(group.compact_segments(s[2])[1] for s in scenes), "seconds": total,
+        "segments": sum(stage.compact_segments(s[2])[1] for s in scenes), "seconds": total,
         "descriptor_seconds": descriptors, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }  # fmt: skip
 

@@ -44,7 +44,7 @@ def load_scenes(synthetic_rooms: int, synthetic_points: int) -> list[tuple[str, 
             xyz, rgb = table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)
             scenes.append(("s3dis Area_5_conferenceRoom_1", xyz, rgb))
     if synthetic_rooms:
-        from pointgs_stages.datasets.synthetic import generate_room
+        from pointgs_stages.datasets.synthetic.generate import generate_room
 
         for index in range(synthetic_rooms):
             info, files = generate_room("default", 0, index, synthetic_points)

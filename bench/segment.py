@@ -22,7 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import numpy as np  # noqa: E402
 
-from pointgs_stages import segment as seg  # noqa: E402
+from pointgs_stages.segment import graph_masker as graph  # noqa: E402
+from pointgs_stages.segment import stage  # noqa: E402
+from pointgs_stages.segment.config import SegmentConfig, valid_pixels  # noqa: E402
 from test_segment import ROOM, look_camera, raycast, write_renders  # noqa: E402
 
 
@@ -31,11 +33,11 @@ def make_views(size: int, n_views: int) -> list[dict]:
     return [raycast(*look_camera(size, size, yaw_deg=float(y)), size, size, ROOM, seed=i) for i, y in enumerate(yaws)]
 
 
-def time_views(views: list[dict], config: seg.SegmentConfig) -> tuple[float, float, float]:
+def time_views(views: list[dict], config: SegmentConfig) -> tuple[float, float, float]:
     walls, cpus, counts = [], [], []
     for view in views:
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = seg.graph_view_masks(
+        result = graph.graph_view_masks(
             view["rgb"], view["depth"], view["alpha"], view["K"].astype(np.float64),
             view["world_to_camera"].astype(np.float64), config,
         )  # fmt: skip
@@ -45,19 +47,19 @@ def time_views(views: list[dict], config: seg.SegmentConfig) -> tuple[float, flo
     return float(np.median(walls)), float(np.median(cpus)), float(np.mean(counts))
 
 
-def phase_breakdown(view: dict, config: seg.SegmentConfig, repeats: int = 5) -> dict[str, float]:
+def phase_breakdown(view: dict, config: SegmentConfig, repeats: int = 5) -> dict[str, float]:
     K = view["K"].astype(np.float64)
-    valid = seg.valid_pixels(view["depth"], view["alpha"])
+    valid = valid_pixels(view["depth"], view["alpha"])
     phases: dict[str, list[float]] = {"edges (features, weights, sort)": [], "partitions (all levels)": [],
                                       "masks + scales": []}  # fmt: skip
     for _ in range(repeats):
         t0 = time.process_time()
-        seg.graph_edges(view["rgb"], view["depth"], valid, K, config)
+        graph.graph_edges(view["rgb"], view["depth"], valid, K, config)
         t1 = time.process_time()
-        seg.graph_partitions(view["rgb"], view["depth"], view["alpha"], K, config)
+        graph.graph_partitions(view["rgb"], view["depth"], view["alpha"], K, config)
         t2 = time.process_time()
-        seg.graph_view_masks(view["rgb"], view["depth"], view["alpha"], K, view["world_to_camera"].astype(np.float64),
-                             config)  # fmt: skip
+        graph.graph_view_masks(view["rgb"], view["depth"], view["alpha"], K, view["world_to_camera"].astype(np.float64),
+                               config)  # fmt: skip
         t3 = time.process_time()
         phases["edges (features, weights, sort)"].append(t1 - t0)
         phases["partitions (all levels)"].append(t2 - t1 - (t1 - t0))
@@ -70,11 +72,11 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=8)
     parser.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 512])
     args = parser.parse_args()
-    config = seg.SegmentConfig()
-    seg._warm_up_numba()
+    config = SegmentConfig()
+    stage._warm_up_numba()
     warm = make_views(64, 1)[0]
-    seg.graph_view_masks(warm["rgb"], warm["depth"], warm["alpha"], warm["K"].astype(np.float64),
-                         warm["world_to_camera"].astype(np.float64), config)  # fmt: skip  (compile / load cache)
+    graph.graph_view_masks(warm["rgb"], warm["depth"], warm["alpha"], warm["K"].astype(np.float64),
+                           warm["world_to_camera"].astype(np.float64), config)  # fmt: skip  (compile / load cache)
     load = os.getloadavg()[0]
     print(f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load average {load:.1f}")
     print(f"{'size':>9} | {'masks/view':>10} | {'wall s/view':>11} | {'cpu s/view':>10} | goal")
@@ -95,8 +97,8 @@ def main() -> None:
         print(f"\nstage end to end, {args.views} views of 256x256:")
         for threads in (1, 2):
             start = time.perf_counter()
-            seg.run(config, threads=threads, renders=renders, masks=Path(tmp) / "masks.h5",
-                    contact_sheet=Path(tmp) / "masks.png")  # fmt: skip
+            stage.run(config, threads=threads, renders=renders, masks=Path(tmp) / "masks.h5",
+                      contact_sheet=Path(tmp) / "masks.png")  # fmt: skip
             print(f"  threads={threads}: {time.perf_counter() - start:.2f} s wall "
                   f"({(time.perf_counter() - start) / args.views:.3f} s/view)")  # fmt: skip
 

@@ -4,8 +4,8 @@
 #   path: gaussians (default) -> results/{variant}/miou.json, the 3D-GS chain;
 #   path: projection          -> results/{variant}/projection/miou.json, masks on the projected point images
 #                                (views.h5), labels through the visible-point index, merged across views by the
-#                                same voting as cluster.method=vote (pointgs_stages.project_labels); no 3D-GS.
-# cluster.method=vote labels Gaussians by direct multi-view mask voting (pointgs_stages.vote) instead of the
+#                                same voting as cluster.method=vote (pointgs_stages.ablation.project_labels); no 3D-GS.
+# cluster.method=vote labels Gaussians by direct multi-view mask voting (pointgs_stages.ablation.vote) instead of the
 # affinity features (distill + HDBSCAN); its parameters are the `vote` section of config.yaml.
 name: ablation
 description: PointGS Table 6 (ablation of the components)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pointgs_stages import cameras
+from pointgs_stages.geometry import cameras
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.project import ProjectConfig
 

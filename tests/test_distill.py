@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from pointgs_stages import distill, splat
+from pointgs_stages import splat
 from pointgs_stages.cluster import ClusterConfig
 from pointgs_stages.cluster import run as cluster_run
-from pointgs_stages.distill import DistillConfig
+from pointgs_stages.distill import mask_bounds, pair_loss, scale_gate, smoothing, sparse_rows, stage, view_weights
+from pointgs_stages.distill.config import DistillConfig
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5
 from pointgs_stages.io.masks import pack_masks, unpack_mask
 
@@ -99,24 +100,24 @@ TOY = dict(iterations=150, pixels_per_iter=200, knn_smooth=4, backend="reference
 
 def test_quantile_transform_maps_median_to_half_and_clips():
     scales = np.array([0.1, 0.2, 0.5, 1.0, 3.0])
-    table = distill.quantile_table(scales, 101)
-    q = distill.scale_to_quantile(np.array([0.5, 0.1, 3.0, 0.05, 10.0]), table)
+    table = scale_gate.quantile_table(scales, 101)
+    q = scale_gate.scale_to_quantile(np.array([0.5, 0.1, 3.0, 0.05, 10.0]), table)
     np.testing.assert_allclose(q, [0.5, 0.0, 1.0, 0.0, 1.0], atol=1e-6)
     # monotone between the sample scales
     grid = np.linspace(0.1, 3.0, 50)
-    assert np.all(np.diff(distill.scale_to_quantile(grid, table)) >= 0)
+    assert np.all(np.diff(scale_gate.scale_to_quantile(grid, table)) >= 0)
 
 
 def test_quantile_transform_ties_map_to_block_middle():
-    table = distill.quantile_table(np.ones(7), 11)
-    np.testing.assert_allclose(distill.scale_to_quantile(np.array([1.0]), table), [0.5])
+    table = scale_gate.quantile_table(np.ones(7), 11)
+    np.testing.assert_allclose(scale_gate.scale_to_quantile(np.array([1.0]), table), [0.5])
 
 
 def test_gated_features_normalised_and_use_the_gate():
     rng = np.random.default_rng(0)
     feats = rng.normal(size=(5, 4)).astype(np.float32)
     data = {"features": feats, "gate_weight": np.array([0, 0, 100, -100.0]), "gate_bias": np.array([50, -50, -40, 40.0])}
-    out = distill.gated_features(data, 0.4)
+    out = scale_gate.gated_features(data, 0.4)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-6)
     # gate at 0.4: channel 0 open, 1 closed, 2 = sigmoid(0) half, 3 = sigmoid(0) half
     expected = feats * np.array([1.0, 0.0, 0.5, 0.5], np.float32)
@@ -131,7 +132,7 @@ def test_gated_features_normalised_and_use_the_gate():
 def test_correspondence_by_hand():
     # masks finest first: a0 = {0, 1}, a1 = {2}, a2 = {0, 1, 2, 3}
     member = np.array([[1, 1, 0, 0], [0, 0, 1, 0], [1, 1, 1, 1]], bool)
-    corr = distill.scale_correspondence_reference(member, np.array([0, 2, 3]))
+    corr = pair_loss.scale_correspondence_reference(member, np.array([0, 2, 3]))
     # t = 0: tightest masks are a0, a0, a1, a2 -> only pixels 0 and 1 pair up
     assert corr[0][0, 1] and not corr[0][0, 2] and not corr[0][2, 3] and not corr[0][0, 3]
     # t = 2: only a2 is coarse enough -> everyone together
@@ -141,10 +142,10 @@ def test_correspondence_by_hand():
 
 
 def test_pair_weights_emphasise_small_masks():
-    w = distill.pair_weights(np.array([10.0, 10.0, 100.0]), 10.0)
+    w = pair_loss.pair_weights(np.array([10.0, 10.0, 100.0]), 10.0)
     assert w[0, 1] == pytest.approx(10.0) and w[2, 2] == pytest.approx(1.0)
     assert 1.0 < w[0, 2] < 10.0
-    np.testing.assert_array_equal(distill.pair_weights(np.array([5.0, 5.0]), 10.0), np.ones((2, 2)))
+    np.testing.assert_array_equal(pair_loss.pair_weights(np.array([5.0, 5.0]), 10.0), np.ones((2, 2)))
 
 
 def test_loss_equals_hand_computed_value_on_four_pixels():
@@ -157,10 +158,10 @@ def test_loss_equals_hand_computed_value_on_four_pixels():
     upper = torch.ones(4, 4, dtype=torch.bool).triu(1)
     positive = upper & (corr_m[0] > 0)  # (0,1) w 2 sim 1 ; (2,3) w 1 sim -0.5
     negative = upper & (corr_m[0] == 0)  # (0,2) 0.5 ; (0,3) -1 ; (1,2) 0.5 ; (1,3) -1
-    loss = distill.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=True)
+    loss = pair_loss.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=True)
     # positive term: -(2*1 + 1*max(-0.5, 0)) / 2 = -1 ; negative term: (0.5 + 0 + 0.5 + 0) / 4 = 0.25
     assert float(loss) == pytest.approx(-0.75, abs=1e-6)
-    unclamped = distill.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=False)
+    unclamped = pair_loss.correspondence_loss(corr_f, corr_m, weight, positive, negative, clamp_positive=False)
     assert float(unclamped) == pytest.approx(-(2.0 - 0.5) / 2 + 0.25, abs=1e-6)
 
 
@@ -171,7 +172,7 @@ def test_select_pairs_keeps_hard_and_inconsistent_pairs():
     corr_f = torch.zeros(2, 4, 4)
     corr_f[:, 0, 1] = 0.1  # hard positive (< 0.75)
     corr_f[:, 0, 2] = 0.9  # hard negative (> 0.5)
-    pos, neg = distill.select_pairs(corr_m, corr_f, torch.full((4, 4), 0.99))
+    pos, neg = pair_loss.select_pairs(corr_m, corr_f, torch.full((4, 4), 0.99))
     assert pos[0, 1] and pos[2, 3] and neg[2, 3] and neg[0, 2]
     assert not pos.tril().any() and not neg.tril().any()
 
@@ -190,18 +191,18 @@ def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
     corr_f = (feats @ feats.transpose(1, 2)).requires_grad_(True)
     draw = rng.random((p, p)).astype(np.float32)
     config = DistillConfig(clamp_positive=clamp_positive)
-    ref = distill.reference_pair_loss(member, thresholds, mean_area, corr_f, draw, config)
+    ref = pair_loss.reference_pair_loss(member, thresholds, mean_area, corr_f, draw, config)
     (ref_grad,) = torch.autograd.grad(ref, corr_f)
-    loss, grad, counts = distill.fused_pair_loss(member, thresholds, mean_area, corr_f.detach().numpy(), draw, config)
+    loss, grad, counts = pair_loss.fused_pair_loss(member, thresholds, mean_area, corr_f.detach().numpy(), draw, config)
     assert counts["positive_pairs"] > 0 and counts["negative_pairs"] > 0 and counts["inconsistent"] > 0
     assert loss == pytest.approx(ref.item(), rel=1e-5, abs=1e-7)
     np.testing.assert_allclose(grad, ref_grad.numpy(), rtol=1e-5, atol=1e-8)
     # the autograd Function on the gated features gives the same loss and the chain rule through G G^T
     gated = feats.clone().requires_grad_(True)
-    fn_loss = distill.PairLoss.apply(gated, member, thresholds, mean_area, draw, config, distill._Buffers())
+    fn_loss = pair_loss.PairLoss.apply(gated, member, thresholds, mean_area, draw, config, pair_loss._Buffers())
     (fn_grad,) = torch.autograd.grad(fn_loss, gated)
     ref_g = gated.detach().clone().requires_grad_(True)
-    ref2 = distill.reference_pair_loss(member, thresholds, mean_area, ref_g @ ref_g.transpose(1, 2), draw, config)
+    ref2 = pair_loss.reference_pair_loss(member, thresholds, mean_area, ref_g @ ref_g.transpose(1, 2), draw, config)
     (ref_g_grad,) = torch.autograd.grad(ref2, ref_g)
     assert fn_loss.item() == pytest.approx(ref2.item(), rel=1e-5, abs=1e-7)
     torch.testing.assert_close(fn_grad, ref_g_grad, rtol=1e-4, atol=1e-6)
@@ -209,15 +210,15 @@ def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
 
 def test_unit_rows_matches_torch_normalize_and_its_gradient():
     x = torch.randn(7, 5, dtype=torch.float64, requires_grad=True)
-    torch.autograd.gradcheck(distill.unit_rows, (x,))
-    torch.testing.assert_close(distill.unit_rows(x), torch.nn.functional.normalize(x, dim=-1))
+    torch.autograd.gradcheck(smoothing.unit_rows, (x,))
+    torch.testing.assert_close(smoothing.unit_rows(x), torch.nn.functional.normalize(x, dim=-1))
 
 
 def test_sample_scales_thresholds_and_ranges():
     scales = np.array([0.2, 0.5, 1.0, 2.0])
     rng = np.random.default_rng(0)
     for _ in range(20):
-        t, s = distill.sample_scales(scales, 6, rng)
+        t, s = pair_loss.sample_scales(scales, 6, rng)
         assert t[0] == 4 and t[-1] == 0 and len(t) == 6
         for ti, si in zip(t, s):
             if ti == 4:
@@ -242,12 +243,12 @@ def test_sparse_feature_render_matches_rasterizer(tmp_path):
     K = torch.tensor([[20.0, 0, 12], [0, 20.0, 12], [0, 0, 1]])
     camera = splat.Camera(torch.from_numpy(_look_at(np.array([0.0, -4.0, 0.5]), np.zeros(3))), K, size, size)
     tensors = {"means": means, "quats": quats, "log_scales": log_scales, "opacities": opacities}
-    pixel, gauss, weight = distill.composite_view_weights(tensors, camera, "reference", 0.0)
+    pixel, gauss, weight = view_weights.composite_view_weights(tensors, camera, "reference", 0.0)
     pool = np.arange(size * size)
-    view = distill.pool_weights(pixel, gauss, weight, pool, max_entries=10**6)
+    view = view_weights.pool_weights(pixel, gauss, weight, pool, max_entries=10**6)
     feats = torch.from_numpy(rng.normal(size=(n, 5)).astype(np.float32))
     rows = np.arange(len(pool))
-    out_row, g, w = distill.gather_rows(view, rows)
+    out_row, g, w = view_weights.gather_rows(view, rows)
     sparse = torch.zeros(len(rows), 5).index_add_(0, torch.from_numpy(out_row), feats[g] * torch.from_numpy(w)[:, None])
     projected = splat.project_gaussians(means, quats, log_scales, camera)
     dense = splat.rasterize(projected, opacities, feats, camera, backend="reference").color.reshape(-1, 5)
@@ -258,7 +259,7 @@ def test_pool_weights_keeps_heaviest_entries_per_pixel():
     pixel = np.array([0, 0, 0, 3, 3, 5])
     gauss = np.array([1, 2, 3, 1, 4, 9])
     weight = np.array([0.1, 0.5, 0.3, 0.2, 0.05, 0.9], np.float32)
-    view = distill.pool_weights(pixel, gauss, weight, np.array([0, 3, 4]), max_entries=2)
+    view = view_weights.pool_weights(pixel, gauss, weight, np.array([0, 3, 4]), max_entries=2)
     np.testing.assert_array_equal(view.row_ptr, [0, 2, 4, 4])
     np.testing.assert_array_equal(view.gaussians, [2, 3, 1, 4])
     np.testing.assert_allclose(view.weights, [0.5, 0.3, 0.2, 0.05])
@@ -275,8 +276,8 @@ def test_pool_weights_equals_reference_on_random_triplets(seed):
         weight = (rng.choice([0.1, 0.2, 0.5], n_entries) if trial % 2 == 0 else rng.random(n_entries)).astype(np.float32)
         pool = np.sort(rng.choice(n_pixels + 10, size=int(rng.integers(0, n_pixels + 10)), replace=False))
         max_entries = int(rng.integers(1, 100))  # long rows (> 64 entries) take the merge-sort path
-        fast = distill.pool_weights(pixel, gauss, weight, pool, max_entries)
-        reference = distill.pool_weights_reference(pixel, gauss, weight, pool, max_entries)
+        fast = view_weights.pool_weights(pixel, gauss, weight, pool, max_entries)
+        reference = view_weights.pool_weights_reference(pixel, gauss, weight, pool, max_entries)
         for field in ("pixels", "row_ptr", "gaussians", "weights"):
             np.testing.assert_array_equal(getattr(fast, field), getattr(reference, field), err_msg=field)
             assert getattr(fast, field).dtype == getattr(reference, field).dtype
@@ -290,9 +291,9 @@ def test_covered_pixels_equals_union_of_decoded_masks():
     runs, offsets = pack_masks(masks)
     for subset in ([0], [1, 2], [0, 1, 2, 3], [4], [0, 4]):
         ids = np.array(subset)
-        view = distill.view_masks(runs, offsets, ids, np.arange(len(masks), dtype=float), np.ones(len(masks)))
+        view = mask_bounds.view_masks(runs, offsets, ids, np.arange(len(masks), dtype=float), np.ones(len(masks)))
         expected = np.any([unpack_mask(runs, offsets, int(i), height, width) for i in ids], axis=0).ravel()
-        np.testing.assert_array_equal(distill.covered_pixels(view, height * width), expected)
+        np.testing.assert_array_equal(mask_bounds.covered_pixels(view, height * width), expected)
 
 
 def test_bad_rle_mask_is_named(tmp_path, capsys):
@@ -312,7 +313,7 @@ def test_bag_sum_matches_embedding_bag_and_its_gradient():
     bag_ptr = np.concatenate([[0], np.cumsum(counts)])
     index = rng.integers(0, 40, bag_ptr[-1])
     weight = rng.random(bag_ptr[-1]).astype(np.float32)
-    out = distill.bag_sum(table, bag_ptr, index, weight)
+    out = sparse_rows.bag_sum(table, bag_ptr, index, weight)
     upstream = torch.from_numpy(rng.normal(size=out.shape).astype(np.float32))
     (grad,) = torch.autograd.grad((out * upstream).sum(), table)
     ref_table = table.detach().clone().requires_grad_(True)
@@ -327,7 +328,7 @@ def test_bag_sum_matches_embedding_bag_and_its_gradient():
 
 def test_unique_inverse_equals_numpy_unique():
     values = np.random.default_rng(4).integers(0, 1000, 5000)
-    unique, inverse = distill.unique_inverse(values, 1000)
+    unique, inverse = sparse_rows.unique_inverse(values, 1000)
     ref_unique, ref_inverse = np.unique(values, return_inverse=True)
     np.testing.assert_array_equal(unique, ref_unique)
     np.testing.assert_array_equal(inverse, ref_inverse)
@@ -342,7 +343,7 @@ def test_lazy_adam_equals_sparse_adam():
         embedding.weight.copy_(start)
     sparse_adam = torch.optim.SparseAdam(list(embedding.parameters()), lr=0.01)
     table = start.clone()
-    lazy = distill.LazyAdam(table, lr=0.01)
+    lazy = sparse_rows.LazyAdam(table, lr=0.01)
     for _ in range(5):
         rows = torch.from_numpy(np.sort(rng.choice(30, size=8, replace=False)))
         target = torch.from_numpy(rng.normal(size=(8, 4)).astype(np.float32))
@@ -360,7 +361,7 @@ def test_lazy_adam_equals_sparse_adam():
 
 
 def _run_distill(paths, out, **config):
-    rc = distill.main(
+    rc = stage.main(
         ["--gaussians", str(paths["gaussians"]), "--renders", str(paths["renders"]), "--masks", str(paths["masks"]),
          "--features", str(out), "--config", json.dumps(config)]
     )  # fmt: skip
@@ -376,8 +377,8 @@ def test_two_boxes_features_separate_and_cluster_into_two(tmp_path):
     assert data["features"].shape == (len(box_of), 32) and data["loss"].shape == (TOY["iterations"],)
     np.testing.assert_allclose(np.linalg.norm(data["features"], axis=1), 1.0, atol=1e-4)
     assert data["loss"][-30:].mean() < data["loss"][:30].mean()
-    fine = float(distill.scale_to_quantile(np.array([0.7]), data["scale_quantiles"])[0])
-    gated = distill.gated_features(data, fine)
+    fine = float(scale_gate.scale_to_quantile(np.array([0.7]), data["scale_quantiles"])[0])
+    gated = scale_gate.gated_features(data, fine)
     sim = gated @ gated.T
     same = box_of[:, None] == box_of[None, :]
     assert sim[same].mean() > sim[~same].mean() + 0.3

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pointgs_stages import features3d
+from pointgs_stages.geometry import features3d
 
 
 def _plane(rng, n=2000, z=0.0, noise=0.001):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pointgs_stages import figures, metrics_table
+from pointgs_stages.report import figures, metrics_table
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import write_h5
 

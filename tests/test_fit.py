@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from pointgs_stages import cameras, fit
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.fit import FitConfig, GaussianModel
+from pointgs_stages.fit import consistency, densify, stage, training, views
+from pointgs_stages.fit.config import FitConfig
+from pointgs_stages.fit.model import PARAM_NAMES, GaussianModel, expon_lr, initial_log_scales, voxel_downsample
+from pointgs_stages.geometry import cameras
 from pointgs_stages.io import read_gaussians_ply, write_h5
 from pointgs_stages.splat import Camera, render_gaussians
 
@@ -42,7 +44,7 @@ def tiny_cameras(n_views: int = TINY_VIEWS, size: int = TINY_SIZE) -> tuple[np.n
 
 def render_truth(xyz, rgb, K, world_to_camera, size):
     """Renders opaque ground-truth Gaussians at the points: rgb [V, H, W, 3] u8 and depth [V, H, W] (0 = empty)."""
-    log_scale = fit.initial_log_scales(xyz) + 0.2
+    log_scale = initial_log_scales(xyz) + 0.2
     means = torch.tensor(xyz, dtype=torch.float32)
     quats = torch.tensor([[1.0, 0, 0, 0]]).repeat(len(xyz), 1)
     log_scales = torch.tensor(np.repeat(log_scale[:, None], 3, 1), dtype=torch.float32)
@@ -83,11 +85,11 @@ def tiny_inputs(tmp_path_factory):
 
 
 def test_holdout_split_every_eighth():
-    train, held = fit.holdout_split(17, 8)
+    train, held = views.holdout_split(17, 8)
     assert held.tolist() == [0, 8, 16]
     assert sorted(train.tolist() + held.tolist()) == list(range(17))
-    assert fit.holdout_split(5, 0)[1].size == 0
-    assert fit.holdout_split(1, 8)[0].tolist() == [0]  # a single view trains
+    assert views.holdout_split(5, 0)[1].size == 0
+    assert views.holdout_split(1, 8)[0].tolist() == [0]  # a single view trains
 
 
 def test_consistency_rule_window_of_three():
@@ -97,15 +99,15 @@ def test_consistency_rule_window_of_three():
     contrib[[0, 2, 4, 6, 8], 2] = 1.0  # five views, never adjacent: removed
     contrib[:, 3] = 1e-4  # every view, but below the threshold of the last assertion
     contrib[7:10, 4] = 2.0  # the last three views: kept (runs end at the sequence end)
-    assert fit.consistency_keep(contrib, 3).tolist() == [False, True, False, True, True]
-    assert fit.consistency_keep(contrib, 3, min_contrib=1e-3).tolist() == [False, True, False, False, True]
-    assert fit.consistency_keep(contrib, 2).tolist() == [True, True, False, True, True]
+    assert consistency.consistency_keep(contrib, 3).tolist() == [False, True, False, True, True]
+    assert consistency.consistency_keep(contrib, 3, min_contrib=1e-3).tolist() == [False, True, False, False, True]
+    assert consistency.consistency_keep(contrib, 2).tolist() == [True, True, False, True, True]
 
 
 def test_initial_scale_is_neighbour_spacing():
     g = np.arange(6) * 0.1
     grid = np.stack(np.meshgrid(g, g, g), -1).reshape(-1, 3)
-    log_scale = fit.initial_log_scales(grid)
+    log_scale = initial_log_scales(grid)
     interior = np.all((grid > 0.05) & (grid < 0.45), axis=1)
     np.testing.assert_allclose(np.exp(log_scale[interior]), 0.1, rtol=1e-6)
 
@@ -114,10 +116,10 @@ def test_voxel_downsample_respects_budget():
     rng = np.random.default_rng(0)
     xyz = rng.random((20000, 3))
     rgb = np.repeat(xyz[:, :1], 3, axis=1)  # colour = x, so voxel means keep colour = mean x
-    down_xyz, down_rgb = fit.voxel_downsample(xyz, rgb, 1000)
+    down_xyz, down_rgb = voxel_downsample(xyz, rgb, 1000)
     assert 500 <= len(down_xyz) <= 1000
     np.testing.assert_allclose(down_rgb[:, 0], down_xyz[:, 0], atol=1e-12)
-    same = fit.voxel_downsample(xyz[:10], rgb[:10], 1000)
+    same = voxel_downsample(xyz[:10], rgb[:10], 1000)
     assert same[0] is xyz[:10].base or np.array_equal(same[0], xyz[:10])
 
 
@@ -137,7 +139,7 @@ def test_densify_clones_small_and_splits_large():
     model = _three_gaussians()
     model.exp_avg["means"] += 1.0  # state of survivors must follow them
     grads = torch.tensor([1e-3, 1e-3, 1e-5])  # 0 small+high: clone, 1 large+high: split, 2 low: untouched
-    result = fit.densify_and_prune(model, grads, 2e-4, extent=1.0, percent_dense=0.01, max_gaussians=100,
+    result = densify.densify_and_prune(model, grads, 2e-4, extent=1.0, percent_dense=0.01, max_gaussians=100,
                                    min_opacity=0.005, max_world_scale=None,
                                    generator=torch.Generator().manual_seed(0))  # fmt: skip
     assert (result.cloned, result.split, result.pruned) == (1, 1, 0)
@@ -153,7 +155,7 @@ def test_densify_clones_small_and_splits_large():
     assert torch.all(offsets <= torch.tensor([0.5, 0.1, 0.1]) * 4)  # drawn from the parent's distribution
     assert not torch.allclose(means[3], means[4])
     assert model.exp_avg["means"][:2].eq(1.0).all() and model.exp_avg["means"][2:].eq(0.0).all()
-    assert all(len(model.exp_avg[k]) == 5 and len(model.exp_avg_sq[k]) == 5 for k in fit.PARAM_NAMES)
+    assert all(len(model.exp_avg[k]) == 5 and len(model.exp_avg_sq[k]) == 5 for k in PARAM_NAMES)
 
 
 def test_densify_cap_takes_largest_gradients_and_prunes_transparent():
@@ -161,7 +163,7 @@ def test_densify_cap_takes_largest_gradients_and_prunes_transparent():
     with torch.no_grad():
         model.params["opacity_logits"][2] = -10.0  # transparent: pruned
     grads = torch.tensor([5e-4, 1e-3, 1e-5])
-    result = fit.densify_and_prune(model, grads, 2e-4, 1.0, 0.01, max_gaussians=4, min_opacity=0.005,
+    result = densify.densify_and_prune(model, grads, 2e-4, 1.0, 0.01, max_gaussians=4, min_opacity=0.005,
                                    max_world_scale=None)  # fmt: skip
     assert (result.cloned, result.split, result.pruned) == (0, 1, 1)  # room for one: the larger gradient (split)
     assert len(model) == 3  # small original + 2 children
@@ -169,7 +171,7 @@ def test_densify_cap_takes_largest_gradients_and_prunes_transparent():
 
 def test_densify_prunes_huge_gaussians_after_reset():
     model = _three_gaussians()
-    result = fit.densify_and_prune(model, torch.zeros(3), 2e-4, 1.0, 0.01, 100, 0.005, max_world_scale=0.3)
+    result = densify.densify_and_prune(model, torch.zeros(3), 2e-4, 1.0, 0.01, 100, 0.005, max_world_scale=0.3)
     assert result.pruned == 2 and len(model) == 1
 
 
@@ -178,7 +180,7 @@ def test_adam_moves_against_gradient_and_reset_caps_opacity():
     loss = (model.params["means"] ** 2).sum() + model.params["opacity_logits"].sum()
     loss.backward()
     before = model.params["means"].detach().clone()
-    model.adam_step({k: 0.1 for k in fit.PARAM_NAMES})
+    model.adam_step({k: 0.1 for k in PARAM_NAMES})
     moved = model.params["means"].detach() - before
     assert torch.all(moved[1:, 0] < 0) and torch.allclose(moved[1:, 0], torch.tensor([-0.1, -0.1]), atol=1e-6)
     model.reset_opacity(0.01)
@@ -186,16 +188,16 @@ def test_adam_moves_against_gradient_and_reset_caps_opacity():
 
 
 def test_expon_lr_endpoints():
-    assert fit.expon_lr(0, 100, 1e-2, 1e-4) == pytest.approx(1e-2)
-    assert fit.expon_lr(100, 100, 1e-2, 1e-4) == pytest.approx(1e-4)
-    assert fit.expon_lr(50, 100, 1e-2, 1e-4) == pytest.approx(1e-3)
+    assert expon_lr(0, 100, 1e-2, 1e-4) == pytest.approx(1e-2)
+    assert expon_lr(100, 100, 1e-2, 1e-4) == pytest.approx(1e-4)
+    assert expon_lr(50, 100, 1e-2, 1e-4) == pytest.approx(1e-3)
 
 
 def test_hole_masks_keep_background_and_drop_holes():
     depth = np.zeros((1, 20, 20), np.float32)
     depth[0, 5:15, 5:15] = 1.0
     depth[0, 9, 9] = 0.0  # a one-pixel hole inside the surface
-    mask = fit.fit_masks(depth, 2)[0]
+    mask = views.fit_masks(depth, 2)[0]
     assert not mask[9, 9]  # hole: not fitted
     assert mask[0, 0] and mask[19, 19]  # background far away: fitted
     assert mask[5:15, 5:15].sum() == 99  # all foreground fitted
@@ -213,15 +215,15 @@ def test_fit_tiny_scene_raises_psnr(tiny_inputs, tmp_path):
     config = FitConfig(iterations=100, densify_from=50, densify_until=50, densify_every=50, opacity_reset_every=0,
                        max_gaussians=300, backend="cpu", log_every=50, init_opacity=0.1)  # fmt: skip
     gaussians, metrics = tmp_path / "gaussians.ply", tmp_path / "fit.json"
-    out = fit.run(config, points=points_path, views=views_path, gaussians=gaussians, metrics=metrics)
+    out = stage.run(config, points=points_path, views=views_path, gaussians=gaussians, metrics=metrics)
 
-    view_set = fit.load_views(views_path)
-    xyz, rgb = fit.load_part_points(points_path, view_set.point_index, views_path)
+    view_set = views.load_views(views_path)
+    xyz, rgb = views.load_part_points(points_path, view_set.point_index, views_path)
     initial = GaussianModel.from_points(xyz, rgb, 0, config.init_opacity)
-    cams = [fit.make_camera(w, view_set.K, TINY_SIZE, TINY_SIZE) for w in view_set.world_to_camera]
-    masks = fit.fit_masks(view_set.depth, config.hole_close_px)
-    held = fit.holdout_split(len(view_set), 8)[1]
-    psnr_initial = fit.evaluate(initial, view_set, masks, "cpu", torch.zeros(3), cams).psnr(held)
+    cams = [views.make_camera(w, view_set.K, TINY_SIZE, TINY_SIZE) for w in view_set.world_to_camera]
+    masks = views.fit_masks(view_set.depth, config.hole_close_px)
+    held = views.holdout_split(len(view_set), 8)[1]
+    psnr_initial = training.evaluate(initial, view_set, masks, "cpu", torch.zeros(3), cams).psnr(held)
 
     assert out["psnr_heldout"] > psnr_initial + 6.0  # about 12 dB -> 22 dB
     assert out["psnr_heldout"] > 20.0
@@ -255,10 +257,10 @@ def test_cli_refuses_mismatched_view_counts(tmp_path):
     out = tmp_path / "out"
     argv = ["--points", str(points_path), "--views", str(views_path), "--gaussians", str(out / "g.ply"),
             "--metrics", str(out / "fit.json")]  # fmt: skip
-    assert fit.main(argv) == 2
+    assert stage.main(argv) == 2
     assert not (out / "g.ply").exists() and not (out / "fit.json").exists()
     with pytest.raises(InputError, match=r"views\.h5.*world_to_camera has 9, rgb 10"):
-        fit.load_views(views_path)
+        views.load_views(views_path)
 
 
 def _views_with(tmp_path, world_to_camera=None, point_index=None, K=None, depth=None):
@@ -284,13 +286,13 @@ def test_bad_views_are_refused(tmp_path):
     nan_w2c[1, 0, 0] = np.nan
     _, path = _views_with(tmp_path, world_to_camera=nan_w2c)
     with pytest.raises(InputError, match="views.h5: K or world_to_camera holds NaN"):
-        fit.load_views(path)
+        views.load_views(path)
     _, path = _views_with(tmp_path, depth=np.zeros((4, 16, 17), np.float32))
     with pytest.raises(InputError, match="image size disagrees"):
-        fit.load_views(path)
+        views.load_views(path)
     points, path = _views_with(tmp_path, point_index=np.array([0, 10_000], np.int32))
     with pytest.raises(InputError, match="point_index ranges 0..10000"):
-        fit.load_part_points(points, fit.load_views(path).point_index, path)
+        views.load_part_points(points, views.load_views(path).point_index, path)
 
 
 def test_every_gaussian_behind_the_camera_is_refused(tmp_path):
@@ -298,10 +300,10 @@ def test_every_gaussian_behind_the_camera_is_refused(tmp_path):
     turned = w2c.copy()
     turned[2, 2, :] *= -1  # view 2's z axis reversed: it looks away from the scene
     points, path = _views_with(tmp_path, world_to_camera=turned)
-    view_set = fit.load_views(path)
-    xyz, rgb = fit.load_part_points(points, view_set.point_index, path)
+    view_set = views.load_views(path)
+    xyz, rgb = views.load_part_points(points, view_set.point_index, path)
     with pytest.raises(InputError, match=r"behind the camera in 1 of 4 views \(first: view 2\)"):
-        fit.fit_gaussians(FitConfig(iterations=1, backend="cpu"), view_set, xyz, rgb, source=str(path))
+        training.fit_gaussians(FitConfig(iterations=1, backend="cpu"), view_set, xyz, rgb, source=str(path))
 
 
 def test_config_errors_name_the_key():

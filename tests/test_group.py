@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from pointgs_stages import group
-from pointgs_stages.group import GroupConfig
+from pointgs_stages.group import descriptors as group_descriptors
+from pointgs_stages.group import stage
+from pointgs_stages.group.config import GroupConfig
 from pointgs_stages.io import read_h5, write_h5
 
 
@@ -44,7 +45,7 @@ def _run(paths, out, **config):
         argv += ["--points", str(points)]
     for _, labels in paths:
         argv += ["--point-labels", str(labels)]
-    return group.main(argv + ["--classes", str(out), "--model", str(out.with_name(out.stem + "_model.h5")),
+    return stage.main(argv + ["--classes", str(out), "--model", str(out.with_name(out.stem + "_model.h5")),
                               "--config", json.dumps(config)])
 
 
@@ -104,7 +105,7 @@ def test_bad_inputs(tmp_path, capsys):
     assert _run([(points, labels), (points, labels)], tmp_path / "c.h5") == 2
     assert "given twice" in capsys.readouterr().err
     argv = ["--points", str(points), "--points", str(points), "--point-labels", str(labels)]
-    assert group.main(argv + ["--classes", str(tmp_path / "c.h5"), "--model", str(tmp_path / "m.h5")]) == 2
+    assert stage.main(argv + ["--classes", str(tmp_path / "c.h5"), "--model", str(tmp_path / "m.h5")]) == 2
     assert "pair per scene" in capsys.readouterr().err
     with pytest.raises(Exception, match="feature_weights"):
         GroupConfig(feature_weights={"nope": 1.0})
@@ -122,7 +123,7 @@ def test_context_columns_tell_identical_segments_by_their_surroundings():
     rgb = np.concatenate([np.full((3000, 3), 100), np.full((800, 3), 240), np.tile([220, 20, 20], (400, 1))])
     segments = np.repeat([0, 1, 2, 3], [3000, 400, 400, 400])
     config = GroupConfig(context_scales=[0.4])
-    descriptors, sizes, groups = group.segment_descriptors(xyz, rgb.astype(np.uint8), segments, config)
+    descriptors, sizes, groups = group_descriptors.segment_descriptors(xyz, rgb.astype(np.uint8), segments, config)
     context = np.array(groups) == "context"
     assert context.sum() == 2 * 5  # mean and std of height, |n_up| and Lab at one scale
     own = ~context & ~np.isin(groups, ["verticality", "normals"])  # normals differ slightly near the box
@@ -130,6 +131,6 @@ def test_context_columns_tell_identical_segments_by_their_surroundings():
     # the panel beside the red box sees red around it: its context colour (a*) is far from the other panel's
     assert np.abs(descriptors[1, context] - descriptors[2, context]).max() > 0.1
     # weight 0 builds no context columns at all
-    _, _, groups_off = group.segment_descriptors(xyz, rgb.astype(np.uint8), segments,
+    _, _, groups_off = group_descriptors.segment_descriptors(xyz, rgb.astype(np.uint8), segments,
                                                  GroupConfig(feature_weights={"context": 0.0}))  # fmt: skip
     assert "context" not in groups_off

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pointgs_stages.datasets import S3DIS_CLASSES, SCANNET20_CLASSES
-from pointgs_stages.datasets.synthetic import generate_dataset
+from pointgs_stages.datasets.synthetic.generate import generate_dataset
 from pointgs_stages.ingest import IngestConfig, main
 from pointgs_stages.io import read_h5, write_points_ply
 

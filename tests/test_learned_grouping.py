@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from pointgs_stages import baseline, group, learned_grouping
+from pointgs_stages import baseline
+from pointgs_stages.group import config as group_config
+from pointgs_stages.group import learned as learned_grouping
+from pointgs_stages.group import stage as group_stage
 from pointgs_stages.errors import ConfigError
-from pointgs_stages.learned_grouping import LearnedConfig
+from pointgs_stages.group.learned import LearnedConfig
 
 from test_group import _box_room, _run, _write_scene
 
@@ -61,7 +64,7 @@ def test_pool_mean_matches_reference_values_and_gradients(rows, channels, count)
 
 
 def _voxels(xyz, rgb, segments, config):
-    compact, count = group.compact_segments(segments)
+    compact, count = group_stage.compact_segments(segments)
     return learned_grouping.scene_voxels(xyz, rgb, compact, count, 0.05, 16, 2, config)
 
 
@@ -101,7 +104,7 @@ def test_learned_config_refuses_bad_values():
     with pytest.raises(ConfigError, match="group.learned.pool_scales"):
         LearnedConfig(pool_scales=[0.3, -1.0])
     with pytest.raises(ConfigError, match="group.method"):
-        group.GroupConfig(method="spectral")
+        group_config.GroupConfig(method="spectral")
 
 
 def test_group_stage_learned_writes_classes_and_checkpoint(tmp_path, capsys):

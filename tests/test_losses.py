@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from pointgs_stages import losses
+from pointgs_stages.fit import losses
 
 
 def _ssim_brute_force(x: np.ndarray, y: np.ndarray, size: int = 11, sigma: float = 1.5) -> np.ndarray:

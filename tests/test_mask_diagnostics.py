@@ -10,7 +10,7 @@ import pytest
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.h5 import write_h5
 from pointgs_stages.io.masks import pack_masks
-from pointgs_stages.mask_diagnostics import MaskDiagnosticsConfig, main, mask_purities, run
+from pointgs_stages.report.mask_diagnostics import MaskDiagnosticsConfig, main, mask_purities, run
 
 H, W = 10, 12
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pointgs_stages import partition, project
-from pointgs_stages.cameras import intrinsics, look_at, surround_trajectory
+from pointgs_stages.geometry.cameras import intrinsics, look_at, surround_trajectory
 from pointgs_stages.io import read_h5, write_h5
 from pointgs_stages.project import ProjectConfig
 

@@ -12,34 +12,28 @@ import pytest
 
 from pointgs_stages.cli import config_from_dict
 from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.geometry.cameras import backproject, camera_to_world
 from pointgs_stages.io.h5 import read_h5, write_h5
-from pointgs_stages.segment import (
-    MaskFile,
-    SegmentConfig,
-    backproject,
-    camera_to_world,
-    depth_normals,
-    depth_normals_fast,
-    edge_features,
-    edge_weights_reference,
+from pointgs_stages.segment.config import SegmentConfig, valid_pixels
+from pointgs_stages.segment.depth_geometry import depth_normals, depth_normals_fast
+from pointgs_stages.segment.felzenszwalb import (
     felzenszwalb_levels,
     felzenszwalb_levels_reference,
+    merge_regions,
+    merge_regions_reference,
+    region_boundaries,
+)
+from pointgs_stages.segment.graph_masker import (
+    edge_features,
+    edge_weights_reference,
     graph_edges,
     graph_partitions,
     graph_view_masks,
-    load_view_masks,
-    main,
-    make_sam_generator,
-    mask_scale,
-    merge_regions,
-    merge_regions_reference,
-    partition_scales,
-    partition_scales_fast,
-    region_boundaries,
-    run,
-    sam_view_masks,
-    valid_pixels,
 )
+from pointgs_stages.segment.mask_scales import mask_scale, partition_scales, partition_scales_fast
+from pointgs_stages.segment.masks_file import MaskFile, load_view_masks
+from pointgs_stages.segment.sam import make_sam_generator, sam_view_masks
+from pointgs_stages.segment.stage import main, run
 
 # ------------------------------------------------------------------------------------------------------------
 # A tiny ray caster of axis-aligned boxes (world z up), standing in for the render stage.

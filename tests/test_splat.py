@@ -388,7 +388,7 @@ def test_project_gaussians_dispatch():
 
 
 def test_radix_argsort_is_a_stable_argsort():
-    from pointgs_stages.splat.cpu import _stable_argsort
+    from pointgs_stages.splat.cpu_binning import _stable_argsort
 
     rng = np.random.default_rng(0)
     keys = np.concatenate([rng.normal(size=3000) * 10, rng.uniform(0.5, 9, 2000).astype(np.float32)])

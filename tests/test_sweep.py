@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from pointgs_stages import sweep
+from pointgs_stages.report import sweep
 from pointgs_stages.errors import InputError
 
 

@@ -10,14 +10,8 @@ import pytest
 
 from pointgs_stages.datasets import S3DIS_CLASSES, discover_scenes, read_scene
 from pointgs_stages.datasets.s3dis import read_points_txt
-from pointgs_stages.datasets.synthetic import (
-    format_rows,
-    format_rows_reference,
-    generate_dataset,
-    main,
-    room_size,
-    scene_ids,
-)
+from pointgs_stages.datasets.synthetic.generate import generate_dataset, main, room_size, scene_ids
+from pointgs_stages.datasets.synthetic.text_format import format_rows, format_rows_reference
 from pointgs_stages.errors import ConfigError
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from pointgs_stages import project_labels, vote
+from pointgs_stages.ablation import project_labels, vote
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5
 from pointgs_stages.io.masks import rle_encode
-from pointgs_stages.vote import (
+from pointgs_stages.ablation.vote import (
     ViewVotes,
     VoteConfig,
     collect_votes,

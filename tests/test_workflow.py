@@ -21,18 +21,18 @@ REPO = Path(__file__).resolve().parents[1]
 STAGE_CONFIGS = {
     "partition": ("partition", "PartitionConfig"),
     "project": ("project", "ProjectConfig"),
-    "fit": ("fit", "FitConfig"),
+    "fit": ("fit.config", "FitConfig"),
     "render": ("render", "RenderConfig"),
-    "segment": ("segment", "SegmentConfig"),
-    "distill": ("distill", "DistillConfig"),
+    "segment": ("segment.config", "SegmentConfig"),
+    "distill": ("distill.config", "DistillConfig"),
     "cluster": ("cluster", "ClusterConfig"),
-    "vote": ("vote", "VoteConfig"),
+    "vote": ("ablation.vote", "VoteConfig"),
     "align": ("align", "AlignConfig"),
     "transfer": ("transfer", "TransferConfig"),
-    "group": ("group", "GroupConfig"),
+    "group": ("group.config", "GroupConfig"),
     "evaluate": ("evaluate", "EvaluateConfig"),
     "baseline": ("baseline", "BaselineConfig"),
-    "figures": ("figures", "FiguresConfig"),
+    "figures": ("report.figures", "FiguresConfig"),
 }
 
 

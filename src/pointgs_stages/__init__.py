@@ -1,9 +1,11 @@
 """PointGS: unsupervised 3D point cloud segmentation through 3D Gaussian Splatting.
 
-One module per paper stage (``project``, ``fit``, ``render``, ``segment``, ``distill``, ``cluster``, ``group``,
-``align``, ``transfer``, ``evaluate``) plus ``datasets`` (ingest), ``baseline``, the rasterizer backends in
-``splat`` and the artifact readers/writers in ``io``. Every stage module is runnable as
-``python -m pointgs_stages.<stage>``.
+One module or package per stage, in data-flow order: ``ingest``, ``partition``, ``project``, ``fit``, ``render``,
+``segment``, ``distill``, ``cluster``, ``align``, ``transfer``, ``group``, ``evaluate``, and the geometric
+``baseline``; each runs as ``python -m pointgs_stages.<stage>``. Below them: ``geometry`` (camera maths, point-cloud
+geometry), ``splat`` (rasterizer backends), ``datasets`` (readers, the synthetic generator), ``io`` (artifacts),
+``cli``, ``provenance``, ``errors``. Above them: ``report`` (figures, tables) and ``ablation`` (Table 6's extra
+paths). ``docs/ARCHITECTURE.md`` draws the layers and where new code goes.
 """
 
 import os

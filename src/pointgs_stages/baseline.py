@@ -4,14 +4,14 @@ No 2D priors, no learning, no ground truth. Per scene:
 
 1. Voxel grid (``voxel_size``): every point falls in one voxel; a voxel carries its points' centroid and mean
    CIE Lab colour.
-2. Voxel normals by PCA of the ``normal_k`` nearest voxels (:func:`pointgs_stages.features3d.local_pca`).
+2. Voxel normals by PCA of the ``normal_k`` nearest voxels (:func:`pointgs_stages.geometry.features3d.local_pca`).
 3. Superpoints: Felzenszwalb-Huttenlocher graph segmentation (as the ScanNet segmentator, on a kNN graph of the
    voxels instead of mesh edges). Edge weight = ``1 - |n_i . n_j|`` (normal change) + ``colour_weight *
    ||Lab_i - Lab_j|| / 100`` (colour change); two regions merge when the edge is no heavier than either region's
    internal difference plus ``threshold / size``; regions under ``min_superpoint_voxels`` are then merged into a
    neighbour. Each point takes its voxel's superpoint.
 4. Robust floor and ceiling from the histogram of z weighted by ``|n_z|``
-   (:func:`pointgs_stages.features3d.estimate_floor_ceiling`).
+   (:func:`pointgs_stages.geometry.features3d.estimate_floor_ceiling`).
 5. Handcrafted per-superpoint features: verticality of the superpoint's own normal and mean per-voxel ``|n_z|``,
    height of its centroid, bottom and top normalised between floor and ceiling, Lab colour, planarity, log
    extents. Standardised over the whole dataset, then scaled by ``feature_weights``.
@@ -41,12 +41,13 @@ from typing import Literal, Sequence
 import numpy as np
 from numba import njit
 
-from pointgs_stages import features3d
-from pointgs_stages.features3d import voxelise
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
-from pointgs_stages.io import read_h5, write_h5
-from pointgs_stages.learned_grouping import LearnedConfig, learned_grouping, scene_voxels
+from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.features3d import voxelise
+from pointgs_stages.io import write_h5
+from pointgs_stages.io.points import read_points
+from pointgs_stages.group.learned import LearnedConfig, learned_grouping, scene_voxels
 
 log = logging.getLogger("pointgs.baseline")
 
@@ -83,7 +84,7 @@ class BaselineConfig:
         seed: random seed of k-means.
         up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
         grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
-            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.learned_grouping`, on these
+            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.group.learned`, on these
             superpoints; with it, the baseline against PointGS measures what PointGS's segments contribute).
         learned: parameters of the learned grouping (the workflow passes the group stage's ``learned``).
     """
@@ -372,7 +373,7 @@ def cluster_superpoints(
 
     Returns:
         ``(class per superpoint in 0..num_classes-1 [S] int64, model)``
-        (:func:`pointgs_stages.features3d.kmeans_of_feature_groups`).
+        (:func:`pointgs_stages.geometry.features3d.kmeans_of_feature_groups`).
     """
     return features3d.kmeans_of_feature_groups(
         features, sizes, groups, {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}, config.num_classes,
@@ -392,7 +393,7 @@ def segment_dataset(
 
     Returns:
         ``(per scene (pred [N_s] int32 in 0..K-1, superpoints [N_s] int32), model)``: the model is the grouping's
-        (:func:`cluster_superpoints` or :func:`pointgs_stages.learned_grouping.learned_grouping`).
+        (:func:`cluster_superpoints` or :func:`pointgs_stages.group.learned.learned_grouping`).
     """
     if not scenes:
         raise ValueError("no scene given")
@@ -430,23 +431,6 @@ def segment_dataset(
 
 # ---------------------------------------------------------------------------------------------------------------
 # stage
-
-
-def read_points(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
-    """Reads one ``points.h5`` (stage ingest): ``(scene, xyz [N, 3] f64, rgb [N, 3] u8)``."""
-    data, attrs = read_h5(path, "ingest", ["xyz", "rgb"])
-    xyz = np.asarray(data["xyz"], np.float64)
-    rgb = np.asarray(data["rgb"])
-    if xyz.ndim != 2 or xyz.shape[1] != 3 or rgb.shape != xyz.shape:
-        raise InputError(f"{path}: xyz {xyz.shape} / rgb {rgb.shape} are not both [N, 3]")
-    if len(xyz) == 0:
-        raise InputError(f"{path}: the point cloud is empty")
-    if not np.isfinite(xyz).all():
-        raise InputError(f"{path}: xyz holds non-finite coordinates")
-    if rgb.dtype != np.uint8:
-        rgb = np.clip(rgb, 0, 255).astype(np.uint8)
-    scene = str(attrs.get("scene", path.parent.name))
-    return scene, xyz, rgb
 
 
 def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path, model: Path) -> None:

@@ -2,7 +2,7 @@
 
 1. Each Gaussian's distilled feature is gated at ``scale_gate`` (a scale quantile in [0, 1]: the paper uses 0.4
    on S3DIS and 0.3 on ScanNet; the workflow sets it per dataset) and L2-normalised again
-   (:func:`pointgs_stages.distill.gated_features`).
+   (:func:`pointgs_stages.distill.scale_gate.gated_features`).
 2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 10,
    ``cluster_selection_epsilon`` 0.01, as SAGA; refitted with epsilon 0 where scikit-learn's epsilon code hits its
    NumPy-2 bug, see :func:`run_hdbscan`) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from pointgs_stages.cli import config_to_dict, run_stage
-from pointgs_stages.distill import gated_features
+from pointgs_stages.distill.scale_gate import gated_features
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, read_h5, write_h5
 
@@ -56,7 +56,7 @@ class ClusterConfig:
         max_samples_count: At most this many samples (None: no cap); bounds HDBSCAN's time on huge scenes.
         seed: Seed of the subset.
         method: Which labeller the workflow's cluster rule runs: ``affinity`` (this module: HDBSCAN on the distilled
-            features) or ``vote`` (:mod:`pointgs_stages.vote`, direct multi-view mask voting without features, the
+            features) or ``vote`` (:mod:`pointgs_stages.ablation.vote`, direct multi-view mask voting without features, the
             ablation rows before "+ affinity features"; its parameters are the ``vote`` section).
     """
 
@@ -182,7 +182,7 @@ def cluster_features(features: np.ndarray, config: ClusterConfig) -> tuple[np.nd
 def run(config: ClusterConfig, threads: int, features: Path, gaussians: Path, labels: Path) -> None:
     """Clusters Gaussians by their scale-gated affinity features with HDBSCAN; writes one segment id each."""
     if config.method != "affinity":
-        raise ConfigError("config key cluster.method: vote is run by pointgs_stages.vote, not by the cluster module")
+        raise ConfigError("config key cluster.method: vote is run by pointgs_stages.ablation.vote, not by the cluster module")
     start = time.perf_counter()
     data, _ = read_h5(features, "distill", ["features", "gate_weight", "gate_bias"])
     cloud = read_gaussians_ply(gaussians)

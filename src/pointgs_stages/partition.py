@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pointgs_stages.cameras import check_points
+from pointgs_stages.geometry.cameras import check_points
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.io import read_h5, write_h5

@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from pointgs_stages.cameras import camera_centers, check_points, make_trajectory
+from pointgs_stages.geometry.cameras import camera_centers, check_points, make_trajectory
 from pointgs_stages.cli import Progress, config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import atomic_path, read_h5, write_h5
@@ -522,7 +522,7 @@ def trajectory_for_part(xyz: np.ndarray, config: ProjectConfig, description: dic
         description: the part's dict from parts.h5's ``parts`` attribute.
 
     Returns:
-        ``(K, world_to_camera, info)`` as :func:`~pointgs_stages.cameras.make_trajectory`.
+        ``(K, world_to_camera, info)`` as :func:`~pointgs_stages.geometry.cameras.make_trajectory`.
     """
     start = description.get("elevation_start_deg")
     end = description.get("elevation_end_deg")

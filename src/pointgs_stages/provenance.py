@@ -2,7 +2,8 @@
 
 Snakemake reruns a rule when its ``script:`` changes, not when a module the rule calls changes. Each rule therefore
 carries, among its params, :func:`module_hash` of its stage module: a hash over the module's source and, transitively,
-every ``pointgs_stages`` module it imports. Editing ``splat/cpu.py`` changes the hash of ``fit``, ``render`` and
+every ``pointgs_stages`` module it imports. A stage that is a package (``segment/``, ``distill/``) is hashed over all
+of its modules, whether or not its ``__init__`` imports them. Editing ``splat/cpu.py`` changes the hash of ``fit``, ``render`` and
 ``distill`` (which import it) and nothing else, so ``snakemake`` plans exactly those stages and what depends on them.
 """
 
@@ -31,6 +32,8 @@ def _module_file(name: str) -> Path | None:
 
 
 def _imports(path: Path, module: str) -> set[str]:
+    """The ``pointgs_stages`` modules that ``module`` (source ``path``) imports anywhere: at the top, inside
+    functions or under ``TYPE_CHECKING``."""
     tree = ast.parse(path.read_text(), str(path))
     is_package = path.name == "__init__.py"
     found: set[str] = set()
@@ -51,6 +54,30 @@ def _imports(path: Path, module: str) -> set[str]:
     return {name for name in found if _module_file(name) is not None}
 
 
+def imports_of(module: str) -> set[str]:
+    """The package modules that ``module`` imports directly (what :func:`module_hash` follows, and the layout test
+    checks for circles and for imports against the data flow)."""
+    path = _module_file(module)
+    if path is None:
+        raise ValueError(f"no module {module} in {PACKAGE_DIR}")
+    return _imports(path, module)
+
+
+def package_modules(module: str) -> list[str]:
+    """Every module inside package ``module`` (recursively; ``__main__`` included); [] when it is a plain module."""
+    path = _module_file(module)
+    if path is None or path.name != "__init__.py":
+        return []
+    found = []
+    for source in sorted(path.parent.rglob("*.py")):
+        parts = source.relative_to(path.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if parts:
+            found.append(".".join((module, *parts)))
+    return found
+
+
 @lru_cache(maxsize=None)
 def module_hash(module: str) -> str:
     """SHA-256 (first 16 hex digits) over the sources of ``module`` and the package modules it imports.
@@ -61,7 +88,7 @@ def module_hash(module: str) -> str:
     if not module.startswith(PACKAGE):
         module = f"{PACKAGE}.{module}"
     seen: dict[str, Path] = {}
-    todo = [module]
+    todo = [module] + package_modules(module)
     while todo:
         name = todo.pop()
         path = _module_file(name)

@@ -6,7 +6,7 @@
 With ``--views`` the cameras (K, world_to_camera, image size) are those of the project stage, so the dense renders
 line up pixel for pixel with the sparse projections they replace downstream. Without it (Gaussians trained
 elsewhere, e.g. a user's 3D-GS ``point_cloud.ply`` that comes with no cameras), cameras are placed around the
-Gaussian centres with :func:`pointgs_stages.cameras.make_trajectory` and the project configuration nested here as
+Gaussian centres with :func:`pointgs_stages.geometry.cameras.make_trajectory` and the project configuration nested here as
 ``trajectory`` (a dict with the keys of the project stage's config).
 
 Colour: SH coefficients are evaluated per view (view-dependent colour, as the trainer renders) up to the file's
@@ -29,7 +29,8 @@ import torch.nn.functional as F
 
 from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.fit import GaussianModel, check_cameras, check_in_front, make_camera
+from pointgs_stages.fit.model import GaussianModel
+from pointgs_stages.fit.views import check_cameras, check_in_front, make_camera
 from pointgs_stages.io import GaussianCloud, atomic_path, read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.render")
@@ -108,7 +109,7 @@ def cameras_from_views(path: Path) -> Cameras:
 
 def cameras_from_trajectory(means: np.ndarray, project_section: dict) -> Cameras:
     """Places the project stage's trajectory around Gaussian centres (no views.h5 given)."""
-    from pointgs_stages.cameras import make_trajectory
+    from pointgs_stages.geometry.cameras import make_trajectory
     from pointgs_stages.project import ProjectConfig
 
     project_config = config_from_dict(ProjectConfig, project_section, "render.trajectory")

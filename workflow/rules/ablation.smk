@@ -1,9 +1,9 @@
 # The paper's ablation (Table 6): config/ablation.yaml lists the rows, each a variant (common.smk) of the dataset.
 #   snakemake -j2 results/tiny/ablation.tsv
-# Needs sweep.smk (variant_of, _read_yaml, _split_key; the table is written by pointgs_stages.sweep).
+# Needs sweep.smk (variant_of, _read_yaml, _split_key; the table is written by pointgs_stages.report.sweep).
 #
 # The projection-only row has no 3D-GS: views.h5 -> view_masks.h5 (the segment stage on the projected point images)
-# -> projection_labels.h5 (pointgs_stages.project_labels: labels through the visible-point index, merged across views
+# -> projection_labels.h5 (pointgs_stages.ablation.project_labels: labels through the visible-point index, merged across views
 # by the vote stage's rule) -> results/{ds}/projection/classes.h5 (group) -> results/{ds}/projection/miou.json.
 # Its artifacts live in the canonical directory of that chain: only overrides of its own stages count.
 
@@ -70,7 +70,7 @@ rule ablation:
                 "rows": [{"label": r["label"], "values": r["values"]} for r in ablation_rows(w.ds)[1]],
             }
         ),
-        code=code("sweep"),
+        code=code("report.sweep"),
     log:
         "logs/{ds}/ablation.log",
     benchmark:
@@ -80,7 +80,7 @@ rule ablation:
         mem_mb=1000,
         runtime=5,
     shell:
-        "{PY}.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+        "{PY}.report.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
 
 
 # ---------------------------------------------------------------- the projection-only path
@@ -127,7 +127,7 @@ rule project_labels:
         + " "
         + cli_flags(output, ["point_labels"]),
         cfg=lambda w: stage_json(w.ds, "vote"),
-        code=code("project_labels"),
+        code=code("ablation.project_labels"),
     log:
         log_path("project_labels"),
     benchmark:
@@ -138,7 +138,7 @@ rule project_labels:
         runtime=20,
     # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
-        "{PY}.project_labels {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
+        "{PY}.ablation.project_labels {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
 
 
 rule group_projection:

@@ -232,7 +232,7 @@ def scenes(ds):
     if base not in _SCENES:
         settings = dataset(base)
         if settings["format"] == "synthetic":
-            from pointgs_stages.datasets.synthetic import scene_ids
+            from pointgs_stages.datasets.synthetic.generate import scene_ids
 
             synthetic = settings.get("synthetic", {})
             _SCENES[base] = scene_ids(synthetic.get("rooms"), synthetic.get("preset", "default"))

@@ -31,6 +31,11 @@ def cluster_method(w):
     return stage_config(w.ds, "cluster").get("method", "affinity")
 
 
+def cluster_module(w):
+    """The module the cluster rule runs: HDBSCAN on the features, or the ablation's direct mask voting."""
+    return "ablation.vote" if cluster_method(w) == "vote" else "cluster"
+
+
 def cluster_inputs(w):
     # cluster.method=vote (ablation): labels from the masks directly, so distill is not run for such variants
     inputs = {"gaussians": gaussians_ply(w.ds, w.sc, w.p)}
@@ -48,12 +53,12 @@ rule cluster:
     output:
         labels="results/{ds}/{sc}/{p}/gaussian_labels.h5",
     params:
-        module=lambda w: "vote" if cluster_method(w) == "vote" else "cluster",
+        module=lambda w: cluster_module(w),
         files=lambda w, input, output: cli_flags(input, ["features", "gaussians", "renders", "masks"])
         + " "
         + cli_flags(output, ["labels"]),
         cfg=lambda w: stage_json(w.ds, "vote" if cluster_method(w) == "vote" else "cluster"),
-        code=lambda w: code("vote" if cluster_method(w) == "vote" else "cluster"),
+        code=lambda w: code(cluster_module(w)),
     log:
         log_path("cluster", per_part=True),
     benchmark:

@@ -35,7 +35,7 @@ rule figures_scene:
         ),
     params:
         cfg=lambda w: json.dumps({**config.get("figures", {}), "method": FIGURE_METHODS[w.method]}, sort_keys=True),
-        code=code("figures"),
+        code=code("report.figures"),
     wildcard_constraints:
         method="pointgs|baseline",
     log:
@@ -47,7 +47,7 @@ rule figures_scene:
         mem_mb=4000,
         runtime=10,
     shell:
-        "{PY}.figures --points {input.points} --gt {input.gt} --classes {input.classes} --metrics {input.metrics}"
+        "{PY}.report.figures --points {input.points} --gt {input.gt} --classes {input.classes} --metrics {input.metrics}"
         " --figure {output.figure} --config {params.cfg:q} --threads {threads} --log {log}"
 
 
@@ -78,7 +78,7 @@ rule metrics_table:
     params:
         cfg=lambda w: json.dumps({"dataset": w.ds}),
         fit_flags=lambda w, input: " ".join(f"--fit {shlex.quote(f)}" for f in input.fit),
-        code=code("metrics_table"),
+        code=code("report.metrics_table"),
     log:
         "logs/{ds}/metrics_table.log",
     benchmark:
@@ -88,7 +88,7 @@ rule metrics_table:
         mem_mb=1000,
         runtime=5,
     shell:
-        "{PY}.metrics_table --metrics {input.metrics} --baseline {input.baseline} {params.fit_flags}"
+        "{PY}.report.metrics_table --metrics {input.metrics} --baseline {input.baseline} {params.fit_flags}"
         " --table {output.table} --summary {output.summary} --config {params.cfg:q} --log {log}"
 
 

@@ -38,7 +38,7 @@ rule mask_diagnostics:
     output:
         report="results/{ds}/{sc}/{p}/mask_diagnostics.json",
     params:
-        code=code("mask_diagnostics"),
+        code=code("report.mask_diagnostics"),
     log:
         log_path("mask_diagnostics", per_part=True),
     benchmark:
@@ -48,5 +48,5 @@ rule mask_diagnostics:
         mem_mb=4000,
         runtime=10,
     shell:
-        "{PY}.mask_diagnostics --masks {input.masks} --views {input.views} --gt {input.gt}"
+        "{PY}.report.mask_diagnostics --masks {input.masks} --views {input.views} --gt {input.gt}"
         " --report {output.report} --log {log}"

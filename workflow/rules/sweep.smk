@@ -117,7 +117,7 @@ rule sweep:
             }
         ),
         files=lambda w, input: cli_flags(input, ["metrics", "baseline"]),
-        code=code("sweep"),
+        code=code("report.sweep"),
     log:
         "logs/{ds}/sweep/{name}.log",
     benchmark:
@@ -127,7 +127,7 @@ rule sweep:
         mem_mb=1000,
         runtime=5,
     shell:
-        "{PY}.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
+        "{PY}.report.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
 
 
 # The seed sweeps whose spreads the decomposition puts side by side: the whole pipeline, then one stage at a time.
@@ -144,7 +144,7 @@ rule seed_spread:
         spread="results/{ds}/sweeps/seed_spread.tsv",
     params:
         cfg=json.dumps({"names": SEED_SWEEPS}),
-        code=code("sweep"),
+        code=code("report.sweep"),
     log:
         "logs/{ds}/sweep/seed_spread.log",
     benchmark:
@@ -154,4 +154,4 @@ rule seed_spread:
         mem_mb=500,
         runtime=5,
     shell:
-        "{PY}.sweep spread --tables {input.tables} --spread {output.spread} --config {params.cfg:q} --log {log}"
+        "{PY}.report.sweep spread --tables {input.tables} --spread {output.spread} --config {params.cfg:q} --log {log}"

@@ -625,14 +625,14 @@ properties:
         - vote
         default: affinity
         description: 'labeller of the cluster rule: affinity (HDBSCAN on the distilled features, PointGS) or vote (direct
-          multi-view mask voting, pointgs_stages.vote, no distill; the ablation rows before "+ affinity features"; its parameters
+          multi-view mask voting, pointgs_stages.ablation.vote, no distill; the ablation rows before "+ affinity features"; its parameters
           are the vote section).'
   vote:
     type: object
     additionalProperties: false
     default: {}
-    description: Direct multi-view mask voting (pointgs_stages.vote), used by cluster.method=vote and by the projection-only
-      ablation path (pointgs_stages.project_labels).
+    description: Direct multi-view mask voting (pointgs_stages.ablation.vote), used by cluster.method=vote and by the projection-only
+      ablation path (pointgs_stages.ablation.project_labels).
     properties:
       level:
         type: integer
@@ -1031,7 +1031,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: Pictures of the segmented clouds for the report (pointgs_stages.figures).
+    description: Pictures of the segmented clouds for the report (pointgs_stages.report.figures).
     properties:
       method:
         type: string

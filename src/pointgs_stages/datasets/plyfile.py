@@ -11,8 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.datasets import Scene, check_points
-from pointgs_stages.datasets.scannet import require_properties
+from pointgs_stages.datasets.scene import Scene, check_points, require_properties
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.ply import read_ply
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.datasets import S3DIS_CLASSES, Scene, check_points, remap_labels
+from pointgs_stages.datasets.scene import S3DIS_CLASSES, Scene, check_points, remap_labels
 from pointgs_stages.errors import InputError
 
 

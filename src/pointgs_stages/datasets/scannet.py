@@ -15,7 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.datasets import SCANNET20_CLASSES, SCANNET20_NYU40_IDS, Scene, check_points, remap_labels
+from pointgs_stages.datasets.scene import (
+    SCANNET20_CLASSES,
+    SCANNET20_NYU40_IDS,
+    Scene,
+    check_points,
+    remap_labels,
+    require_properties,
+)
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.ply import read_ply
 
@@ -28,14 +35,6 @@ def nyu40_to_scannet20(nyu40: np.ndarray) -> np.ndarray:
     nyu40 = np.asarray(nyu40, dtype=np.int64)
     valid = (nyu40 >= 0) & (nyu40 <= 40)
     return np.where(valid, _NYU40_TO_SCANNET20[np.where(valid, nyu40, 0)], -1).astype(np.int32)
-
-
-def require_properties(vertices: np.ndarray, names: list[str], path: Path) -> None:
-    """Raises InputError naming ``path`` when a vertex property is missing."""
-    have = list(vertices.dtype.names or ())
-    missing = [n for n in names if n not in have]
-    if missing:
-        raise InputError(f"{path}: PLY vertex element lacks properties {missing} (has {have})")
 
 
 def read_scannet_scene(root: Path, scene_id: str, class_names: list[str]) -> Scene:

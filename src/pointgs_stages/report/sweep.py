@@ -10,7 +10,7 @@ the non-seed values; ``""`` for a pure seed sweep). Every setting with two or mo
 mean with its std as an error bar and the single repeats as dots. One run of a clustering pipeline proves little:
 compare settings by these rows.
 
-``python -m pointgs_stages.sweep --metrics a/miou.json --metrics b/miou.json [--baseline a/baseline/miou.json ...]
+``python -m pointgs_stages.report.sweep --metrics a/miou.json --metrics b/miou.json [--baseline a/baseline/miou.json ...]
 --table sweep.tsv --plot sweep.png --config '{"name": "scale_gate", "rows": [{"label": "0.2", "values":
 {"cluster.scale_gate": 0.2}, "setting": "0.2"}, ...]}'``
 """
@@ -303,7 +303,7 @@ def run_spread(config: SpreadConfig, threads: int, tables: list[Path], spread: P
 
 
 def main(argv=None) -> int:
-    """``python -m pointgs_stages.sweep`` (a table) or ``python -m pointgs_stages.sweep spread`` (the seed spread)."""
+    """``python -m pointgs_stages.report.sweep`` (a table) or ``python -m pointgs_stages.report.sweep spread`` (the seed spread)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["spread"]:
         return run_stage("sweep", run_spread, SpreadConfig, inputs=["tables"], outputs=["spread"], argv=argv[1:],

@@ -6,14 +6,14 @@ point_labels.h5`` (stage ``transfer``, the transfer stage's layout, so group and
 Each part's masks on its projected point images are lifted to the points through the visible-point index
 (views.h5 ``index``): every pixel votes for the mask under it on behalf of the point it shows. The views' masks are
 merged into 3D segments and each point takes its segment's majority vote with exactly the rule the ``vote`` stage
-applies to Gaussians (:func:`pointgs_stages.vote.vote_labels`, points as the elements). Points seen in no view (or
+applies to Gaussians (:func:`pointgs_stages.ablation.vote.vote_labels`, points as the elements). Points seen in no view (or
 left in a dissolved segment) take the label of their nearest labelled point of the same part. Segment ids become
 scene-unique by offsetting each part's labels by the sum of ``max label + 1`` over the parts before it, as transfer
 does.
 
 CLI::
 
-    python -m pointgs_stages.project_labels --points points.h5 --views p0/views.h5 --views p1/views.h5 \
+    python -m pointgs_stages.ablation.project_labels --points points.h5 --views p0/views.h5 --views p1/views.h5 \
         --masks p0/view_masks.h5 --masks p1/view_masks.h5 --point-labels projection_labels.h5 --config '{}'
 """
 
@@ -29,7 +29,7 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import open_h5, read_h5, write_h5
-from pointgs_stages.vote import VoteConfig, collect_votes, fill_nearest, point_contributions, views_with_masks, vote_labels
+from pointgs_stages.ablation.vote import VoteConfig, collect_votes, fill_nearest, point_contributions, views_with_masks, vote_labels
 
 log = logging.getLogger("pointgs.project_labels")
 
@@ -47,7 +47,7 @@ def label_part(views: Path, masks: Path, xyz: np.ndarray, config: VoteConfig) ->
         ``(point_index, labels, stats)``: the part's scene point indices [M], their labels ``0..n-1`` [M] int32,
         and the voting statistics.
     """
-    from pointgs_stages.segment import MaskFile
+    from pointgs_stages.segment.masks_file import MaskFile
 
     with open_h5(views, "project") as f:
         point_index = f["point_index"][()].astype(np.int64)
@@ -100,7 +100,7 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pointgs_stages.project_labels --points P --views V... --masks M... --point-labels L``."""
+    """``python -m pointgs_stages.ablation.project_labels --points P --views V... --masks M... --point-labels L``."""
     return run_stage(
         "vote", run, VoteConfig, inputs=["points", "views", "masks"], outputs=["point_labels"], argv=argv,
         multi=["views", "masks"],

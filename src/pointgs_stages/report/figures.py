@@ -12,7 +12,7 @@ stray points). With the default 0.8 the ceiling and the top fifth of the walls g
 footprints stay visible. The height axis is ``up_axis`` (``z`` for S3DIS, ScanNet and the synthetic rooms).
 
 Rendering reuses the projection stage's point z-buffer (:func:`pointgs_stages.project.render_depth_index`, discs of
-``splat_scale`` times the local point spacing) and the cameras of :mod:`pointgs_stages.cameras`, so a picture shows
+``splat_scale`` times the local point spacing) and the cameras of :mod:`pointgs_stages.geometry.cameras`, so a picture shows
 the cloud the way the views of the ``project`` stage do.
 """
 
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.cameras import check_points, intrinsics, look_at, resolve_up
+from pointgs_stages.geometry.cameras import check_points, intrinsics, look_at, resolve_up
 from pointgs_stages.cli import run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.evaluate import read_classes, read_gt

@@ -5,7 +5,7 @@ segment its 2D masks vote for. One merging function serves both element sources:
 
 * Gaussians (``cluster.method: vote``): in each view a Gaussian's mask is the one that holds the largest share of its
   compositing weights ``w = alpha T`` (``splat.composite_weights``) over that view's pixels;
-* points (the "projection only" row, :mod:`pointgs_stages.project_labels`): a point's mask is the one under the
+* points (the "projection only" row, :mod:`pointgs_stages.ablation.project_labels`): a point's mask is the one under the
   pixels where it is the visible point (views.h5 ``index``), each pixel weighing 1.
 
 Per view, the masks of granularity ``level`` form a pixel partition (graph masker: the maximal masks among those of
@@ -27,7 +27,7 @@ layout: ``xyz`` = every PLY mean in PLY order, ``labels`` [G] int32 >= 0).
 
 CLI::
 
-    python -m pointgs_stages.vote --gaussians p0/gaussians.ply --renders p0/renders.h5 --masks p0/masks.h5 \
+    python -m pointgs_stages.ablation.vote --gaussians p0/gaussians.ply --renders p0/renders.h5 --masks p0/masks.h5 \
         --labels p0/gaussian_labels.h5 --config '{"level": 3}'
 """
 
@@ -347,7 +347,7 @@ def collect_votes(
     """Votes of every view from its masks and its element contributions.
 
     Args:
-        mask_file: An open :class:`pointgs_stages.segment.MaskFile`.
+        mask_file: An open :class:`pointgs_stages.segment.masks_file.MaskFile`.
         contributions: ``(view, (element, pixel, weight))`` for each view that has masks.
         config: Thresholds and level.
         n_views: Number of views (for progress).
@@ -384,7 +384,7 @@ def run(config: VoteConfig, threads: int, gaussians: Path, renders: Path, masks:
     import torch
 
     from pointgs_stages import splat
-    from pointgs_stages.segment import MaskFile
+    from pointgs_stages.segment.masks_file import MaskFile
 
     start = time.perf_counter()
     torch.set_num_threads(max(1, int(threads)))
@@ -438,7 +438,7 @@ def run(config: VoteConfig, threads: int, gaussians: Path, renders: Path, masks:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pointgs_stages.vote --gaussians G --renders R --masks M --labels L --config JSON``."""
+    """``python -m pointgs_stages.ablation.vote --gaussians G --renders R --masks M --labels L --config JSON``."""
     return run_stage(
         "vote", run, VoteConfig, inputs=["gaussians", "renders", "masks"], outputs=["labels"], argv=argv
     )

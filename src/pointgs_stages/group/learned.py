@@ -11,7 +11,7 @@ whole dataset, the network retrained on them for a few rounds. What differs, to 
   sees what surrounds it at 0.3 m and 1 m; a sparse-convolution U-Net is out of reach on two cores). Its inputs are
   geometric: height above the floor, height between floor and ceiling, ``|n_up|`` and the mean and std of height
   and ``|n_up|`` in the cells around the voxel at ``input_scales``
-  (:func:`pointgs_stages.features3d.neighbourhood_context`);
+  (:func:`pointgs_stages.geometry.features3d.neighbourhood_context`);
 * colour (CIE Lab and its cell statistics) is left out of the network's inputs (``network_colour``) and enters
   the final clustering through the segments' input statistics only. Rooms differ as a whole in colour (paint,
   light), and a network fed with colour learns to tell the rooms apart: on the three synthetic demo rooms 73 % of
@@ -53,7 +53,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pointgs_stages import features3d
+from pointgs_stages.geometry import features3d
 from pointgs_stages.errors import ConfigError
 
 log = logging.getLogger("pointgs.group")

@@ -7,7 +7,7 @@ the share of its scored pixels that carry its majority class. Reported per granu
 (and per view), mean / median purity, area-weighted purity (sum of majority pixels / sum of scored pixels) and the
 share of masks at least ``pure_threshold`` pure.
 
-``python -m pointgs_stages.mask_diagnostics --masks p0/masks.h5 --views p0/views.h5 --gt gt.h5
+``python -m pointgs_stages.report.mask_diagnostics --masks p0/masks.h5 --views p0/views.h5 --gt gt.h5
 --report p0/mask_diagnostics.json --config '{}'``
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 from pointgs_stages.cli import Progress, config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.h5 import atomic_path, open_h5, read_h5
-from pointgs_stages.segment import MaskFile
+from pointgs_stages.segment.masks_file import MaskFile
 
 log = logging.getLogger("pointgs.mask_diagnostics")
 
@@ -192,7 +192,7 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pointgs_stages.mask_diagnostics --masks M.h5 --views V.h5 --gt G.h5 --report R.json``."""
+    """``python -m pointgs_stages.report.mask_diagnostics --masks M.h5 --views V.h5 --gt G.h5 --report R.json``."""
     return run_stage(
         "mask_diagnostics", run, MaskDiagnosticsConfig, inputs=["masks", "views", "gt"], outputs=["report"],
         argv=argv,

@@ -16,14 +16,34 @@ it depends only on the points and the :class:`~pointgs_stages.project.ProjectCon
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from pointgs_stages.errors import ConfigError, InputError
 
-if TYPE_CHECKING:  # the config class lives in the stage module, which itself imports this one
-    from pointgs_stages.project import ProjectConfig
+
+
+class TrajectorySettings(Protocol):
+    """What :func:`make_trajectory` reads from a config: the project stage's ``ProjectConfig`` has these fields.
+
+    A protocol rather than the class itself, since the project stage imports this module, not the other way round.
+    """
+
+    trajectory: str
+    num_views: int
+    width: int
+    height: int
+    fov_deg: float
+    fill_fraction: float
+    radius_scale: float
+    elevation_start_deg: float
+    elevation_end_deg: float | None
+    elevation_step_deg: float
+    azimuth_step_deg: float
+    tiled_overlap: float
+    tiled_tilt_deg: float
+    up_axis: str
 
 AXIS_NAMES = ("x", "y", "z")
 
@@ -312,7 +332,7 @@ def check_points(xyz: np.ndarray, what: str) -> np.ndarray:
 
 def make_trajectory(
     xyz: np.ndarray,
-    config: ProjectConfig,
+    config: TrajectorySettings,
     elevation_start_deg: float | None = None,
     elevation_end_deg: float | None = None,
     up: np.ndarray | None = None,
@@ -406,3 +426,34 @@ def make_trajectory(
     else:
         raise ConfigError(f"config key project.trajectory: {config.trajectory!r} is not one of surround, tiled")
     return K, world_to_camera, info
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Back-projection of rendered depth (used by the segment stage)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame 3D points of every pixel centre (OpenCV, pixel centre at i + 0.5).
+
+    Args:
+        depth: camera z per pixel (0 = none). [H, W].
+        K: intrinsics. [3, 3].
+
+    Returns:
+        Camera-frame points (zero where depth is 0). [H, W, 3] float64.
+    """
+    height, width = depth.shape
+    d = depth.astype(np.float64)
+    u = np.arange(width, dtype=np.float64) + 0.5
+    v = np.arange(height, dtype=np.float64) + 0.5
+    x = (u[None, :] - K[0, 2]) / K[0, 0] * d
+    y = (v[:, None] - K[1, 2]) / K[1, 1] * d
+    return np.stack([x, y, d], axis=-1)
+
+
+def camera_to_world(points: np.ndarray, world_to_camera: np.ndarray) -> np.ndarray:
+    """Maps camera-frame points to world coordinates. points [..., 3], world_to_camera [4, 4] -> [..., 3]."""
+    rotation = world_to_camera[:3, :3].astype(np.float64)
+    translation = world_to_camera[:3, 3].astype(np.float64)
+    return (points - translation) @ rotation

@@ -1,0 +1,82 @@
+"""The distill stage's parameters (:class:`DistillConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pointgs_stages.errors import ConfigError
+
+
+@dataclass
+class DistillConfig:
+    """Parameters of the distill stage.
+
+    Attributes:
+        feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
+        iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
+            (bench/distill.py, 100k Gaussians x 150 views of 256x256, 2 threads on an idle 2-core machine: 19 s
+            of compositing-weight setup, 15 s of it the rasterizer, plus 0.092 s/iteration: 116 s for the stage,
+            within the 5-minute goal; 217 s on the same machine loaded to about 4 by other jobs. The first run
+            after an install also compiles the numba kernels once, about 15 s).
+        lr: Adam learning rate of the features and the gate (SAGA: 0.0025).
+        pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
+        scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
+        knn_smooth: Neighbours (including itself) over which each Gaussian's feature is averaged (SAGA: 16).
+            1 disables smoothing.
+        smooth_dropout: Fraction of the neighbours used per training iteration (SAGA: 0.5); the output uses all.
+        norm_weight: Weight of the rendered-feature norm regulariser (1 - mean ||F(u)||)^2.
+        seed: Seed of every random choice (initial features, views, pixels, scales, pair sampling).
+        backend: Rasterizer backend for the compositing weights (``splat`` backends: "auto", "cpu", ...).
+        quantile_bins: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
+        pixel_pool_per_view: Mask-covered pixels per view whose compositing weights are kept (a random subset;
+            all covered pixels when fewer). Bounds memory: about pool x entries x 8 bytes per view.
+        max_entries_per_pixel: The heaviest compositing entries kept per pixel (the rest carry little weight).
+        min_weight: Compositing weights below this are dropped by the rasterizer (1/255 as 3D-GS).
+        init_std: Standard deviation of the initial random features.
+        clamp_positive: The paper's Eq. 4 uses max(Corr_f, 0) for positive pairs too; False uses Corr_f for
+            positives as SAGA's released code does (gradient also for positive pairs with negative similarity).
+        hard_positive_below: Positive pairs with similarity below this at some scale are always kept (SAGA 0.75).
+        hard_negative_above: Negative pairs with similarity above this at some scale are always kept (SAGA 0.5).
+        max_pair_weight: Pair weights range over [1, max_pair_weight] (SAGA: 10); 1 disables the small-mask emphasis.
+    """
+
+    feature_dim: int = 32
+    iterations: int = 1000
+    lr: float = 0.0025
+    pixels_per_iter: int = 1000
+    scales_per_iter: int = 10
+    knn_smooth: int = 16
+    smooth_dropout: float = 0.5
+    norm_weight: float = 1.0
+    seed: int = 0
+    backend: str = "auto"
+    quantile_bins: int = 1001
+    pixel_pool_per_view: int = 16384
+    max_entries_per_pixel: int = 16
+    min_weight: float = 1.0 / 255.0
+    init_std: float = 0.1
+    clamp_positive: bool = True
+    hard_positive_below: float = 0.75
+    hard_negative_above: float = 0.5
+    max_pair_weight: float = 10.0
+
+    def __post_init__(self) -> None:
+        positive = ("feature_dim", "iterations", "pixels_per_iter", "knn_smooth", "quantile_bins",
+                    "pixel_pool_per_view", "max_entries_per_pixel")  # fmt: skip
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"config key distill.{name} must be >= 1, got {getattr(self, name)}")
+        if self.scales_per_iter < 2:
+            raise ConfigError(f"config key distill.scales_per_iter must be >= 2, got {self.scales_per_iter}")
+        if self.quantile_bins < 2:
+            raise ConfigError(f"config key distill.quantile_bins must be >= 2, got {self.quantile_bins}")
+        if not 0.0 < self.smooth_dropout <= 1.0:
+            raise ConfigError(f"config key distill.smooth_dropout must be in (0, 1], got {self.smooth_dropout}")
+        if self.lr <= 0:
+            raise ConfigError(f"config key distill.lr must be > 0, got {self.lr}")
+        if self.max_pair_weight < 1:
+            raise ConfigError(f"config key distill.max_pair_weight must be >= 1, got {self.max_pair_weight}")
+        from pointgs_stages.splat import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"config key distill.backend: {self.backend!r} is not one of {list(BACKENDS)}")

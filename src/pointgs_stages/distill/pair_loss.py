@@ -1,0 +1,425 @@
+"""The scale-conditioned correspondence and the pair loss: scale sampling, SAGA's pair selection, Eq. 4.
+
+:func:`sample_scales` draws a view's scales (as mask thresholds); the plain functions
+(:func:`scale_correspondence_reference`, :func:`pair_weights`, :func:`select_pairs`, :func:`correspondence_loss`,
+together :func:`reference_pair_loss`) are the reference of the fused numba kernels (:func:`fused_pair_loss`, and
+:class:`PairLoss`, the loss as a function of the gated rendered features).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+from pointgs_stages.distill.config import DistillConfig
+from pointgs_stages.errors import ConfigError
+
+
+def sample_scales(
+    mask_scales: np.ndarray, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """SAGA's scale sampling for one view.
+
+    Args:
+        mask_scales: The view's mask scales, ascending. [m].
+        count: Scales to draw (>= 2): the smallest mask's, one above the largest, and ``count - 2`` random masks'.
+        rng: Random generator.
+
+    Returns:
+        ``(thresholds, scales)``: per sampled scale the threshold t (masks ``a >= t`` are coarse enough;
+        ``t = m`` for the scale above the largest) and the jittered 3D scale. [S] int64, [S] float64.
+    """
+    m = len(mask_scales)
+    picks = rng.permutation(m)[: max(count - 2, 0)]
+    thresholds = np.concatenate([[m], picks, [0]]).astype(np.int64)
+    largest = mask_scales[-1]
+    below_largest = mask_scales[mask_scales < largest]
+    second = float(below_largest.max()) if below_largest.size else 0.0
+    scales = np.empty(len(thresholds))
+    for i, t in enumerate(thresholds):
+        jitter = rng.random()
+        if t == m:  # above the largest mask, jittered back towards the largest scale below it (SAGA)
+            above = largest * (1.0 + rng.random())
+            scales[i] = above - (above - second) * jitter
+        elif t > 0:  # between this mask's scale and the next finer one
+            scales[i] = mask_scales[t] - (mask_scales[t] - mask_scales[t - 1]) * jitter
+        else:
+            scales[i] = mask_scales[0] * (1.0 - jitter)
+    return thresholds, scales
+
+
+def tightest_masks(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """Per threshold t and pixel, the finest mask ``a >= t`` holding the pixel, or m (none). [S, P] int32."""
+    m, p = member.shape
+    # first_from[a, u] = smallest a' >= a with member[a', u]; suffix minimum over a
+    index = np.where(member, np.arange(m)[:, None], m)
+    first_from = np.minimum.accumulate(index[::-1], axis=0)[::-1] if m else np.zeros((0, p), np.int64)
+    first_from = np.concatenate([first_from, np.full((1, p), m)], axis=0)
+    return first_from[np.asarray(thresholds)].astype(np.int32)
+
+
+def scale_correspondence_reference(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """``Corr_m`` for every pair of sampled pixels at every sampled scale, the obviously-correct way (SAGA's vectors).
+
+    At threshold t each coarse-enough mask (a >= t) keeps only the pixels no finer coarse-enough mask holds; finer
+    masks (a < t) stay whole; two pixels correspond when some kept mask holds both. The fused kernel
+    (:func:`fused_pair_loss`) computes the same through each pair's first shared mask.
+
+    Args:
+        member: Mask membership of the sampled pixels, masks finest first. [m, P] bool.
+        thresholds: Per sampled scale, the first coarse-enough mask t (m: none). [S] int.
+
+    Returns:
+        Corr_m. [S, P, P] bool.
+    """
+    m, p = member.shape
+    out = np.zeros((len(thresholds), p, p), dtype=bool)
+    for s, t in enumerate(thresholds):
+        vectors = member.copy()
+        for a in range(t, m):  # a coarse-enough mask keeps only pixels that no finer coarse-enough mask holds
+            vectors[a] = member[a] & ~member[t:a].any(axis=0)
+        shared = vectors.astype(np.int64).T @ vectors.astype(np.int64)
+        out[s] = shared > 0
+    return out
+
+
+def pair_weights(mean_mask_area: np.ndarray, max_weight: float) -> np.ndarray:
+    """SAGA's pair weights: larger for pairs of pixels in small masks, min-max scaled to [1, max_weight].
+
+    Args:
+        mean_mask_area: Per sampled pixel, the mean pixel area of the masks holding it (> 0). [P].
+        max_weight: The weight of the pair with the smallest area product.
+
+    Returns:
+        Pair weights. [P, P] float32.
+    """
+    area = np.asarray(mean_mask_area, dtype=np.float64)
+    product = area[:, None] * area[None, :]
+    ratio = np.maximum(product.max() / np.maximum(product, 1e-12), 1.0)
+    low, high = ratio.min(), ratio.max()
+    if high - low <= 1e-12:
+        return np.ones_like(product, dtype=np.float32)
+    return ((ratio - low) / (high - low) * (max_weight - 1.0) + 1.0).astype(np.float32)
+
+
+def select_pairs(
+    corr_m: torch.Tensor,
+    corr_f: torch.Tensor,
+    draw: torch.Tensor,
+    hard_positive_below: float = 0.75,
+    hard_negative_above: float = 0.5,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """SAGA's pair sampling: which pairs enter the positive and the negative term.
+
+    Args:
+        corr_m: Mask correspondence per scale (0/1). [S, P, P].
+        corr_f: Feature similarity per scale (detached). [S, P, P].
+        draw: Uniform [0, 1) numbers per pair deciding the random share of consistent pairs. [P, P].
+        hard_positive_below: A pair positive at some scale with similarity below this is kept for the positive term.
+        hard_negative_above: A pair negative at some scale with similarity above this is kept for the negative term.
+
+    Returns:
+        ``(positive_pairs, negative_pairs)``: upper-triangular (i < j) pair masks. [P, P] bool each.
+    """
+    s_count, p, _ = corr_m.shape
+    positive_scales = corr_m.sum(dim=0)
+    consistent_negative = positive_scales == 0
+    consistent_positive = positive_scales == s_count
+    inconsistent = ~(consistent_negative | consistent_positive)
+    half_inconsistent = inconsistent.count_nonzero().item() / 2.0
+    n_pos, n_neg = consistent_positive.count_nonzero().item(), consistent_negative.count_nonzero().item()
+    random_positive = consistent_positive & (draw < half_inconsistent / max(n_pos, 1))
+    random_negative = consistent_negative & (draw < half_inconsistent / max(n_neg, 1))
+    corr_m_bool = corr_m > 0.5
+    hard_positive = (corr_m_bool & (corr_f < hard_positive_below)).any(dim=0)
+    hard_negative = (~corr_m_bool & (corr_f > hard_negative_above)).any(dim=0)
+    upper = torch.ones((p, p), dtype=torch.bool).triu(diagonal=1)
+    positive_pairs = (random_positive | hard_positive | inconsistent) & upper
+    negative_pairs = (random_negative | hard_negative | inconsistent) & upper
+    return positive_pairs, negative_pairs
+
+
+def correspondence_loss(
+    corr_f: torch.Tensor,
+    corr_m: torch.Tensor,
+    pair_weight: torch.Tensor,
+    positive_pairs: torch.Tensor,
+    negative_pairs: torch.Tensor,
+    clamp_positive: bool = True,
+) -> torch.Tensor:
+    """The paper's Eq. 4, ``(1 - 2 Corr_m) max(Corr_f, 0)``, weighted, as SAGA averages it.
+
+    The positive term ``-w Corr_m max(Corr_f, 0)`` is averaged over (scales x positive pairs) and the negative term
+    ``w (1 - Corr_m) max(Corr_f, 0)`` over (scales x negative pairs); the loss is their sum. A pair selected for a
+    term contributes 0 at scales where it is of the other kind (but counts in that term's mean).
+
+    Args:
+        corr_f: Feature cosine similarity per scale. [S, P, P].
+        corr_m: Mask correspondence per scale (0/1). [S, P, P].
+        pair_weight: Per-pair weight. [P, P].
+        positive_pairs: Pairs of the positive term. [P, P] bool.
+        negative_pairs: Pairs of the negative term. [P, P] bool.
+        clamp_positive: Clamp positives' similarity at 0 as Eq. 4 does (False: SAGA's code, plain similarity).
+
+    Returns:
+        The loss (scalar tensor).
+    """
+    s_count = corr_f.shape[0]
+    n_pos = positive_pairs.count_nonzero().item()
+    n_neg = negative_pairs.count_nonzero().item()
+    pos_coeff = pair_weight * positive_pairs / max(n_pos * s_count, 1)
+    neg_coeff = pair_weight * negative_pairs / max(n_neg * s_count, 1)
+    relu_f = torch.relu(corr_f)
+    positive_sim = relu_f if clamp_positive else corr_f
+    return (neg_coeff * (1.0 - corr_m) * relu_f).sum() - (pos_coeff * corr_m * positive_sim).sum()
+
+
+# The fused kernels below compute Corr_m, SAGA's pair selection, the weighted loss and its gradient with respect to
+# Corr_f in three passes over the pairs (i < j), without materialising [S, P, P] masks in torch. They reproduce
+# scale_correspondence_reference + pair_weights + select_pairs + correspondence_loss (the reference, tested
+# against them).
+
+
+@njit(inline="always")
+def _folded_row(task, which, p):  # pragma: no cover - compiled
+    # Pair rows i and p - 1 - i in one parallel task: row i has p - 1 - i pairs (j > i), so every task has p - 1
+    # pairs and the static schedule splits the triangle evenly. Returns -1 for the duplicate middle row.
+    first = np.int64(task)  # prange indices may be unsigned; mixing them with signed ints gives floats
+    if which == 0:
+        return first
+    last = np.int64(p) - 1 - first
+    return last if last != first else np.int64(-1)
+
+
+@njit(cache=True)
+def _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts):  # pragma: no cover
+    # the inner loops are branch-free (selects on 0/1 values) so they vectorise: the pair kinds are close to random
+    m, p = member.shape
+    s_count = len(thresholds)
+    full = (1 << s_count) - 1
+    first = np.full(p, m, dtype=np.int64)  # first (finest) mask shared with pixel j
+    for a in range(m - 1, -1, -1):
+        if member[a, i]:
+            for j in range(i + 1, p):
+                first[j] = a if member[a, j] else first[j]
+    row_bits = np.zeros(p, dtype=np.int64)
+    hard = np.zeros(p, dtype=np.uint8)
+    # scale-major inner loops keep corr_f reads contiguous
+    for s in range(s_count):
+        t = thresholds[s]
+        ti = tight[s, i]
+        ti_valid = ti < m
+        bit = np.int64(1) << s
+        for j in range(i + 1, p):
+            corresponds = (first[j] < t) | (ti_valid & (ti == tight[s, j]))
+            c = corr_f[s, i, j]
+            row_bits[j] |= bit * corresponds
+            hard[j] |= np.uint8(4) * (corresponds & (c < hard_pos_below)) | np.uint8(8) * (
+                (not corresponds) & (c > hard_neg_above)
+            )
+    for j in range(i + 1, p):
+        b = row_bits[j]
+        bits[i, j] = b
+        if b == 0:
+            kind[i, j] = 1 | hard[j]
+            counts[i, 0] += 1
+        elif b == full:
+            kind[i, j] = 2 | hard[j]
+            counts[i, 1] += 1
+        else:
+            kind[i, j] = 3 | hard[j]
+            counts[i, 2] += 1
+
+
+@njit(parallel=True, cache=True)
+def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above):  # pragma: no cover
+    p = member.shape[1]
+    bits = np.zeros((p, p), dtype=np.int64)  # bit s set where the pair corresponds at scale s
+    # kind: 1 consistent negative, 2 consistent positive, 3 inconsistent; +4 hard positive, +8 hard negative
+    kind = np.zeros((p, p), dtype=np.uint8)
+    counts = np.zeros((p, 3), dtype=np.int64)
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i >= 0:
+                _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts)
+    return bits, kind, counts.sum(axis=0)
+
+
+@njit(parallel=True, cache=True)
+def _select_kernel(kind, draw, p_pos, p_neg):  # pragma: no cover - compiled
+    p = kind.shape[0]
+    selected = np.zeros((p, p), dtype=np.uint8)  # bit 1 positive term, bit 2 negative term
+    counts = np.zeros((p, 2), dtype=np.int64)
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i < 0:
+                continue
+            for j in range(i + 1, p):
+                k = kind[i, j]
+                base = k & 3
+                sel = 0
+                if base == 3 or (k & 4) or (base == 2 and draw[i, j] < p_pos):
+                    sel |= 1
+                    counts[i, 0] += 1
+                if base == 3 or (k & 8) or (base == 1 and draw[i, j] < p_neg):
+                    sel |= 2
+                    counts[i, 1] += 1
+                selected[i, j] = sel
+    return selected, counts.sum(axis=0)
+
+
+@njit(cache=True, fastmath={"reassoc", "nsz"})
+def _loss_grad_row(i, bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
+    # reassoc lets the row's loss sum vectorise (it is only reported; the gradient does not depend on it)
+    s_count, p, _ = corr_f.shape
+    a_min, a_max = area.min(), area.max()
+    ratio_max = (a_max * a_max) / (a_min * a_min)
+    span = ratio_max - 1.0
+    # per pair j: its gradient in the positive (negative) term at a scale where it is of that kind; 0 unselected
+    pos_coeff = np.zeros(p, np.float32)
+    neg_coeff = np.zeros(p, np.float32)
+    for j in range(i + 1, p):
+        ratio = max((a_max * a_max) / (area[i] * area[j]), 1.0)
+        weight = 1.0 + (ratio - 1.0) / span * (max_weight - 1.0) if span > 1e-12 else 1.0
+        sel = selected[i, j]
+        pos_coeff[j] = -weight * pos_scale if sel & 1 else 0.0
+        neg_coeff[j] = weight * neg_scale if sel & 2 else 0.0
+    one = np.float32(1.0)
+    total = 0.0
+    # branch-free inner loop (the pair kinds are close to random, so branches were mispredicted)
+    for s in range(s_count):
+        row_total = np.float32(0.0)
+        for j in range(i + 1, p):
+            c = corr_f[s, i, j]
+            positive = np.float32((bits[i, j] >> s) & 1)
+            active = np.float32(c > 0)
+            positive_gate = active if clamp_positive else one
+            g = positive * positive_gate * pos_coeff[j] + (one - positive) * active * neg_coeff[j]
+            grad[s, i, j] = g
+            row_total += g * c
+        total += row_total
+    return total
+
+
+@njit(parallel=True, cache=True)
+def _loss_grad_kernel(bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
+    # writes every upper-triangle entry of grad (its other entries must be and stay 0)
+    p = corr_f.shape[1]
+    rows = np.zeros(p)
+    for task in prange((p + 1) // 2):
+        for which in range(2):
+            i = _folded_row(task, which, p)
+            if i >= 0:
+                rows[i] = _loss_grad_row(
+                    i, bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad
+                )
+    return rows.sum()
+
+
+def fused_pair_loss(
+    member: np.ndarray,
+    thresholds: np.ndarray,
+    mean_mask_area: np.ndarray,
+    corr_f: np.ndarray,
+    draw: np.ndarray,
+    config: "DistillConfig",
+    grad_out: np.ndarray | None = None,
+) -> tuple[float, np.ndarray, dict[str, int]]:
+    """Loss and gradient w.r.t. Corr_f of SAGA's sampled, weighted pairs (numba; equals the torch reference).
+
+    Args:
+        member: Mask membership of the sampled pixels, masks finest first. [m, P] bool.
+        thresholds: Per sampled scale, the first coarse-enough mask. [S] int.
+        mean_mask_area: Per pixel, the mean area of the masks holding it (> 0). [P].
+        corr_f: Feature similarity per scale (detached values). [S, P, P] float32.
+        draw: Uniform [0, 1) numbers per pair for the random share of consistent pairs. [P, P].
+        config: Hard-pair thresholds, maximum pair weight and the positive clamp.
+        grad_out: Optional reusable [S, P, P] float32 buffer for the gradient, zero outside the upper triangle
+            (saves allocating and page-faulting 40 MB per iteration).
+
+    Returns:
+        ``(loss, grad, counts)``: the correspondence loss, d loss / d corr_f (non-zero for i < j only)
+        [S, P, P] float32, and pair counts.
+    """
+    member = np.ascontiguousarray(member, dtype=np.bool_)
+    thresholds = np.asarray(thresholds, dtype=np.int64)
+    tight = tightest_masks(member, thresholds).astype(np.int64)
+    corr_f = np.ascontiguousarray(corr_f, dtype=np.float32)
+    if len(thresholds) > 62:
+        raise ConfigError("config key distill.scales_per_iter must be <= 62")
+    bits, kind, classes = _classify_pairs_kernel(
+        member, tight, thresholds, corr_f, config.hard_positive_below, config.hard_negative_above
+    )
+    n_neg_c, n_pos_c, n_incons = (int(c) for c in classes)
+    p_pos = (n_incons / 2.0) / max(n_pos_c, 1)
+    p_neg = (n_incons / 2.0) / max(n_neg_c, 1)
+    selected, chosen = _select_kernel(kind, np.ascontiguousarray(draw, dtype=np.float32), p_pos, p_neg)
+    s_count = len(thresholds)
+    pos_scale = 1.0 / max(int(chosen[0]) * s_count, 1)
+    neg_scale = 1.0 / max(int(chosen[1]) * s_count, 1)
+    grad = np.zeros(corr_f.shape, np.float32) if grad_out is None else grad_out
+    loss = _loss_grad_kernel(
+        bits, selected, corr_f, np.asarray(mean_mask_area, dtype=np.float64), float(config.max_pair_weight),
+        pos_scale, neg_scale, bool(config.clamp_positive), grad,
+    )  # fmt: skip
+    counts = {"positive_pairs": int(chosen[0]), "negative_pairs": int(chosen[1]), "inconsistent": n_incons}
+    return float(loss), grad, counts
+
+
+class _Buffers:
+    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient (allocated once per shape)."""
+
+    def __init__(self):
+        self.shape: tuple[int, ...] | None = None
+
+    def get(self, shape: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.shape != shape:
+            self.shape = shape
+            self.corr = torch.empty(shape, dtype=torch.float32)
+            self.grad = torch.zeros(shape, dtype=torch.float32)
+        return self.corr, self.grad
+
+
+class PairLoss(torch.autograd.Function):
+    """The correspondence loss as a function of the gated, normalised rendered features G [S, P, D].
+
+    Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`. Backward:
+    with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G``.
+    """
+
+    @staticmethod
+    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers):  # noqa: D102
+        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]))
+        torch.bmm(gated.detach(), gated.detach().transpose(1, 2), out=corr)
+        loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
+        ctx.save_for_backward(gated.detach())
+        ctx.grad = grad
+        return gated.new_tensor(loss)
+
+    @staticmethod
+    def backward(ctx, grad_output):  # noqa: D102
+        (gated,) = ctx.saved_tensors
+        grad = ctx.grad
+        grad_gated = torch.bmm(grad, gated) + torch.bmm(grad.transpose(1, 2), gated)
+        return grad_gated * grad_output, None, None, None, None, None, None
+
+
+def reference_pair_loss(
+    member: np.ndarray,
+    thresholds: np.ndarray,
+    mean_mask_area: np.ndarray,
+    corr_f: torch.Tensor,
+    draw: np.ndarray,
+    config: "DistillConfig",
+) -> torch.Tensor:
+    """The same loss as :func:`fused_pair_loss` from the plain functions (torch autograd); for tests."""
+    corr_m = torch.from_numpy(scale_correspondence_reference(member, thresholds)).to(torch.float32)
+    weight = torch.from_numpy(pair_weights(mean_mask_area, config.max_pair_weight))
+    positive_pairs, negative_pairs = select_pairs(
+        corr_m, corr_f.detach(), torch.from_numpy(np.asarray(draw, np.float32)), config.hard_positive_below,
+        config.hard_negative_above,
+    )  # fmt: skip
+    return correspondence_loss(corr_f, corr_m, weight, positive_pairs, negative_pairs, config.clamp_positive)

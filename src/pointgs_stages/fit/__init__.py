@@ -1,0 +1,51 @@
+"""Stage fit: 3D Gaussian Splatting fitted to the projected views of a point-cloud part, on the CPU or a GPU.
+
+``python -m pointgs_stages.fit --points points.h5 --views p0/views.h5 --gaussians p0/gaussians.ply
+--metrics p0/fit.json --config '{...}'``
+
+What it does (paper Sec. 3.2-3.3, following the 3D-GS trainer of Kerbl et al. 2023):
+
+1. Initialise one Gaussian per input point of the part (``views.h5 point_index`` into ``points.h5``), voxel-
+   downsampled to at most ``max_init_gaussians`` (the voxel size is searched so that the number of occupied voxels
+   fits; each voxel's points are averaged): colour from RGB (SH degree 0 unless ``sh_degree`` > 0), isotropic scale
+   from the mean distance to the 3 nearest neighbours (log), opacity ``init_opacity`` (logit), identity rotation.
+2. Optimise with Adam, one random training view per iteration (a fresh permutation each epoch), loss
+   ``(1 - ssim_weight) * L1 + ssim_weight * D-SSIM``, per-parameter learning rates as 3D-GS with an exponentially
+   decaying position rate scaled by the scene extent (3D-GS's: 1.1 x the largest camera-centre distance from the
+   cameras' mean), densification (clone small / split large Gaussians whose mean view-space positional gradient
+   exceeds ``densify_grad_threshold`` in 3D-GS's NDC units), opacity pruning and opacity resets on a schedule.
+3. Multi-view consistency check (paper Sec. 3.3, after SuGaR): every view of the trajectory is rendered in
+   trajectory order with per-Gaussian contributions; Gaussians that do not take part in rendering (contribution
+   ``> consistency_min_contrib``) in at least ``consistency_window`` consecutive views are deleted.
+4. Write ``gaussians.ply`` (INRIA layout) and ``fit.json``.
+
+Background and holes. The projected views are sparse: pixels where no point landed have depth 0. Two kinds exist:
+genuine background (nothing of the part behind the pixel) and holes between projected points on a surface.
+Fitting holes as background would make the Gaussians shrink into a dotted copy of the projection; masking all
+depth-0 pixels would let Gaussians drift into empty space unpunished. So the foreground mask (depth > 0) is closed
+morphologically with a ``(2 * hole_close_px + 1)`` square; depth-0 pixels inside the closed mask are holes and are
+left out of the loss (their target is replaced by the detached render), depth-0 pixels outside it are background
+and are fitted to the fixed ``background`` colour. PSNR is measured on the same pixels (foreground + background,
+holes excluded); ``fit.json`` also reports it over all pixels.
+
+Known limitation: the project stage back-face culls the near walls per view (a "dollhouse" view), which no single
+set of 3D Gaussians can reproduce: a wall must be opaque seen from inside and absent seen from outside. The fit
+settles on half-transparent near walls (visible in renders.png). Culling Gaussians by an oriented normal in fit and
+render, as the project stage culls points, would remove the conflict; it needs normals stored in the PLY.
+
+Held-out views: every ``holdout_every``-th view of the trajectory (indices 0, 8, 16, ... as 3D-GS's ``llffhold``)
+is never trained on; its PSNR is reported as ``psnr_heldout``.
+
+Modules:
+
+- ``config``: :class:`FitConfig`, the stage's parameters.
+- ``views``: loading views.h5 and the part's points, the hold-out split, the hole/background masks, camera checks
+  and :func:`make_camera`.
+- ``model``: initialisation (voxel downsampling, neighbour scales, scene extent), :class:`GaussianModel` with its
+  Adam state and the position learning-rate schedule (:func:`expon_lr`).
+- ``densify``: 3D-GS's clone / split / prune step (:func:`densify_and_prune`).
+- ``consistency``: the multi-view consistency rule (:func:`consistency_keep`).
+- ``losses``: the photometric losses (L1, SSIM / D-SSIM, PSNR) in torch.
+- ``training``: the optimisation loop (:func:`fit_gaussians`) and the per-view evaluation.
+- ``stage``: :func:`run` and :func:`main`, the CLI of ``python -m pointgs_stages.fit``.
+"""

@@ -1,0 +1,107 @@
+"""The fit stage's parameters (:class:`FitConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pointgs_stages.errors import ConfigError
+
+
+@dataclass
+class FitConfig:
+    """Parameters of the fit stage.
+
+    Defaults are the CPU configuration, sized for a demo room (~100k points in 4 parts of ~25k, 150 views of 256x256
+    each) in under 5 minutes on 2 cores (bench/fit.py --part all --threads 1 --jobs 2: 218 s, ~1.7 min per part on
+    one thread): 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
+    needs ~1000 iterations to recover from, more than the whole CPU run). The input point cloud is a far denser
+    initialisation than 3D-GS's SfM points, which is why so short a run suffices. The paper's GPU run is
+    ``iterations=10000, densify_from=500, densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and
+    ``max_gaussians`` large.
+
+    Attributes:
+        iterations: optimisation steps (one training view each).
+        max_init_gaussians: budget of initial Gaussians; more input points are voxel-downsampled to it.
+        sh_degree: degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from
+            the start (no progressive degree schedule).
+        init_opacity: opacity of every initial Gaussian. 3D-GS starts SfM points at 0.1; our points are dense
+            samples of the surfaces themselves, and 0.5 lets pixels saturate after a few layers: on a demo part
+            (bench/fit.py) it fitted to 26.09 dB held-out against 25.95 dB for 0.1, and at 450 iterations it ran
+            2.3x as many iterations per second (fewer semi-transparent layers per pixel for the rasterizer).
+        lr_means: initial learning rate of the positions, times the scene extent (3D-GS: 1.6e-4).
+        lr_means_final: final position rate, times the scene extent, reached exponentially at the last iteration.
+        lr_sh: learning rate of the degree-0 SH coefficient (higher degrees use lr_sh / 20 as 3D-GS).
+        lr_opacity: learning rate of the opacity logits.
+        lr_scales: learning rate of the log scales.
+        lr_quats: learning rate of the rotations.
+        ssim_weight: weight lambda of D-SSIM in the loss.
+        densify_from: first iteration at which densification runs.
+        densify_until: last iteration at which densification runs.
+        densify_every: densification interval in iterations.
+        densify_grad_threshold: mean view-space positional gradient, in 3D-GS's NDC units (pixel gradient times
+            half the image size), above which a Gaussian is cloned or split.
+        densify_percent_dense: Gaussians whose largest scale is above this fraction of the scene extent are split,
+            the others cloned.
+        max_gaussians: cap on the number of Gaussians; densification takes the largest gradients first.
+        opacity_prune_threshold: Gaussians below this opacity are removed at each densification step.
+        prune_max_scale_fraction: after the first opacity reset, Gaussians larger than this fraction of the scene
+            extent are removed (3D-GS's big-point pruning in world space).
+        opacity_reset_every: interval of the opacity reset (to at most 0.01); 0 disables it.
+        holdout_every: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none.
+        hole_close_px: radius in pixels of the closing that tells holes (ignored) from background (fitted).
+        consistency_check: run the multi-view consistency pruning (an ablation of the paper).
+        consistency_window: number of consecutive views of the trajectory a Gaussian must contribute to.
+        consistency_min_contrib: a Gaussian takes part in a view when its summed compositing weight there exceeds
+            this (in pixels).
+        backend: rasterizer backend ("auto", "cpu", "reference", "gsplat").
+        seed: random seed (view order, split sampling).
+        background: background colour RGB in [0, 1].
+        log_every: log the loss every this many iterations (and at least every ~10 s).
+    """
+
+    iterations: int = 700
+    max_init_gaussians: int = 60000
+    sh_degree: int = 0
+    init_opacity: float = 0.5
+    lr_means: float = 1.6e-4
+    lr_means_final: float = 1.6e-6
+    lr_sh: float = 0.0025
+    lr_opacity: float = 0.05
+    lr_scales: float = 0.005
+    lr_quats: float = 0.001
+    ssim_weight: float = 0.2
+    densify_from: int = 150
+    densify_until: int = 500
+    densify_every: int = 100
+    densify_grad_threshold: float = 0.0002
+    densify_percent_dense: float = 0.01
+    max_gaussians: int = 100000
+    opacity_prune_threshold: float = 0.005
+    prune_max_scale_fraction: float = 0.1
+    opacity_reset_every: int = 0
+    holdout_every: int = 8
+    hole_close_px: int = 2
+    consistency_check: bool = True
+    consistency_window: int = 3
+    consistency_min_contrib: float = 0.0
+    backend: str = "auto"
+    seed: int = 0
+    background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    log_every: int = 100
+
+    def __post_init__(self) -> None:
+        positive = ("iterations", "max_init_gaussians", "densify_every", "max_gaussians", "consistency_window")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"config key fit.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.sh_degree <= 3:
+            raise ConfigError(f"config key fit.sh_degree must be 0..3, got {self.sh_degree}")
+        if not 0.0 < self.init_opacity < 1.0:
+            raise ConfigError(f"config key fit.init_opacity must be in (0, 1), got {self.init_opacity}")
+        if not 0.0 <= self.ssim_weight <= 1.0:
+            raise ConfigError(f"config key fit.ssim_weight must be in [0, 1], got {self.ssim_weight}")
+        if len(self.background) != 3:
+            raise ConfigError(f"config key fit.background must hold 3 numbers, got {self.background}")
+        for name in ("holdout_every", "opacity_reset_every", "hole_close_px", "densify_from", "densify_until"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"config key fit.{name} must be >= 0, got {getattr(self, name)}")

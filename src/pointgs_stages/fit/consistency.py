@@ -1,0 +1,35 @@
+"""The multi-view consistency check (paper Sec. 3.3, after SuGaR): which Gaussians to keep."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def consistency_keep(contrib: np.ndarray, window: int, min_contrib: float = 0.0) -> np.ndarray:
+    """The multi-view consistency rule: which Gaussians take part in at least ``window`` consecutive views.
+
+    A Gaussian takes part in view ``v`` when its contribution there (sum of its compositing weights over the pixels)
+    exceeds ``min_contrib``. Views are in trajectory order and the order is not wrapped around (the trajectory is an
+    open sequence of rings). A Gaussian is kept when some run of ``window`` consecutive views all see it; the rest
+    took part in rendering in at most ``window - 1`` adjacent views and are deleted.
+
+    Args:
+        contrib: per-view per-Gaussian contribution. [V, N].
+        window: required number of consecutive views (3 in the paper).
+        min_contrib: participation threshold.
+
+    Returns:
+        Keep mask. [N] bool. With fewer than ``window`` views, the Gaussians seen in every view are kept.
+    """
+    seen = np.asarray(contrib) > min_contrib
+    n_views = len(seen)
+    window = min(window, n_views)
+    if window <= 1:
+        return seen.any(axis=0)
+    # run length of consecutive participation ending at each view; kept once any run reaches the window
+    run = np.zeros(seen.shape[1], np.int32)
+    keep = np.zeros(seen.shape[1], bool)
+    for v in range(n_views):
+        run = np.where(seen[v], run + 1, 0)
+        keep |= run >= window
+    return keep

@@ -1,0 +1,249 @@
+"""The optimisation loop of the fit stage (:func:`fit_gaussians`) and the evaluation of every view."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pointgs_stages.cli import peak_rss_mb
+from pointgs_stages.errors import InputError
+from pointgs_stages.fit import losses
+from pointgs_stages.fit.config import FitConfig
+from pointgs_stages.fit.consistency import consistency_keep
+from pointgs_stages.fit.densify import densify_and_prune
+from pointgs_stages.fit.model import GaussianModel, expon_lr, scene_extent, voxel_downsample
+from pointgs_stages.fit.views import ViewSet, check_in_front, fit_masks, holdout_split, make_camera
+
+log = logging.getLogger("pointgs.fit")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Rendering helpers
+
+
+def render_model(model: GaussianModel, camera, backend: str, background: torch.Tensor, return_contrib: bool = False):
+    """Renders the model (no gradient) from one camera; returns the splat Raster."""
+    from pointgs_stages.splat import project_gaussians, rasterize
+
+    with torch.no_grad():
+        p = model.params
+        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera, backend=backend)
+        return rasterize(projected, torch.sigmoid(p["opacity_logits"]), model.colors(camera.world_to_camera), camera,
+                         backend=backend, background=background, return_contrib=return_contrib)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Training
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_gaussians` returns."""
+
+    model: GaussianModel
+    metrics: dict
+    losses: list[float]
+
+
+def _psnr_from(sse: np.ndarray, count: np.ndarray) -> float | None:
+    """PSNR of summed squared errors over a summed count of values (None without values)."""
+    sse, count = float(np.sum(sse)), float(np.sum(count))
+    if count == 0:
+        return None
+    mse = sse / count
+    return math.inf if mse == 0 else -10.0 * math.log10(mse)
+
+
+@dataclass
+class Evaluation:
+    """Per-view squared errors of a render pass, and optionally contributions.
+
+    Attributes:
+        sse_fit: summed squared error over the fitted pixels (holes excluded) per view. [V].
+        count_fit: number of fitted values per view. [V].
+        sse_all: summed squared error over all pixels per view. [V].
+        count_all: number of values per view. [V].
+        contrib: per-view per-Gaussian contribution, or None. [V, N].
+    """
+
+    sse_fit: np.ndarray
+    count_fit: np.ndarray
+    sse_all: np.ndarray
+    count_all: np.ndarray
+    contrib: np.ndarray | None
+
+    def psnr(self, view_ids: np.ndarray, all_pixels: bool = False) -> float | None:
+        if all_pixels:
+            return _psnr_from(self.sse_all[view_ids], self.count_all[view_ids])
+        return _psnr_from(self.sse_fit[view_ids], self.count_fit[view_ids])
+
+
+def evaluate(model: GaussianModel, views: ViewSet, masks: np.ndarray, backend: str, background: torch.Tensor,
+             cameras: list, with_contrib: bool = False) -> Evaluation:
+    """Renders every view (in trajectory order) and measures it against the targets."""
+    n_views = len(views)
+    sse_fit, count_fit, sse_all, count_all = (np.zeros(n_views) for _ in range(4))
+    contrib = np.zeros((n_views, len(model)), np.float32) if with_contrib else None
+    for v in range(n_views):
+        raster = render_model(model, cameras[v], backend, background, return_contrib=with_contrib)
+        image = raster.color.clamp(0, 1)
+        target = torch.from_numpy(views.rgb[v]).float() / 255.0
+        squared = ((image - target) ** 2).sum(dim=-1)
+        mask = torch.from_numpy(masks[v])
+        sse_fit[v], count_fit[v] = float(squared[mask].sum()), float(mask.sum()) * 3
+        sse_all[v], count_all[v] = float(squared.sum()), float(image.numel())
+        if with_contrib:
+            contrib[v] = raster.contrib.detach().cpu().numpy()
+    return Evaluation(sse_fit, count_fit, sse_all, count_all, contrib)
+
+
+def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.ndarray, source: str = "views") -> FitResult:
+    """Initialises, optimises and consistency-prunes Gaussians for one part.
+
+    Args:
+        config: the fit parameters.
+        views: the training views (all of them; the hold-out split is taken here).
+        xyz: the part's points. [M, 3].
+        rgb: their colours in [0, 1]. [M, 3].
+        source: name of the views file for error messages.
+
+    Returns:
+        The fitted model, the metrics of fit.json and the loss per iteration.
+    """
+    from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
+
+    start = time.perf_counter()
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    backend = resolve_backend(config.backend)
+    background = torch.tensor(config.background, dtype=torch.float32)
+
+    init_xyz, init_rgb = voxel_downsample(xyz, rgb, config.max_init_gaussians)
+    check_in_front(init_xyz, views.world_to_camera, source)
+    model = GaussianModel.from_points(init_xyz, init_rgb, config.sh_degree, config.init_opacity)
+    n_initial = len(model)
+    extent = scene_extent(views.world_to_camera, xyz)
+    log.info("fit: %d input points -> %d initial Gaussians, %d views of %dx%d, extent %.3g, backend %s",
+             len(xyz), n_initial, len(views), views.width, views.height, extent, backend)  # fmt: skip
+
+    train_ids, heldout_ids = holdout_split(len(views), config.holdout_every)
+    masks = fit_masks(views.depth, config.hole_close_px)
+    cameras = [make_camera(w2c, views.K, views.width, views.height) for w2c in views.world_to_camera]
+    ndc_scale = torch.tensor([views.width / 2.0, views.height / 2.0])
+
+    grad_accum = torch.zeros(len(model))
+    grad_count = torch.zeros(len(model))
+    n_cloned = n_split = n_pruned_opacity = 0
+    loss_history: list[float] = []
+    order: list[int] = []
+    last_log = time.perf_counter()
+    max_world_scale = None
+    for iteration in range(1, config.iterations + 1):
+        if not order:
+            order = list(rng.permutation(train_ids))
+        v = int(order.pop())
+        camera = cameras[v]
+        p = model.params
+        projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera, backend=backend)
+        projected.means2d.retain_grad()
+        raster = rasterize(projected, torch.sigmoid(p["opacity_logits"]), model.colors(camera.world_to_camera), camera,
+                           backend=backend, background=background)  # fmt: skip
+        image = raster.color
+        target = torch.from_numpy(views.rgb[v]).float() / 255.0
+        mask = torch.from_numpy(masks[v])[..., None]
+        # holes: the target is the render itself, so they neither pull colour nor push Gaussians away
+        target = torch.where(mask, target, image.detach())
+        loss = losses.photometric_loss(image, target, config.ssim_weight)
+        loss.backward()
+        loss_history.append(loss.item())
+
+        lrs = {
+            "means": expon_lr(iteration - 1, config.iterations, config.lr_means, config.lr_means_final) * extent,
+            "sh_dc": config.lr_sh, "sh_rest": config.lr_sh / 20.0, "opacity_logits": config.lr_opacity,
+            "log_scales": config.lr_scales, "quats": config.lr_quats,
+        }  # fmt: skip
+        with torch.no_grad():
+            if iteration <= config.densify_until and projected.means2d.grad is not None:
+                visible = projected.radii > 0
+                grad_ndc = (projected.means2d.grad * ndc_scale).norm(dim=-1)
+                grad_accum += torch.where(visible, grad_ndc, torch.zeros_like(grad_ndc))
+                grad_count += visible.float()
+        model.adam_step(lrs)
+
+        if config.densify_from <= iteration <= config.densify_until and iteration % config.densify_every == 0:
+            mean_grad = grad_accum / grad_count.clamp_min(1)
+            result = densify_and_prune(
+                model, mean_grad, config.densify_grad_threshold, extent, config.densify_percent_dense,
+                config.max_gaussians, config.opacity_prune_threshold, max_world_scale, generator,
+            )  # fmt: skip
+            n_cloned += result.cloned
+            n_split += result.split
+            n_pruned_opacity += result.pruned
+            grad_accum = torch.zeros(len(model))
+            grad_count = torch.zeros(len(model))
+        if (config.opacity_reset_every and iteration % config.opacity_reset_every == 0
+                and iteration <= config.densify_until):  # fmt: skip
+            model.reset_opacity()
+            max_world_scale = config.prune_max_scale_fraction * extent
+        now = time.perf_counter()
+        if iteration % config.log_every == 0 or now - last_log >= 10.0 or iteration == config.iterations:
+            last_log = now
+            recent = loss_history[-config.log_every:]
+            log.info("fit: iteration %d/%d loss %.4f, %d Gaussians, %.2f it/s", iteration, config.iterations,
+                     float(np.mean(recent)), len(model), iteration / (now - start))  # fmt: skip
+    train_seconds = time.perf_counter() - start
+
+    before = evaluate(model, views, masks, backend, background, cameras, with_contrib=config.consistency_check)
+    after = before
+    n_pruned_consistency = 0
+    if config.consistency_check:
+        keep = consistency_keep(before.contrib, config.consistency_window, config.consistency_min_contrib)
+        if not keep.any():
+            raise InputError(
+                f"{source}: the multi-view consistency check would remove all {len(model)} Gaussians (no Gaussian is "
+                f"seen in {config.consistency_window} consecutive views); check the trajectory or disable "
+                "fit.consistency_check"
+            )
+        n_pruned_consistency = int((~keep).sum())
+        model.keep(torch.from_numpy(keep))
+        log.info("fit: multi-view consistency check removed %d of %d Gaussians (window %d views)",
+                 n_pruned_consistency, len(keep), config.consistency_window)  # fmt: skip
+        if n_pruned_consistency:
+            after = evaluate(model, views, masks, backend, background, cameras)
+    seconds = time.perf_counter() - start
+    metrics = {
+        "psnr_heldout": after.psnr(heldout_ids),
+        "psnr_train": after.psnr(train_ids),
+        "psnr_heldout_all_pixels": after.psnr(heldout_ids, all_pixels=True),
+        "psnr_heldout_before_consistency": before.psnr(heldout_ids) if config.consistency_check else None,
+        "n_views": len(views),
+        "n_heldout_views": len(heldout_ids),
+        "n_input_points": len(xyz),
+        "n_initial": n_initial,
+        "n_final": len(model),
+        "n_pruned_consistency": n_pruned_consistency,
+        "n_pruned_opacity": n_pruned_opacity,
+        "n_densified": n_cloned + n_split,
+        "n_cloned": n_cloned,
+        "n_split": n_split,
+        "iterations": config.iterations,
+        "iterations_per_second": config.iterations / max(train_seconds, 1e-9),
+        "loss_first": float(np.mean(loss_history[: min(20, len(loss_history))])),
+        "loss_last": float(np.mean(loss_history[-min(20, len(loss_history)):])),
+        "scene_extent": extent,
+        "train_seconds": train_seconds,
+        "seconds": seconds,
+        "peak_rss_mb": peak_rss_mb(),
+        "backend": backend,
+    }
+    log.info("fit: PSNR held-out %s dB, train %.2f dB; %d -> %d Gaussians in %.1f s",
+             "n/a" if metrics["psnr_heldout"] is None else f"{metrics['psnr_heldout']:.2f}", metrics["psnr_train"],
+             n_initial, len(model), seconds)  # fmt: skip
+    return FitResult(model, metrics, loss_history)

@@ -1,0 +1,7 @@
+"""Geometry shared by several stages, below them all: nothing here imports a stage.
+
+- :mod:`~pointgs_stages.geometry.cameras`: camera maths (look-at poses, intrinsics, camera centres, back-projection
+  of depth maps) and the camera trajectories of the project stage.
+- :mod:`~pointgs_stages.geometry.features3d`: point-cloud geometry (k-NN, local PCA, normals, floor/ceiling,
+  per-segment statistics, neighbourhood context) used by the grouping and the geometric baseline.
+"""

@@ -1,0 +1,130 @@
+"""The group stage: every scene's segments in, K dataset-level classes and the grouping's checkpoint out."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.errors import InputError
+from pointgs_stages.geometry import features3d
+from pointgs_stages.group.config import GroupConfig
+from pointgs_stages.group.descriptors import group_segments, segment_descriptors
+from pointgs_stages.group.learned import learned_grouping, scene_voxels
+from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.io.points import read_points
+
+log = logging.getLogger("pointgs.group")
+
+
+def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
+    """Maps raw segment ids (any integers; negatives all become one extra segment) to ``0..S-1``."""
+    raw = np.asarray(segments, np.int64)
+    raw = np.where(raw < 0, -1, raw)
+    _, compact = np.unique(raw, return_inverse=True)
+    return compact.reshape(-1), int(compact.max()) + 1 if compact.size else 0
+
+
+def group_dataset(
+    scenes: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
+) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+    """The stage on scenes given one after the other.
+
+    Each scene is reduced to its segments' descriptors (or, for ``learned``, to its voxels) before the next is
+    taken, so a generator that reads one scene at a time holds one scene's points at a time.
+
+    Args:
+        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int)`` per scene (any iterable).
+        config: the stage parameters.
+
+    Returns:
+        ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, checkpoint)``: the checkpoint's
+        arrays are those of :func:`group_segments` (``descriptors``) or of
+        :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
+    """
+    learned = config.method == "learned"
+    with_descriptors = not learned or config.learned.descriptor_weight > 0
+    compacts, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
+    for xyz, rgb, segments in scenes:
+        compact, count = compact_segments(segments)
+        compacts.append(compact.astype(np.int32))
+        counts.append(count)
+        if learned:
+            voxels.append(scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
+                                       config.up_axis, config.learned))  # fmt: skip
+        if with_descriptors:
+            scene_descriptors, scene_sizes, groups = segment_descriptors(xyz, rgb, compact, config)
+            descriptors.append(scene_descriptors)
+            sizes.append(scene_sizes)
+    if not compacts:
+        raise InputError("no scene given to group")
+    log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(counts), config.num_classes)
+    if learned:
+        matrix = None
+        if with_descriptors:
+            matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
+        per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
+    else:
+        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
+        per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
+    predictions = [scene_classes[compact].astype(np.int32) for scene_classes, compact in zip(per_scene_classes, compacts)]
+    return predictions, checkpoint
+
+
+def read_scenes(
+    points: list[Path], point_labels: list[Path], names: list[str], raw_segments: list[np.ndarray]
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Reads ``(xyz, rgb, segments)`` one scene at a time, checking each pair; appends each scene's name and raw
+    segment ids (int32, as the output keeps them) to ``names`` and ``raw_segments``."""
+    seen: dict[str, Path] = {}
+    for points_path, labels_path in zip(points, point_labels):
+        scene, xyz, rgb = read_points(points_path)
+        if scene in seen:
+            raise InputError(f"{points_path}: scene {scene!r} given twice (also in {seen[scene]})")
+        seen[scene] = points_path
+        data, _ = read_h5(labels_path, "transfer", ["segments"])
+        segments = np.asarray(data["segments"]).reshape(-1)
+        if len(segments) != len(xyz):
+            raise InputError(f"{labels_path}: {len(segments)} segment ids but {points_path} holds {len(xyz)} points")
+        names.append(scene)
+        raw_segments.append(segments.astype(np.int32))
+        yield xyz, rgb, segments
+
+
+def run(
+    config: GroupConfig, threads: int, points: list[Path], point_labels: list[Path], classes: Path, model: Path
+) -> None:
+    """Groups every scene's segments into K dataset-level classes (k-means of descriptors, or learned)."""
+    start = time.perf_counter()
+    if not points:
+        raise InputError("no --points file given")
+    if len(points) != len(point_labels):
+        raise InputError(f"{len(points)} --points files but {len(point_labels)} --point-labels files; give one pair per scene")
+    names: list[str] = []
+    raw_segments: list[np.ndarray] = []
+    predictions, checkpoint = group_dataset(read_scenes(points, point_labels, names, raw_segments), config)
+    datasets = {}
+    for scene, pred, segments in zip(names, predictions, raw_segments):
+        datasets[f"scenes/{scene}/pred"] = pred
+        datasets[f"scenes/{scene}/segments"] = segments
+        log.info("scene %s: %d points, %d segments -> %d classes", scene, len(pred), compact_segments(segments)[1],
+                 len(np.unique(pred)))  # fmt: skip
+    write_h5(
+        classes, "group", datasets, params=config_to_dict(config),
+        attrs={"scenes": names, "num_classes": config.num_classes},
+    )  # fmt: skip
+    write_h5(model, "group", checkpoint, params=config_to_dict(config), attrs={"method": config.method})
+    log.info("wrote %s in %.1f s", classes, time.perf_counter() - start)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m pointgs_stages.group --points P --point-labels L [...] --classes C --model M --config JSON``."""
+    return run_stage(
+        "group", run, GroupConfig, inputs=["points", "point_labels"], outputs=["classes", "model"],
+        multi=["points", "point_labels"], argv=argv,
+    )  # fmt: skip

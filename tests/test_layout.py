@@ -1,0 +1,156 @@
+"""The package's layout: no import circles, no import against the data flow, no module too big to know.
+
+The imports are those :func:`pointgs_stages.provenance.module_hash` follows (anywhere in a module: at the top,
+inside functions, under ``TYPE_CHECKING``), so what this test checks is what decides which stages rerun.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pointgs_stages import provenance
+
+PACKAGE_DIR = Path(provenance.__file__).resolve().parent
+
+#: The paper's stages (and the side stage baseline, which reuses group's learned grouping and is scored by
+#: evaluate) in data-flow order. A stage may import from itself and from stages before it, never from a later one.
+STAGE_ORDER = [
+    "ingest", "partition", "project", "fit", "render", "segment", "distill", "cluster", "align", "transfer", "group",
+    "baseline", "evaluate",
+]  # fmt: skip
+#: Below every stage: they import no stage.
+LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets"}
+#: Above every stage: they may import any stage; no stage or lower layer imports them.
+UPPER_LAYERS = {"report", "ablation"}
+MAX_LINES = 700
+
+
+def all_modules() -> list[str]:
+    return [provenance.PACKAGE, *provenance.package_modules(provenance.PACKAGE)]
+
+
+def import_graph() -> dict[str, set[str]]:
+    return {module: provenance.imports_of(module) - {module} for module in all_modules()}
+
+
+def top_level(module: str) -> str:
+    """``pointgs_stages.segment.graph`` -> ``segment``; the package itself -> ``""``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in sorted(graph.get(node, ())):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return found
+
+
+def wrong_way_imports(graph: dict[str, set[str]]) -> list[str]:
+    """``a -> b`` for every import that goes against the layers or the data flow."""
+    known = set(STAGE_ORDER) | LOWER_LAYERS | UPPER_LAYERS | {""}
+    wrong = []
+    for module, imported in sorted(graph.items()):
+        source = top_level(module)
+        assert source in known, f"{module}: top-level {source!r} is in no layer; add it to STAGE_ORDER or a layer"
+        for target_module in sorted(imported):
+            target = top_level(target_module)
+            if target in ("", source):
+                continue
+            if source in LOWER_LAYERS:
+                ok = target in LOWER_LAYERS
+            elif source in STAGE_ORDER:
+                ok = target in LOWER_LAYERS or (
+                    target in STAGE_ORDER and STAGE_ORDER.index(target) < STAGE_ORDER.index(source)
+                )
+            else:  # report, ablation
+                ok = True
+            if not ok:
+                wrong.append(f"{module} -> {target_module}")
+    return wrong
+
+
+def test_every_module_is_in_a_layer_and_parsed():
+    modules = all_modules()
+    assert "pointgs_stages.segment.stage" in modules and "pointgs_stages.report.figures" in modules
+    assert {top_level(m) for m in modules} - {""} <= set(STAGE_ORDER) | LOWER_LAYERS | UPPER_LAYERS
+
+
+def test_no_import_circle():
+    assert cycles(import_graph()) == []
+
+
+def test_no_import_against_the_data_flow():
+    assert wrong_way_imports(import_graph()) == []
+
+
+def test_the_checks_catch_a_circle_and_a_backward_import():
+    graph = {
+        "pointgs_stages.cluster": {"pointgs_stages.distill.scale_gate"},
+        "pointgs_stages.distill.scale_gate": {"pointgs_stages.cluster"},
+        "pointgs_stages.io.h5": {"pointgs_stages.errors"},
+        "pointgs_stages.geometry.cameras": {"pointgs_stages.project"},
+        "pointgs_stages.report.figures": {"pointgs_stages.evaluate"},
+    }
+    assert cycles(graph) == [["pointgs_stages.cluster", "pointgs_stages.distill.scale_gate"]]
+    assert wrong_way_imports(graph) == [
+        "pointgs_stages.distill.scale_gate -> pointgs_stages.cluster",
+        "pointgs_stages.geometry.cameras -> pointgs_stages.project",
+    ]
+
+
+@pytest.mark.parametrize("module", all_modules())
+def test_module_is_small_enough_to_know(module):
+    path = provenance._module_file(module)
+    lines = len(path.read_text().splitlines())
+    assert lines <= MAX_LINES, f"{path} has {lines} lines: split it by what its parts hold"
+
+
+def test_package_stage_hash_covers_modules_its_init_does_not_import(tmp_path):
+    """A stage package's hash covers every module in it, also those that only its ``__main__`` reaches."""
+    import shutil
+    import subprocess
+    import sys
+
+    copy = tmp_path / "pkg" / "pointgs_stages"
+    shutil.copytree(PACKAGE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    edited = copy / "group" / "descriptors.py"
+    edited.write_text(edited.read_text() + "\n# an edit\n")
+    code = (
+        "import sys; sys.path.insert(0, %r); from pointgs_stages import provenance; "
+        "print(provenance.module_hash('group'), provenance.module_hash('evaluate'))" % str(copy.parent)
+    )
+    after_group, after_evaluate = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                                 check=True).stdout.split()  # fmt: skip
+    assert after_group != provenance.module_hash("group")
+    assert after_evaluate == provenance.module_hash("evaluate")
