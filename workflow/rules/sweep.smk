@@ -94,6 +94,10 @@ def sweep_inputs(w):
 
 
 rule sweep:
+    # seed_spread.tsv (below) is no sweep of its own: without the constraint the DAG would also try this rule for it
+    # and print a file-not-found error for config/sweeps/seed_spread.yaml before picking seed_spread.
+    wildcard_constraints:
+        name=r"(?!seed_spread\.)[^/]+",
     input:
         unpack(sweep_inputs),
     output:
@@ -132,9 +136,6 @@ rule sweep:
 
 # The seed sweeps whose spreads the decomposition puts side by side: the whole pipeline, then one stage at a time.
 SEED_SWEEPS = ["seeds", "seeds_fit", "seeds_distill", "seeds_cluster", "seeds_group"]
-
-
-ruleorder: seed_spread > sweep
 
 
 rule seed_spread:
