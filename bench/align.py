@@ -54,12 +54,14 @@ def main() -> None:
         label_path = write_labels(tmp / "p0" / "gaussian_labels.h5", own, gaussian_labels)
         write_gaussians_ply(tmp / "p0" / "gaussians.ply", cloud)
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        align.run(align.AlignConfig(), args.threads, labels=label_path, points=points, parts=parts, part="p0",
-                  alignment=tmp / "p0" / "alignment.json", aligned=tmp / "p0" / "aligned.h5")  # fmt: skip
+        align.run(align.AlignConfig(), args.threads, gaussians=tmp / "p0" / "gaussians.ply", points=points,
+                  parts=parts, part="p0", alignment=tmp / "p0" / "alignment.json",
+                  aligned=tmp / "p0" / "aligned.h5")  # fmt: skip
         wall_align = time.perf_counter() - wall0
         wall1 = time.perf_counter()
         transfer.run(transfer.TransferConfig(filter=not args.no_filter), args.threads, points=points, parts=parts,
-                     aligned=[tmp / "p0" / "aligned.h5"], gaussians=[tmp / "p0" / "gaussians.ply"],
+                     aligned=[tmp / "p0" / "aligned.h5"], labels=[label_path],
+                     gaussians=[tmp / "p0" / "gaussians.ply"],
                      point_labels=tmp / "point_labels.h5", segmented=tmp / "segmented.ply",
                      labelled_gaussians=tmp / "gaussians_labelled.ply")  # fmt: skip
         wall_transfer = time.perf_counter() - wall1

@@ -30,4 +30,6 @@ def test_vote_rows_run_no_distill(tmp_path):
     assert counts["distill"] == 2 * n_parts  # PointGS and "+ affinity features"; the vote rows need none
     assert counts["cluster"] == 3 * n_parts  # ... and the two vote rows share one cluster (vote) job per part
     assert counts["fit"] == 2 * n_parts  # consistency check on / off
-    assert counts["segment_views"] == n_parts and counts["align"] == 4 * n_parts
+    # align reads the Gaussians only: "+ two-step ICP" and "+ affinity features" share the fit and so the alignment;
+    # "w/o alignment" has its own (disabled) and PointGS its own fit
+    assert counts["segment_views"] == n_parts and counts["align"] == 3 * n_parts

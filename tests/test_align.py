@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from pointgs_stages import align
 from pointgs_stages.errors import InputError
-from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5, write_points_ply
 
 ROOM = (6.0, 5.0, 3.0)
 
@@ -83,17 +84,36 @@ def write_scene(folder: Path, xyz, part_of_point=None, part_names=("p0",)):
 
 
 def write_labels(path: Path, centres, labels) -> Path:
+    """A cluster stage's gaussian_labels.h5 (``xyz``: the Gaussians' means as gaussians.ply holds them)."""
     return write_h5(path, "cluster", {"xyz": np.asarray(centres, np.float32), "labels": np.asarray(labels, np.int32)},
-                    attrs={"n_clusters": int(np.max(labels)) + 1, "noise": 0})  # fmt: skip
+                    attrs={"n_clusters": int(np.max(labels, initial=-1)) + 1, "noise": 0})  # fmt: skip
 
 
-def run_align(tmp_path: Path, xyz, centres, labels, config=None, part="p0"):
+def gaussian_cloud(centres) -> GaussianCloud:
+    """Plain Gaussians (grey, isotropic, unrotated) at ``centres``: align reads only their means."""
+    n = len(centres)
+    return GaussianCloud(
+        means=np.asarray(centres, np.float32), sh_dc=np.zeros((n, 3), np.float32),
+        sh_rest=np.zeros((n, 0, 3), np.float32), opacity_logits=np.zeros(n, np.float32),
+        log_scales=np.full((n, 3), -4.0, np.float32), quats=np.tile(np.float32([1, 0, 0, 0]), (n, 1)),
+    )  # fmt: skip
+
+
+def write_gaussians(path: Path, centres) -> Path:
+    """A part's gaussians.ply with its centres at ``centres`` (stored as float32, as a fit writes them)."""
+    return write_gaussians_ply(path, gaussian_cloud(centres))
+
+
+def run_align(tmp_path: Path, xyz, centres, config=None, part="p0"):
     points, parts = write_scene(tmp_path, xyz)
-    label_path = write_labels(tmp_path / part / "gaussian_labels.h5", centres, labels)
+    gaussians = write_gaussians(tmp_path / part / "gaussians.ply", centres)
     out_json, out_h5 = tmp_path / part / "alignment.json", tmp_path / part / "aligned.h5"
-    align.run(config or align.AlignConfig(), 2, labels=label_path, points=points, parts=parts, part=part,
+    align.run(config or align.AlignConfig(), 2, gaussians=gaussians, points=points, parts=parts, part=part,
               alignment=out_json, aligned=out_h5)  # fmt: skip
     data, attrs = read_h5(out_h5, "align")
+    # aligned.h5 holds the aligned kept centres and the kept mask; the labels are transfer's to read from cluster
+    assert set(data) == {"xyz", "kept"} and len(data["kept"]) == len(centres)
+    assert len(data["xyz"]) == int(data["kept"].sum())
     return data, attrs, json.loads(out_json.read_text())
 
 
@@ -164,20 +184,23 @@ def test_identity_stays_exact(tmp_path):
     rng = np.random.default_rng(0)
     xyz, labels = make_room(40000, 0)
     centres, gl, _ = make_gaussians(xyz, labels, rng, 12000)
-    data, attrs, report = run_align(tmp_path, xyz, centres, gl)
+    data, attrs, report = run_align(tmp_path, xyz, centres)
     assert report["winner"] == "identity"
     np.testing.assert_array_equal(np.asarray(attrs["transform"]), np.eye(4))
     np.testing.assert_array_equal(data["xyz"], centres[data["kept"]].astype(np.float32))
-    np.testing.assert_array_equal(data["labels"], gl[data["kept"]])
+    assert "labels" not in data and data["kept"].dtype == bool
     assert len(report["candidates"]) == 26 and report["denoise"]["n_kept"] == int(data["kept"].sum())
 
 
 def test_disabled_is_identity_keeping_everything(tmp_path):
     xyz, labels = make_room(5000, 0)
     centres = xyz[::3] * 2.0
-    data, attrs, report = run_align(tmp_path, xyz, centres, labels[::3], align.AlignConfig(enabled=False))
+    data, attrs, report = run_align(tmp_path, xyz, centres, align.AlignConfig(enabled=False))
     assert data["kept"].all() and report["winner"] == "disabled"
     np.testing.assert_array_equal(data["xyz"], centres)
+    assert "labels" not in data
+    with h5py.File(tmp_path / "p0" / "aligned.h5", "r") as fh:
+        assert set(fh) == {"xyz", "kept"} and fh.attrs["schema_version"] == 2
 
 
 def _similarity_error(found: np.ndarray, truth_inverse: np.ndarray) -> float:
@@ -197,12 +220,12 @@ def test_recovers_random_similarity_and_labels(tmp_path, seed, n_points, n_gauss
     xyz, labels = make_room(n_points, seed)
     centres, gl, _ = make_gaussians(xyz, labels, rng, n_gaussians)
     truth = random_similarity(rng)  # points frame -> the Gaussians' own frame
-    data, attrs, report = run_align(tmp_path, xyz, align.apply_transform(truth, centres), gl)
+    data, attrs, report = run_align(tmp_path, xyz, align.apply_transform(truth, centres))
     found = np.asarray(attrs["transform"])
     assert _similarity_error(found, truth) < 0.01, report["winner"]
     kept = data["kept"]
     assert kept.sum() < len(kept)  # floaters went
-    predicted = transfer.nearest_labels(data["xyz"], data["labels"], xyz)
+    predicted = transfer.nearest_labels(data["xyz"], gl[kept], xyz)  # the labels stay in gaussian_labels.h5's order
     perfect = transfer.nearest_labels(centres[kept], gl[kept], xyz)
     assert (predicted == perfect).mean() >= 0.99
     assert (predicted == labels).mean() >= (0.99 if n_gaussians >= 60000 else 0.97)
@@ -213,15 +236,16 @@ def test_external_frame_end_to_end_cli(tmp_path):
     """Through the CLI, with a 90-degree turn, scale 3 and a far translation."""
     rng = np.random.default_rng(9)
     xyz, labels = make_room(30000, 5)
-    centres, gl, _ = make_gaussians(xyz, labels, rng, 9000)
+    centres, _, _ = make_gaussians(xyz, labels, rng, 9000)
     truth = align.similarity(3.0, align.cube_rotations()[9][1], np.array([40.0, -25.0, 7.0]))
     points, parts = write_scene(tmp_path, xyz)
-    label_path = write_labels(tmp_path / "p0" / "gaussian_labels.h5", align.apply_transform(truth, centres), gl)
-    argv = ["--labels", str(label_path), "--points", str(points), "--parts", str(parts), "--part", "p0",
+    gaussians = write_gaussians(tmp_path / "p0" / "gaussians.ply", align.apply_transform(truth, centres))
+    argv = ["--gaussians", str(gaussians), "--points", str(points), "--parts", str(parts), "--part", "p0",
             "--alignment", str(tmp_path / "a.json"), "--aligned", str(tmp_path / "a.h5"), "--config",
             json.dumps({"seed": 3})]  # fmt: skip
     assert align.main(argv) == 0
-    _, attrs = read_h5(tmp_path / "a.h5", "align", names=[])
+    data, attrs = read_h5(tmp_path / "a.h5", "align")
+    assert set(data) == {"xyz", "kept"} and len(data["kept"]) == len(centres)
     assert _similarity_error(np.asarray(attrs["transform"]), truth) < 0.01
     report = json.loads((tmp_path / "a.json").read_text())
     assert set(report["timings_s"]) >= {"kde", "diameters", "icp", "total"}
@@ -235,31 +259,52 @@ def test_external_frame_end_to_end_cli(tmp_path):
 def test_empty_after_denoising_names_the_key(tmp_path):
     xyz, labels = make_room(4000, 0)
     with pytest.raises(InputError, match="align.density_threshold"):
-        run_align(tmp_path, xyz, xyz[::2], labels[::2], align.AlignConfig(density_threshold=1e9))
+        run_align(tmp_path, xyz, xyz[::2], align.AlignConfig(density_threshold=1e9))
 
 
 def test_degenerate_diameter(tmp_path):
     xyz, labels = make_room(4000, 0)
     same = np.repeat(xyz[:1], 500, axis=0)
     with pytest.raises(InputError, match="degenerate"):
-        run_align(tmp_path, same, xyz[::4], labels[::4])
+        run_align(tmp_path, same, xyz[::4])
     with pytest.raises(InputError, match="degenerate"):
         align.sample_diameter(same, 1024)
 
 
 def test_nan_centres(tmp_path):
-    xyz, labels = make_room(4000, 0)
+    xyz, _ = make_room(4000, 0)
     centres = xyz[::4].copy()
     centres[5, 1] = np.nan
-    with pytest.raises(InputError, match="NaN"):
-        run_align(tmp_path, xyz, centres, labels[::4])
+    with pytest.raises(InputError, match="NaN") as error:
+        run_align(tmp_path, xyz, centres)
+    assert str(tmp_path / "p0" / "gaussians.ply") in str(error.value)
+    assert not (tmp_path / "p0" / "aligned.h5").exists()
+
+
+def test_zero_gaussians(tmp_path):
+    xyz, _ = make_room(4000, 0)
+    with pytest.raises(InputError, match="zero Gaussians") as error:
+        run_align(tmp_path, xyz, np.zeros((0, 3), np.float32))
+    assert str(tmp_path / "p0" / "gaussians.ply") in str(error.value)
+    assert not (tmp_path / "p0" / "aligned.h5").exists()
+
+
+def test_not_a_gaussians_ply(tmp_path):
+    """A PLY of plain points (no 3D-GS properties) is refused, naming it."""
+    xyz, _ = make_room(4000, 0)
+    points, parts = write_scene(tmp_path, xyz)
+    ply = write_points_ply(tmp_path / "points.ply", xyz[::4], np.full((1000, 3), 128, np.uint8))
+    with pytest.raises(InputError, match="not a 3D Gaussian Splatting PLY") as error:
+        align.run(align.AlignConfig(), 1, gaussians=ply, points=points, parts=parts, part="p0",
+                  alignment=tmp_path / "a.json", aligned=tmp_path / "a.h5")  # fmt: skip
+    assert str(ply) in str(error.value)
 
 
 def test_unknown_part_and_cli_exit_status(tmp_path, capsys):
-    xyz, labels = make_room(4000, 0)
+    xyz, _ = make_room(4000, 0)
     points, parts = write_scene(tmp_path, xyz)
-    label_path = write_labels(tmp_path / "l.h5", xyz[::4], labels[::4])
-    argv = ["--labels", str(label_path), "--points", str(points), "--parts", str(parts), "--part", "p7",
+    gaussians = write_gaussians(tmp_path / "g.ply", xyz[::4])
+    argv = ["--gaussians", str(gaussians), "--points", str(points), "--parts", str(parts), "--part", "p7",
             "--alignment", str(tmp_path / "a.json"), "--aligned", str(tmp_path / "a.h5")]  # fmt: skip
     assert align.main(argv) == 2
     assert "no part named 'p7'" in capsys.readouterr().err

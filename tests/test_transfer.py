@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from pointgs_stages import align, transfer
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import GaussianCloud, read_gaussians_ply, read_h5, read_ply, write_gaussians_ply, write_h5
-from test_align import make_room, write_scene
+from test_align import make_room, write_labels, write_scene
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
@@ -35,9 +36,9 @@ def random_cloud(xyz: np.ndarray, rng, degree: int = 1) -> GaussianCloud:
     )  # fmt: skip
 
 
-def write_aligned(path: Path, xyz_aligned, labels, kept, transform, part) -> Path:
-    return write_h5(path, "align", {"xyz": np.asarray(xyz_aligned, np.float32), "labels": np.asarray(labels, np.int32),
-                                    "kept": np.asarray(kept, bool)},
+def write_aligned(path: Path, xyz_aligned, kept, transform, part) -> Path:
+    """An align stage's aligned.h5 (no labels: transfer reads them from the cluster stage's gaussian_labels.h5)."""
+    return write_h5(path, "align", {"xyz": np.asarray(xyz_aligned, np.float32), "kept": np.asarray(kept, bool)},
                     attrs={"transform": np.asarray(transform).tolist(), "scale": 1.0, "part": part})  # fmt: skip
 
 
@@ -99,42 +100,45 @@ def test_transform_gaussians_moves_means_scales_rotations():
     np.testing.assert_allclose(np.linalg.norm(moved.quats, axis=1), np.linalg.norm(cloud.quats, axis=1), rtol=1e-5)
 
 
-def _two_part_scene(tmp_path: Path, rng):
-    """A room split at x = 3 into two parts, each with its own Gaussians in its own frame."""
+def _two_part_scene(tmp_path: Path, rng, n_gaussians=(4000, 4000)):
+    """A room split at x = 3 into two parts, each with its own Gaussians in its own frame: per part its
+    gaussians.ply, the cluster stage's gaussian_labels.h5 (its xyz the PLY's means) and align's aligned.h5."""
     xyz, labels = make_room(20000, 0)
     part_of_point = (xyz[:, 0] > 3.0).astype(np.int16)
     points, parts = write_scene(tmp_path, xyz, part_of_point, ("p0", "p1"))
-    aligned, plys, truth = [], [], {}
+    aligned, label_files, plys, truth = [], [], [], {}
     for index in (0, 1):
         members = np.flatnonzero(part_of_point == index)
-        pick = rng.choice(members, 4000, replace=False)
+        pick = rng.choice(members, n_gaussians[index], replace=False)
         centres = xyz[pick].astype(np.float64)
         to_own = align.similarity(0.5 + index, Rotation.random(random_state=index).as_matrix(), np.array([index, 2.0, 0]))
         own = align.apply_transform(to_own, centres)
         kept = np.ones(len(pick), bool)
         kept[:10] = False  # as if denoising had dropped these
         write_gaussians_ply(tmp_path / f"p{index}" / "gaussians.ply", random_cloud(own, rng))
-        write_aligned(tmp_path / f"p{index}" / "aligned.h5", centres[kept], labels[pick][kept], kept,
-                      np.linalg.inv(to_own), f"p{index}")  # fmt: skip
+        write_labels(tmp_path / f"p{index}" / "gaussian_labels.h5", own, labels[pick])  # all Gaussians, PLY order
+        write_aligned(tmp_path / f"p{index}" / "aligned.h5", centres[kept], kept, np.linalg.inv(to_own), f"p{index}")
         aligned.append(tmp_path / f"p{index}" / "aligned.h5")
+        label_files.append(tmp_path / f"p{index}" / "gaussian_labels.h5")
         plys.append(tmp_path / f"p{index}" / "gaussians.ply")
         truth[index] = (centres, labels[pick], kept)
-    return xyz, labels, part_of_point, points, parts, aligned, plys, truth
+    return xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth
 
 
-def _run_transfer(tmp_path, points, parts, aligned, plys, **config):
+def _run_transfer(tmp_path, points, parts, aligned, label_files, plys, **config):
     outputs = {"point_labels": tmp_path / "point_labels.h5", "segmented": tmp_path / "segmented.ply",
                "labelled_gaussians": tmp_path / "gaussians_labelled.ply"}  # fmt: skip
-    transfer.run(transfer.TransferConfig(**config), 2, points=points, parts=parts, aligned=aligned, gaussians=plys,
-                 **outputs)  # fmt: skip
+    transfer.run(transfer.TransferConfig(**config), 2, points=points, parts=parts, aligned=aligned,
+                 labels=label_files, gaussians=plys, **outputs)  # fmt: skip
     return outputs
 
 
 def test_parts_merge_with_unique_ids_and_labelled_ply(tmp_path):
     rng = np.random.default_rng(6)
-    xyz, labels, part_of_point, points, parts, aligned, plys, truth = _two_part_scene(tmp_path, rng)
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng)
     # given in reverse order: pairing is by order, the part by each aligned.h5's attr
-    out = _run_transfer(tmp_path, points, parts, aligned[::-1], plys[::-1], filter=False, export_segments=True)
+    out = _run_transfer(tmp_path, points, parts, aligned[::-1], label_files[::-1], plys[::-1], filter=False,
+                        export_segments=True)  # fmt: skip
     data, attrs = read_h5(out["point_labels"], "transfer")
     segments = data["segments"]
     offset = int(truth[0][1].max()) + 1
@@ -169,10 +173,10 @@ def test_parts_merge_with_unique_ids_and_labelled_ply(tmp_path):
 
 def test_part_without_labels_falls_back_to_all_parts(tmp_path):
     rng = np.random.default_rng(7)
-    xyz, labels, part_of_point, points, parts, aligned, plys, truth = _two_part_scene(tmp_path, rng)
-    data, attrs = read_h5(aligned[1], "align")
-    write_aligned(aligned[1], data["xyz"], np.full(len(data["labels"]), -1), data["kept"], attrs["transform"], "p1")
-    out = _run_transfer(tmp_path, points, parts, aligned, plys)
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng)
+    data, _ = read_h5(label_files[1], "cluster")
+    write_labels(label_files[1], data["xyz"], np.full(len(data["labels"]), -1))  # p1's clustering labelled nothing
+    out = _run_transfer(tmp_path, points, parts, aligned, label_files, plys)
     segments = read_h5(out["point_labels"], "transfer")[0]["segments"]
     assert (segments >= 0).all()
     assert set(np.unique(segments[part_of_point == 1])) <= set(np.unique(truth[0][1]))
@@ -180,23 +184,82 @@ def test_part_without_labels_falls_back_to_all_parts(tmp_path):
 
 def test_filter_in_the_stage_and_bad_pairing(tmp_path):
     rng = np.random.default_rng(8)
-    xyz, labels, part_of_point, points, parts, aligned, plys, truth = _two_part_scene(tmp_path, rng)
-    out = _run_transfer(tmp_path, points, parts, aligned, plys)  # filter on by default
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng)
+    out = _run_transfer(tmp_path, points, parts, aligned, label_files, plys)  # filter on by default
     _, attrs = read_h5(out["point_labels"], "transfer")
     assert attrs["parts"]["p0"]["after_filter"] < attrs["parts"]["p0"]["labelled"]
+    out["point_labels"].unlink()
     with pytest.raises(InputError, match="same order"):
-        _run_transfer(tmp_path, points, parts, aligned, plys[::-1][:1] + plys[1:])
+        _run_transfer(tmp_path, points, parts, aligned, label_files, plys[::-1][:1] + plys[1:])
+    # labels and Gaussians both of p1 beside p0's aligned.h5: the aligned centres do not match the Gaussians
+    with pytest.raises(InputError, match=re.escape(f"{plys[1]} does not match {aligned[0]}")):
+        _run_transfer(tmp_path, points, parts, aligned, label_files[::-1][:1] + label_files[1:],
+                      plys[::-1][:1] + plys[1:])  # fmt: skip
     with pytest.raises(InputError, match="--gaussians"):
-        _run_transfer(tmp_path, points, parts, aligned, plys[:1])
+        _run_transfer(tmp_path, points, parts, aligned, label_files, plys[:1])
+    assert not out["point_labels"].exists()
     # the CLI: a bad pairing is one line and exit status 2
     argv = ["--points", str(points), "--parts", str(parts), "--aligned", str(aligned[0]), "--aligned", str(aligned[1]),
-            "--gaussians", str(plys[0]), "--point-labels", str(tmp_path / "x.h5"), "--segmented",
-            str(tmp_path / "x.ply"), "--labelled-gaussians", str(tmp_path / "xg.ply"), "--config",
-            json.dumps({"filter": False})]  # fmt: skip
+            "--labels", str(label_files[0]), "--labels", str(label_files[1]), "--gaussians", str(plys[0]),
+            "--point-labels", str(tmp_path / "x.h5"), "--segmented", str(tmp_path / "x.ply"), "--labelled-gaussians",
+            str(tmp_path / "xg.ply"), "--config", json.dumps({"filter": False})]  # fmt: skip
     assert transfer.main(argv) == 2
     assert not (tmp_path / "x.h5").exists()
-    assert transfer.main(argv[:10] + ["--gaussians", str(plys[1])] + argv[10:]) == 0
+    assert transfer.main(argv[:14] + ["--gaussians", str(plys[1])] + argv[14:]) == 0
     assert (tmp_path / "x.h5").exists()
+
+
+def test_labels_of_another_part_are_refused(tmp_path):
+    """The --labels files pair with --aligned by order: a labels file of another part (here: the order swapped,
+    the parts of 4000 and 3000 Gaussians) is refused, naming it, before anything is written."""
+    rng = np.random.default_rng(9)
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng,
+                                                                                                   (4000, 3000))
+    with pytest.raises(InputError, match="--labels and --aligned files in the same order") as error:
+        _run_transfer(tmp_path, points, parts, aligned, label_files[::-1], plys)
+    assert str(label_files[1]) in str(error.value) and str(aligned[0]) in str(error.value)
+    assert "4000" in str(error.value) and "3000" in str(error.value)
+    # one part's labels twice
+    with pytest.raises(InputError, match="--labels and --aligned files in the same order") as error:
+        _run_transfer(tmp_path, points, parts, aligned, [label_files[0], label_files[0]], plys)
+    assert str(label_files[0]) in str(error.value) and str(aligned[1]) in str(error.value)
+    assert not (tmp_path / "point_labels.h5").exists()
+    # in the right order (all three lists reversed alike) it runs
+    out = _run_transfer(tmp_path, points, parts, aligned[::-1], label_files[::-1], plys[::-1], filter=False)
+    data, attrs = read_h5(out["point_labels"], "transfer")
+    assert attrs["parts"]["p0"]["gaussians"] == 4000 and attrs["parts"]["p1"]["gaussians"] == 3000
+    assert (data["segments"] >= 0).all()
+
+
+def test_labels_of_other_gaussians_with_the_same_count_are_refused(tmp_path):
+    """A labels file of as many Gaussians as the part has, but written for other Gaussians (its xyz are not the
+    PLY's means: another part, or a stale fit), is refused, naming it."""
+    rng = np.random.default_rng(10)
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng)
+    with pytest.raises(InputError, match="--labels and --gaussians files in the same order") as error:
+        _run_transfer(tmp_path, points, parts, aligned, label_files[::-1], plys)
+    assert str(label_files[1]) in str(error.value) and str(plys[0]) in str(error.value)
+    assert not (tmp_path / "point_labels.h5").exists()
+
+
+@pytest.mark.parametrize("counts", [(2, 1, 2), (2, 2, 1), (1, 2, 2), (2, 3, 2)])
+def test_list_length_mismatch(tmp_path, counts):
+    """--aligned, --labels and --gaussians: one each per part; lists of different lengths are refused."""
+    rng = np.random.default_rng(11)
+    xyz, labels, part_of_point, points, parts, aligned, label_files, plys, truth = _two_part_scene(tmp_path, rng)
+    lists = [(paths * 2)[:n] for n, paths in zip(counts, (aligned, label_files, plys))]
+    expected = f"{counts[0]} --aligned, {counts[1]} --labels and {counts[2]} --gaussians files"
+    with pytest.raises(InputError, match=re.escape(expected)):
+        _run_transfer(tmp_path, points, parts, *lists)
+    assert not (tmp_path / "point_labels.h5").exists()
+    # the CLI: exit status 2, nothing written
+    argv = ["--points", str(points), "--parts", str(parts)]
+    for flag, paths in zip(("--aligned", "--labels", "--gaussians"), lists):
+        argv += [item for path in paths for item in (flag, str(path))]
+    argv += ["--point-labels", str(tmp_path / "x.h5"), "--segmented", str(tmp_path / "x.ply"), "--labelled-gaussians",
+             str(tmp_path / "xg.ply")]  # fmt: skip
+    assert transfer.main(argv) == 2
+    assert not (tmp_path / "x.h5").exists()
 
 
 @pytest.mark.shared

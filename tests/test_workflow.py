@@ -309,7 +309,7 @@ def test_cluster_parameter_change_reruns_cluster_onwards_only(tiny_run):
     override.write_text("cluster:\n  scale_gate: 0.3\n")
     proc = snakemake(tiny_run, "-n", "results/tiny/miou.json", "--configfile", str(override))
     rules = planned_rules(proc)
-    assert set(rules) == {"cluster", "align", "transfer", "group", "evaluate"}, rules
+    assert set(rules) == {"cluster", "transfer", "group", "evaluate"}, rules  # align reads the Gaussians only
 
 
 @pytest.mark.slow
@@ -347,4 +347,4 @@ def test_module_edit_reruns_its_stage(tiny_run, tmp_path):
 def test_variant_reuses_upstream_artifacts(tiny_run):
     proc = snakemake(tiny_run, "-n", "results/tiny~cluster.scale_gate=0.3/miou.json")
     rules = planned_rules(proc)
-    assert set(rules) == {"cluster", "align", "transfer", "group", "evaluate"}, rules
+    assert set(rules) == {"cluster", "transfer", "group", "evaluate"}, rules  # align reads the Gaussians only

@@ -1,4 +1,4 @@
-"""Stage ``align``: bring labelled Gaussian centres onto the raw point cloud (paper Sec. 3.5, Eq. 7-11).
+"""Stage ``align``: bring a part's Gaussian centres onto the raw point cloud (paper Sec. 3.5, Eq. 7-11).
 
 The Gaussians of a part live in the frame they were trained in. For Gaussians fitted by this workflow that is the
 points' frame already, but a scene may also bring Gaussians trained elsewhere (``gaussians_ply``: a COLMAP-based
@@ -48,7 +48,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.io import atomic_path, read_h5, write_h5
+from pointgs_stages.io import atomic_path, read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.align")
 
@@ -625,20 +625,20 @@ def part_points(points_path: Path, parts_path: Path, part: str) -> tuple[np.ndar
     return target, index
 
 
-def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Path, part: str, alignment: Path,
+def run(config: AlignConfig, threads: int, gaussians: Path, points: Path, parts: Path, part: str, alignment: Path,
         aligned: Path) -> None:  # fmt: skip
-    """Aligns one part's labelled Gaussian centres to its raw points; writes alignment.json and aligned.h5."""
+    """Aligns one part's Gaussian centres to its raw points; writes alignment.json and aligned.h5.
+
+    The alignment depends on the Gaussians' centres only, not on their segment labels, so it reads the fit's
+    ``gaussians.ply``: a variant of distill or cluster (or their seeds) reuses the alignment of the fit it shares.
+    """
     start, cpu_start = time.perf_counter(), time.process_time()
-    data, _ = read_h5(labels, "cluster", names=["xyz", "labels"])
-    centres = np.asarray(data["xyz"], np.float64)
-    gaussian_labels = np.asarray(data["labels"], np.int32)
-    if centres.ndim != 2 or centres.shape[1] != 3 or len(centres) != len(gaussian_labels):
-        raise InputError(f"{labels}: xyz {centres.shape} and labels {gaussian_labels.shape} do not match")
+    centres = np.asarray(read_gaussians_ply(gaussians).means, np.float64)
     if len(centres) == 0:
-        raise InputError(f"{labels}: holds zero Gaussians")
+        raise InputError(f"{gaussians}: holds zero Gaussians")
     bad = ~np.isfinite(centres).all(axis=1)
     if bad.any():
-        raise InputError(f"{labels}: {int(bad.sum())} of {len(centres)} Gaussian centres are NaN/inf")
+        raise InputError(f"{gaussians}: {int(bad.sum())} of {len(centres)} Gaussian centres are NaN/inf")
     target, _ = part_points(points, parts, part)
     t_read = time.perf_counter() - start
     log.info("part %s: %d Gaussians, %d points", part, len(centres), len(target))
@@ -647,11 +647,11 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
                               "n_points": int(len(target)), "config": config_to_dict(config)}  # fmt: skip
     if config.enabled:
         t0, c0 = time.perf_counter(), time.process_time()
-        clean = denoise(centres, config, threads, str(labels))
+        clean = denoise(centres, config, threads, str(gaussians))
         t_kde, c_kde = time.perf_counter() - t0, time.process_time() - c0
         log.info("denoising: h=%.4g tau=%.4g keeps %d of %d (%.1f s)", clean.bandwidth, clean.threshold,
                  int(clean.kept.sum()), len(centres), t_kde)  # fmt: skip
-        result = register(centres[clean.kept], target, config, threads, str(labels), str(points))
+        result = register(centres[clean.kept], target, config, threads, str(gaussians), str(points))
         kept, transform = clean.kept, result.transform
         scale, _, _ = decompose_similarity(transform)
         log.info("alignment: winner %s, scale %.5g (diameter ratio %.5g), score %.4g (identity %.4g)", result.winner,
@@ -676,8 +676,7 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
     t0 = time.perf_counter()
     write_h5(
         aligned, "align",
-        {"xyz": apply_transform(transform, centres[kept]).astype(np.float32), "labels": gaussian_labels[kept],
-         "kept": kept},
+        {"xyz": apply_transform(transform, centres[kept]).astype(np.float32), "kept": kept},
         params=config_to_dict(config),
         attrs={"transform": transform.tolist(), "scale": scale, "part": part},
     )  # fmt: skip
@@ -691,7 +690,7 @@ def run(config: AlignConfig, threads: int, labels: Path, points: Path, parts: Pa
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_stage("align", run, AlignConfig, inputs=["labels", "points", "parts"],
+    return run_stage("align", run, AlignConfig, inputs=["gaussians", "points", "parts"],
                      outputs=["alignment", "aligned"], options=["part"], argv=argv)  # fmt: skip
 
 

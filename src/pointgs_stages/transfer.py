@@ -1,6 +1,7 @@
 """Stage ``transfer``: give every raw point the segment of its nearest aligned, labelled Gaussian (paper Eq. 12-13).
 
-Inputs are the aligned centres of every part (``aligned.h5`` from stage ``align``) and the parts' Gaussians
+Inputs are, for every part, the aligned centres (``aligned.h5`` from stage ``align``, which depends on the
+Gaussians alone), the segment labels (``gaussian_labels.h5`` from stage ``cluster``) and the Gaussians
 (``gaussians.ply``, in their own frame). Per part:
 
 1. **Label-consistency filter** (optional, as the authors' implementation does before transfer): a labelled Gaussian
@@ -270,14 +271,17 @@ class _Part:
     name: str
     index: int
     aligned_path: Path
+    labels_path: Path
     gaussians_path: Path
     xyz: np.ndarray  # aligned kept centres [G', 3]
     labels: np.ndarray  # [G']
     kept: np.ndarray  # [G] bool
     transform: np.ndarray  # 4x4
+    labelled_means: np.ndarray  # the Gaussian centres the labels file was written for [G, 3]
 
 
-def _read_parts(parts_path: Path, aligned: list[Path], gaussians: list[Path], n_points: int) -> tuple[np.ndarray, list[str], list[_Part]]:  # fmt: skip
+def _read_parts(parts_path: Path, aligned: list[Path], labels: list[Path], gaussians: list[Path],
+                n_points: int) -> tuple[np.ndarray, list[str], list[_Part]]:  # fmt: skip
     data, attrs = read_h5(parts_path, "partition", names=["part_of_point"])
     part_of_point = np.asarray(data["part_of_point"], np.int64)
     if len(part_of_point) != n_points:
@@ -285,33 +289,40 @@ def _read_parts(parts_path: Path, aligned: list[Path], gaussians: list[Path], n_
     names = [p.get("name") for p in attrs.get("parts") or []]
     if not aligned:
         raise InputError("transfer needs at least one --aligned file")
-    if len(aligned) != len(gaussians):
-        raise InputError(f"{len(aligned)} --aligned files but {len(gaussians)} --gaussians files; pass one each per part, in the same order")  # fmt: skip
+    if not len(aligned) == len(labels) == len(gaussians):
+        raise InputError(f"{len(aligned)} --aligned, {len(labels)} --labels and {len(gaussians)} --gaussians files; "
+                         "pass one each per part, in the same order")  # fmt: skip
     parts: list[_Part] = []
-    for aligned_path, gaussians_path in zip(aligned, gaussians):
-        data, attrs = read_h5(aligned_path, "align", names=["xyz", "labels", "kept"])
+    for aligned_path, labels_path, gaussians_path in zip(aligned, labels, gaussians):
+        data, attrs = read_h5(aligned_path, "align", names=["xyz", "kept"])
+        clusters, _ = read_h5(labels_path, "cluster", names=["xyz", "labels"])
+        gaussian_labels = np.asarray(clusters["labels"], np.int64)
         name = attrs.get("part")
         if name not in names:
             raise InputError(f"{aligned_path}: part {name!r} is not in {parts_path} (parts: {names})")
         if any(p.name == name for p in parts):
             raise InputError(f"{aligned_path}: part {name!r} given twice")
-        if len(data["xyz"]) != len(data["labels"]) or int(np.sum(data["kept"])) != len(data["xyz"]):
-            raise InputError(f"{aligned_path}: xyz, labels and kept disagree in size")
-        parts.append(_Part(name, names.index(name), aligned_path, gaussians_path, np.asarray(data["xyz"], np.float64),
-                           np.asarray(data["labels"], np.int64), np.asarray(data["kept"], bool),
-                           np.asarray(attrs["transform"], np.float64)))  # fmt: skip
+        kept = np.asarray(data["kept"], bool)
+        if int(kept.sum()) != len(data["xyz"]):
+            raise InputError(f"{aligned_path}: xyz and kept disagree in size")
+        if len(gaussian_labels) != len(kept):
+            raise InputError(f"{labels_path} labels {len(gaussian_labels)} Gaussians but {aligned_path} was aligned "
+                             f"from {len(kept)}; are the --labels and --aligned files in the same order?")  # fmt: skip
+        parts.append(_Part(name, names.index(name), aligned_path, labels_path, gaussians_path,
+                           np.asarray(data["xyz"], np.float64), gaussian_labels[kept], kept,
+                           np.asarray(attrs["transform"], np.float64), np.asarray(clusters["xyz"])))  # fmt: skip
     parts.sort(key=lambda p: p.index)
     return part_of_point, names, parts
 
 
-def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned: list[Path], gaussians: list[Path],
-        point_labels: Path, segmented: Path, labelled_gaussians: Path) -> None:  # fmt: skip
+def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned: list[Path], labels: list[Path],
+        gaussians: list[Path], point_labels: Path, segmented: Path, labelled_gaussians: Path) -> None:  # fmt: skip
     """Labels every raw point from its part's aligned Gaussians; writes point labels, a coloured PLY and labelled Gaussians."""
     start, cpu_start = time.perf_counter(), time.process_time()
     timings: dict[str, float] = {}
     data, _ = read_h5(points, "ingest", names=["xyz"])
     xyz = np.asarray(data["xyz"])
-    part_of_point, part_names, scene_parts = _read_parts(parts, aligned, gaussians, len(xyz))
+    part_of_point, part_names, scene_parts = _read_parts(parts, aligned, labels, gaussians, len(xyz))
     timings["read"] = time.perf_counter() - start
     timings["cpu_read"] = time.process_time() - cpu_start
 
@@ -374,6 +385,11 @@ def run(config: TransferConfig, threads: int, points: Path, parts: Path, aligned
         if len(cloud) != len(part.kept):
             raise InputError(f"{part.gaussians_path} holds {len(cloud)} Gaussians but {part.aligned_path} was aligned "
                              f"from {len(part.kept)}; are the --gaussians and --aligned files in the same order?")  # fmt: skip
+        means = cloud.means.astype(np.float32)
+        if part.labelled_means.shape != means.shape or not np.array_equal(part.labelled_means, means):
+            raise InputError(f"{part.labels_path} labels other Gaussians than {part.gaussians_path} holds (its xyz "
+                             f"are not their means); are the --labels and --gaussians files in the same order, and "
+                             f"from the same run?")  # fmt: skip
         moved = transform_gaussians(cloud, part.transform)
         # the aligned centres must be these Gaussians' kept means, moved: catches swapped or stale pairings
         deviation = np.abs(moved.means[part.kept].astype(np.float64) - part.xyz).max(initial=0.0)
@@ -418,9 +434,9 @@ def _export_segments(folder: Path, merged: GaussianCloud) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_stage("transfer", run, TransferConfig, inputs=["points", "parts", "aligned", "gaussians"],
-                     outputs=["point_labels", "segmented", "labelled_gaussians"], multi=["aligned", "gaussians"],
-                     argv=argv)  # fmt: skip
+    return run_stage("transfer", run, TransferConfig, inputs=["points", "parts", "aligned", "labels", "gaussians"],
+                     outputs=["point_labels", "segmented", "labelled_gaussians"],
+                     multi=["aligned", "labels", "gaussians"], argv=argv)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,10 +1,12 @@
-# gaussian_labels + points -> alignment.json + aligned.h5 (KDE denoising, diameter scale, ICP over 24 orientations)
-# all parts' aligned labels + points -> point_labels.h5 + segmented.ply (+ labelled 3D-GS PLY).
+# gaussians + points -> alignment.json + aligned.h5 (KDE denoising, diameter scale, ICP over 24 orientations). The
+# alignment needs the Gaussians' centres only: it runs beside render/segment/distill/cluster, and a variant of those
+# (a cluster seed, a scale gate) reuses it.
+# all parts' aligned centres + Gaussian labels + points -> point_labels.h5 + segmented.ply (+ labelled 3D-GS PLY).
 
 
 rule align:
     input:
-        labels=lambda w: part_path(w.ds, "cluster", w.sc, w.p, "gaussian_labels.h5"),
+        gaussians=lambda w: gaussians_ply(w.ds, w.sc, w.p),
         points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
         parts=lambda w: scene_path(w.ds, "partition", w.sc, "parts.h5"),
     output:
@@ -22,7 +24,7 @@ rule align:
         mem_mb=6000,
         runtime=20,
     shell:
-        "{PY}.align --labels {input.labels} --points {input.points} --parts {input.parts} --part {wildcards.p}"
+        "{PY}.align --gaussians {input.gaussians} --points {input.points} --parts {input.parts} --part {wildcards.p}"
         " --alignment {output.alignment} --aligned {output.aligned} --config {params.cfg:q}"
         " --threads {threads} --log {log}"
 
@@ -33,6 +35,7 @@ def transfer_inputs(w):
         "points": scene_path(w.ds, "ingest", w.sc, "points.h5"),
         "parts": scene_path(w.ds, "partition", w.sc, "parts.h5"),
         "aligned": [part_path(w.ds, "align", w.sc, p, "aligned.h5") for p in names],
+        "labels": [part_path(w.ds, "cluster", w.sc, p, "gaussian_labels.h5") for p in names],
         "gaussians": [gaussians_ply(w.ds, w.sc, p) for p in names],
     }
 
@@ -45,7 +48,7 @@ rule transfer:
         segmented="results/{ds}/{sc}/segmented.ply",
         labelled_gaussians="results/{ds}/{sc}/gaussians_labelled.ply",
     params:
-        files=lambda w, input, output: cli_flags(input, ["points", "parts", "aligned", "gaussians"])
+        files=lambda w, input, output: cli_flags(input, ["points", "parts", "aligned", "labels", "gaussians"])
         + " "
         + cli_flags(output, ["point_labels", "segmented", "labelled_gaussians"]),
         cfg=lambda w: stage_json(w.ds, "transfer"),

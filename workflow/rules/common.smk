@@ -4,9 +4,9 @@
 #     results/demo~cluster.scale_gate=0.3,cluster.min_cluster_size=5/miou.json
 # Every stage reads its params from `stage_config(ds, stage)`, which applies the dataset's own `overrides` and then the
 # variant's. Each artifact is looked up in the *canonical* directory of its stage: the base dataset plus only those
-# overrides that touch that stage or a stage upstream of it. So a variant of `cluster` reuses the base dataset's
-# views, Gaussians, renders, masks and features and computes only cluster -> align -> ... -> evaluate. Sweeps and
-# ablations (workflow/rules/sweep.smk) are lists of such variants.
+# overrides that touch that stage or a stage upstream of it (STAGE_INPUTS). So a variant of `cluster` reuses the base
+# dataset's views, Gaussians, renders, masks, features and alignments, and computes only cluster -> transfer ->
+# group -> evaluate. Sweeps and ablations (workflow/rules/sweep.smk) are lists of such variants.
 
 import copy
 import glob
@@ -22,12 +22,33 @@ from snakemake.utils import validate
 
 from pointgs_stages.provenance import module_hash
 
-# The stages in data-flow order. An override of a stage's section affects that stage and every later one.
-# `vote` (direct mask voting, cluster.method=vote) sits before cluster: its parameters change the cluster labels.
+# The stages in data-flow order (the order of a variant's overrides in its directory name).
 STAGE_ORDER = [
     "partition", "project", "fit", "render", "segment", "distill", "vote", "cluster", "align", "transfer", "group",
     "evaluate",
 ]
+# The stages each stage's artifacts are computed from (direct inputs; the rest follows transitively). An override
+# of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
+# fit's Gaussians, not the clusters, so a variant of segment, distill or cluster (or of their seeds) reuses the
+# alignment. `vote` (direct mask voting, cluster.method=vote) feeds cluster: its parameters change the labels.
+STAGE_INPUTS = {
+    "partition": [], "project": ["partition"], "fit": ["project"], "render": ["fit"], "segment": ["render"],
+    "distill": ["segment"], "vote": ["segment"], "cluster": ["distill", "vote"], "align": ["fit"],
+    "transfer": ["align", "cluster"], "group": ["transfer"], "evaluate": ["group"],
+}  # fmt: skip
+
+
+def upstream_stages(stage):
+    """`stage` and every stage whose artifacts it is computed from, directly or not."""
+    found, todo = set(), [stage]
+    while todo:
+        current = todo.pop()
+        if current not in found:
+            found.add(current)
+            todo.extend(STAGE_INPUTS[current])
+    return found
+
+
 # Sections that form no part of the PointGS chain: baseline depends on ingest only.
 SIDE_STAGES = ["baseline"]
 CLASS_SETS = {
@@ -144,8 +165,8 @@ def stage_dir(ds, stage):
             # the baseline's learned grouping takes group.learned: a variant of it is a variant of the baseline
             kept.update({k: v for k, v in overrides.items() if k == ("group", "learned")})
     else:
-        limit = STAGE_ORDER.index(stage)
-        kept = {k: v for k, v in overrides.items() if k[0] in STAGE_ORDER and STAGE_ORDER.index(k[0]) <= limit}
+        upstream = upstream_stages(stage)
+        kept = {k: v for k, v in overrides.items() if k[0] in upstream}
     return f"results/{variant_name(base, kept)}"
 
 

@@ -36,7 +36,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "segment": 1,
     "distill": 1,
     "cluster": 1,
-    "align": 1,
+    "align": 2,  # 2: no labels (transfer reads them from gaussian_labels.h5); the alignment needs no clustering
     "transfer": 1,
     "group": 1,
     "baseline": 1,
