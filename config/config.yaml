@@ -26,5 +26,5 @@ segment:
   masker: graph             # weight-free default; sam with segment.sam_checkpoint for the paper's masks
 cluster:
   scale_gate: 0.4           # S3DIS 0.4, ScanNet 0.3 (set in config/datasets/*.yaml)
-  min_cluster_size: 10
+  min_cluster_size: 40      # SAGA: 10 on a 2 % subset; 40 on >= 12000 samples is the same share of the sample
   cluster_selection_epsilon: 0.01

@@ -15,4 +15,4 @@ tiny:
     project: {num_views: 16, width: 64, height: 64}
     fit: {iterations: 60, densify_from: 20, densify_until: 50, densify_every: 15}
     distill: {iterations: 30, pixels_per_iter: 256, pixel_pool_per_view: 2048}
-    cluster: {min_samples_count: 500}
+    cluster: {min_samples_count: 500, min_cluster_size: 10}

@@ -3,8 +3,8 @@
 1. Each Gaussian's distilled feature is gated at ``scale_gate`` (a scale quantile in [0, 1]: the paper uses 0.4
    on S3DIS and 0.3 on ScanNet; the workflow sets it per dataset) and L2-normalised again
    (:func:`pointgs_stages.distill.scale_gate.gated_features`).
-2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 10,
-   ``cluster_selection_epsilon`` 0.01, as SAGA; refitted with epsilon 0 where scikit-learn's epsilon code hits its
+2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 40,
+   ``cluster_selection_epsilon`` 0.01; SAGA's 10 on its 2 % subset, scaled to our larger one; refitted with epsilon 0 where scikit-learn's epsilon code hits its
    NumPy-2 bug, see :func:`run_hdbscan`) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
    at least ``min_samples_count`` (or all of them when fewer), at most ``max_samples_count``.
 3. Every Gaussian, sampled or not, takes the cluster whose mean (normalised) feature has the highest cosine
@@ -49,10 +49,15 @@ class ClusterConfig:
 
     Attributes:
         scale_gate: Scale quantile in [0, 1] at which features are gated (paper: 0.4 S3DIS, 0.3 ScanNet).
-        min_cluster_size: HDBSCAN's smallest cluster (SAGA: 10).
+        min_cluster_size: HDBSCAN's smallest cluster, in samples (SAGA: 10 on its 2 % subset). 40 on our subset
+            of at least 12000 samples keeps the smallest cluster near the share of the sample that 10 was of the
+            3000 samples we drew before (1/300).
         cluster_selection_epsilon: HDBSCAN's merge distance (SAGA: 0.01).
         sample_fraction: Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).
-        min_samples_count: At least this many samples (or all Gaussians when fewer).
+        min_samples_count: At least this many samples (or all Gaussians when fewer). The subset is what makes the
+            segments depend on the cluster seed: on 3000 samples of the demo's ~33k-Gaussian parts the cluster seed
+            alone moved the demo's mIoU by 5.9 (std over seeds 0-2: 52.1 / 49.4 / 40.7), on 12000 (with
+            ``min_cluster_size`` 40) by 0.3 (49.7 / 49.9 / 50.2); HDBSCAN takes ~3 s more per part.
         max_samples_count: At most this many samples (None: no cap); bounds HDBSCAN's time on huge scenes.
         seed: Seed of the subset.
         method: Which labeller the workflow's cluster rule runs: ``affinity`` (this module: HDBSCAN on the distilled
@@ -61,10 +66,10 @@ class ClusterConfig:
     """
 
     scale_gate: float = 0.4
-    min_cluster_size: int = 10
+    min_cluster_size: int = 40
     cluster_selection_epsilon: float = 0.01
     sample_fraction: float = 0.02
-    min_samples_count: int = 3000
+    min_samples_count: int = 12000
     max_samples_count: int | None = 50000
     seed: int = 0
     method: str = "affinity"

@@ -589,8 +589,9 @@ properties:
         maximum: 1
       min_cluster_size:
         type: integer
-        default: 10
-        description: 'HDBSCAN''s smallest cluster (SAGA: 10).'
+        default: 40
+        description: 'HDBSCAN''s smallest cluster, in samples (SAGA: 10 on its 2 % subset; 40 on our >= 12000 samples
+          keeps it the share of the sample that 10 was of 3000).'
         minimum: 2
       cluster_selection_epsilon:
         type: number
@@ -605,8 +606,9 @@ properties:
         maximum: 1
       min_samples_count:
         type: integer
-        default: 3000
-        description: At least this many samples (or all Gaussians when fewer).
+        default: 12000
+        description: At least this many samples (or all Gaussians when fewer); on 3000 the cluster seed alone moved the
+          demo's mIoU by 5.9 (std over 3 seeds), on 12000 by 0.3.
         minimum: 1
       max_samples_count:
         type:
@@ -822,9 +824,10 @@ properties:
           not named keep their default weight.
       kmeans_init:
         type: integer
-        default: 100
+        default: 1000
         description: k-means restarts (the lowest inertia wins); with 10 the group seed alone moved the demo's mIoU
-          by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2.
+          by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2; with context columns 100 still
+          end in different optima (demo std 2.2 over group seeds), 1000 in the same one.
         minimum: 1
       voxel_size:
         type: number

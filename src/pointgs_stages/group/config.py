@@ -29,7 +29,11 @@ class GroupConfig:
             group; groups not named keep their default weight.
         kmeans_init: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of
             near-equal inertia but very different classes: with 10 restarts the group seed alone moved the demo's
-            mIoU by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2; a restart costs ms.
+            mIoU by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2. With context columns
+            and the finer, steadier segments of ``cluster.min_samples_count`` 12000, 100 restarts still end in
+            different optima (demo: 49.7 / 50.6 / 46.4 over group seeds 0-2) and 1000 reach the same one from every
+            seed (50.6 three times); on the ScanNet sample's ~800 segments and K = 20 they do not quite (std 0.4-1.2
+            over group seeds). A restart costs ms.
         voxel_size: Voxel edge (metres) of the grid the point normals are estimated on.
         normal_k: Voxels in each voxel normal's PCA neighbourhood.
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
@@ -44,7 +48,7 @@ class GroupConfig:
     num_classes: int = 13
     seed: int = 0
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
-    kmeans_init: int = 100
+    kmeans_init: int = 1000
     voxel_size: float = 0.05
     normal_k: int = 16
     up_axis: int = 2
