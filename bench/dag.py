@@ -1,0 +1,131 @@
+"""Benchmark of the whole DAG: wall time, CPU-seconds per stage and how busy the cores were.
+
+Runs ``snakemake -j CORES`` on a dataset's PointGS and baseline targets in a fresh working directory (cold: nothing
+cached but numba's on-disk kernel cache) and then reads the rules' benchmark TSVs (Snakemake's ``benchmark:``
+files: wall seconds, ``cpu_time``, ``max_rss`` per job). Prints one row per rule (jobs, wall-s summed over its jobs,
+CPU-s, CPU-s per job, peak RSS of one job) and the totals:
+
+- ``busy``: sum of the jobs' CPU-s / (cores x wall time of the run). 1.0 means both cores were working all the
+  time; what is missing is idle time (serial phases inside two-thread jobs, one job at a time, start-up, scheduling).
+- ``CPU-s / 100k points``: the run's CPU-s per 100,000 input points, the unit a user can scale with.
+
+With ``--summarise DIR`` it only reads a finished run's benchmarks (e.g. the repository's own ``results``), with the
+wall time taken from the earliest job start to the latest job end in its Snakemake logs when not given.
+
+    .venv/bin/python bench/dag.py --dataset demo                      # cold run of the README's main job
+    .venv/bin/python bench/dag.py --dataset scannet_sample --config scannet_sample_root=../shared/data/scannet_sample
+    .venv/bin/python bench/dag.py --dataset demo --summarise . --wall 1540
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> float:
+    """Runs the dataset's PointGS and baseline targets in ``workdir``; returns the wall seconds."""
+    targets = [f"results/{dataset}/miou.json", f"results/{dataset}/baseline/miou.json"]
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(workdir), "-j", str(cores),
+           *targets]  # fmt: skip
+    if config:
+        cmd += ["--config", *config]
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        sys.exit(f"snakemake failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+    return wall
+
+
+def read_benchmarks(workdir: Path, dataset: str) -> dict[str, list[dict[str, float]]]:
+    """rule -> one dict per job (``s``, ``cpu_time``, ``max_rss``) from ``benchmarks/<dataset>/<rule>/**.tsv``."""
+    root = workdir / "benchmarks" / dataset
+    if not root.is_dir():
+        sys.exit(f"{root}: no benchmarks (did the run write any?)")
+    jobs: dict[str, list[dict[str, float]]] = defaultdict(list)
+    for path in sorted(root.rglob("*.tsv")):
+        parts = path.relative_to(root).parts
+        rule = parts[0] if len(parts) > 1 else path.stem  # per-dataset rules write benchmarks/<ds>/<rule>.tsv
+        with open(path) as fh:
+            rows = list(csv.DictReader(fh, delimiter="\t"))
+        if rows:  # a rerun appends no row: the file holds the last run's measurement
+            row = rows[-1]
+            jobs[rule].append({key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
+                               for key in ("s", "cpu_time", "max_rss")})  # fmt: skip
+    return jobs
+
+
+def input_points(workdir: Path, dataset: str) -> int:
+    import h5py
+
+    total = 0
+    for path in (workdir / "results" / dataset).glob("*/points.h5"):
+        with h5py.File(path, "r") as fh:
+            total += int(fh["xyz"].shape[0])
+    return total
+
+
+def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int) -> str:
+    lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'peak MB':>8}"]
+    total_cpu = total_wall = 0.0
+    for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu_time"] for r in kv[1])):
+        cpu = sum(r["cpu_time"] for r in rows)
+        seconds = sum(r["s"] for r in rows)
+        total_cpu += cpu
+        total_wall += seconds
+        lines.append(f"{rule:<20} {len(rows):>5} {seconds:>9.1f} {cpu:>9.1f} {cpu / len(rows):>10.1f} "
+                     f"{max(r['max_rss'] for r in rows):>8.0f}")  # fmt: skip
+    lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
+    lines.append(f"wall {wall:.1f} s ({wall / 60:.1f} min) on {cores} cores; busy {total_cpu / (cores * wall):.2f} "
+                 f"(sum of CPU-s / (cores x wall)); ideal wall at full use {total_cpu / cores / 60:.1f} min")
+    if points:
+        lines.append(f"{points} input points: {total_cpu / points * 1e5:.0f} CPU-s and "
+                     f"{wall / points * 1e5 / 60:.2f} min wall per 100k points")
+    return "\n".join(lines)
+
+
+def wall_from_logs(workdir: Path, dataset: str) -> float:
+    """Earliest job start to latest job end, from the benchmark files' modification times and durations."""
+    starts, ends = [], []
+    for path in (workdir / "benchmarks" / dataset).rglob("*.tsv"):
+        with open(path) as fh:
+            rows = list(csv.DictReader(fh, delimiter="\t"))
+        if rows:
+            end = path.stat().st_mtime
+            ends.append(end)
+            starts.append(end - float(rows[-1]["s"]))
+    if not ends:
+        sys.exit("no benchmark files to take the wall time from")
+    return max(ends) - min(starts)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", default="demo")
+    parser.add_argument("--cores", type=int, default=2)
+    parser.add_argument("--config", nargs="*", default=[], help="passed to snakemake --config (e.g. roots)")
+    parser.add_argument("--workdir", type=Path, help="run here instead of a fresh temporary directory")
+    parser.add_argument("--summarise", type=Path, help="only read the benchmarks of a finished run in this folder")
+    parser.add_argument("--wall", type=float, help="with --summarise: the run's wall seconds")
+    args = parser.parse_args()
+    if args.summarise:
+        workdir = args.summarise
+        wall = args.wall or wall_from_logs(workdir, args.dataset)
+    else:
+        workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
+        print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
+        wall = run_cold(args.dataset, args.cores, workdir, args.config)
+    print(table(read_benchmarks(workdir, args.dataset), wall, args.cores, input_points(workdir, args.dataset)))
+
+
+if __name__ == "__main__":
+    main()
