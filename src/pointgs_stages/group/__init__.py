@@ -9,7 +9,7 @@ counts). Every point takes its segment's class.
 That is ``method: descriptors``, the default. ``method: learned`` instead trains a small network across the
 dataset's scenes on k-means pseudo-labels of the segments and clusters the segments' learned features
 (:mod:`pointgs_stages.group.learned`). On the shared data (mean over 3 seeds) it wins on the ScanNet sample
-(27.9 against 20.5 mIoU) and loses on the synthetic demo (40.5 against 50.6) and the S3DIS room (68.8 against
+(26.6 against 19.2 mIoU) and loses on the synthetic demo (42.4 against 50.6) and the S3DIS room (71.2 against
 74.4), so it is not the default.
 
 Descriptor of a segment (feature groups, each standardised over the dataset under point-count weights, a group's
