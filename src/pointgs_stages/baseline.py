@@ -80,7 +80,8 @@ class BaselineConfig:
             extents). A weight of 0 drops the group; groups not named keep their default weight. The defaults
             were chosen on the real S3DIS room and two synthetic datasets together (planarity and size hurt on
             all three, so they are off).
-        kmeans_init: k-means restarts (the best inertia wins).
+        kmeans_init: k-means restarts (the best inertia wins); as many as the group stage's, so neither side's
+            classes depend more on its seed than the other's.
         seed: random seed of k-means.
         up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
         grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
@@ -98,7 +99,7 @@ class BaselineConfig:
     min_superpoint_voxels: int = 8
     max_edge_length: float = 0.15
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
-    kmeans_init: int = 10
+    kmeans_init: int = 1000
     seed: int = 0
     up_axis: int = 2
     grouping: Literal["descriptors", "learned"] = "descriptors"

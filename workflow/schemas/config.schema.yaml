@@ -1011,8 +1011,8 @@ properties:
           together (planarity and size hurt on all three, so they are off).'
       kmeans_init:
         type: integer
-        default: 10
-        description: k-means restarts (the best inertia wins).
+        default: 1000
+        description: k-means restarts (the best inertia wins); as many as the group stage's.
       seed:
         type: integer
         default: 0
