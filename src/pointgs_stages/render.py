@@ -31,7 +31,7 @@ from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, run_s
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.fit.model import GaussianModel
 from pointgs_stages.fit.views import check_cameras, check_in_front, make_camera
-from pointgs_stages.io import GaussianCloud, atomic_path, read_gaussians_ply, read_h5, write_h5
+from pointgs_stages.io import GaussianCloud, atomic_path, open_h5, read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.render")
 
@@ -85,6 +85,24 @@ class Cameras:
     width: int
     height: int
     trajectory: dict
+
+
+def cameras_of_renders(renders: Path, gaussians: Path, n_gaussians: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The cameras of a renders.h5, checked to have rendered the ``n_gaussians`` Gaussians of ``gaussians``.
+
+    What the stages that read the renders beside the Gaussians (distill, the ablation's mask voting) need.
+
+    Returns:
+        ``(K [3, 3] float32, world_to_camera [V, 4, 4] float32, width, height)``.
+    """
+    with open_h5(renders, "render") as f:
+        K = np.asarray(f["K"][()], np.float32)
+        world_to_camera = np.asarray(f["world_to_camera"][()], np.float32)
+        width, height = int(f.attrs["width"]), int(f.attrs["height"])
+        n_render_gaussians = int(f.attrs.get("n_gaussians", n_gaussians))
+    if n_render_gaussians != n_gaussians:
+        raise InputError(f"{renders}: rendered {n_render_gaussians} Gaussians but {gaussians} holds {n_gaussians}")
+    return K, world_to_camera, width, height
 
 
 def cameras_from_views(path: Path) -> Cameras:

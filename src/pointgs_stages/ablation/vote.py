@@ -48,7 +48,7 @@ from scipy.spatial import cKDTree
 from pointgs_stages.cli import Progress, config_to_dict, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, write_h5
-from pointgs_stages.io.h5 import open_h5
+from pointgs_stages.render import cameras_of_renders
 
 log = logging.getLogger("pointgs.vote")
 
@@ -389,13 +389,7 @@ def run(config: VoteConfig, threads: int, gaussians: Path, renders: Path, masks:
     start = time.perf_counter()
     torch.set_num_threads(max(1, int(threads)))
     cloud = read_gaussians_ply(gaussians)
-    with open_h5(renders, "render") as f:
-        K = np.asarray(f["K"][()], np.float32)
-        world_to_camera = np.asarray(f["world_to_camera"][()], np.float32)
-        width, height = int(f.attrs["width"]), int(f.attrs["height"])
-        n_render_gaussians = int(f.attrs.get("n_gaussians", len(cloud)))
-    if n_render_gaussians != len(cloud):
-        raise InputError(f"{renders}: rendered {n_render_gaussians} Gaussians but {gaussians} holds {len(cloud)}")
+    K, world_to_camera, width, height = cameras_of_renders(renders, gaussians, len(cloud))
     tensors = {
         "means": torch.from_numpy(cloud.means.astype(np.float32)),
         "quats": torch.from_numpy(cloud.quats.astype(np.float32)),

@@ -16,7 +16,8 @@ from pointgs_stages.distill.mask_bounds import ViewMaskBounds, covered_pixels, v
 from pointgs_stages.distill.training import train_features
 from pointgs_stages.distill.view_weights import ViewWeights, composite_view_weights, pool_weights
 from pointgs_stages.errors import InputError
-from pointgs_stages.io import open_h5, read_gaussians_ply, read_h5, write_h5
+from pointgs_stages.render import cameras_of_renders
+from pointgs_stages.io import read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.distill")
 
@@ -99,13 +100,7 @@ def run(config: DistillConfig, threads: int, gaussians: Path, renders: Path, mas
 
     start = time.perf_counter()
     cloud = read_gaussians_ply(gaussians)
-    with open_h5(renders, "render") as f:
-        K = np.asarray(f["K"][()], np.float32)
-        world_to_camera = np.asarray(f["world_to_camera"][()], np.float32)
-        width, height = int(f.attrs["width"]), int(f.attrs["height"])
-        n_render_gaussians = int(f.attrs.get("n_gaussians", len(cloud)))
-    if n_render_gaussians != len(cloud):
-        raise InputError(f"{renders}: rendered {n_render_gaussians} Gaussians but {gaussians} holds {len(cloud)}")
+    K, world_to_camera, width, height = cameras_of_renders(renders, gaussians, len(cloud))
     mask_data, mask_attrs = load_masks(masks)
     if int(mask_attrs.get("width", width)) != width or int(mask_attrs.get("height", height)) != height:
         raise InputError(
