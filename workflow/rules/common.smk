@@ -22,12 +22,8 @@ from snakemake.utils import validate
 
 from pointgs_stages.provenance import module_hash
 
-# The stages in data-flow order (the order of a variant's overrides in its directory name).
-STAGE_ORDER = [
-    "partition", "project", "fit", "render", "segment", "distill", "vote", "cluster", "align", "transfer", "group",
-    "evaluate",
-]
-# The stages each stage's artifacts are computed from (direct inputs; the rest follows transitively). An override
+# The stages in data-flow order, each with the stages its artifacts are computed from (direct inputs; the rest
+# follows transitively). The order is that of a variant's overrides in its directory name. An override
 # of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
 # fit's Gaussians, not the clusters, so a variant of segment, distill or cluster (or of their seeds) reuses the
 # alignment. `vote` (direct mask voting, cluster.method=vote) feeds cluster: its parameters change the labels.
@@ -36,6 +32,7 @@ STAGE_INPUTS = {
     "distill": ["segment"], "vote": ["segment"], "cluster": ["distill", "vote"], "align": ["fit"],
     "transfer": ["align", "cluster"], "group": ["transfer"], "evaluate": ["group"],
 }  # fmt: skip
+STAGE_ORDER = list(STAGE_INPUTS)
 
 
 def upstream_stages(stage):
