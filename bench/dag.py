@@ -10,7 +10,7 @@ CPU-s, CPU-s per job, peak RSS of one job) and the totals:
 - ``CPU-s / 100k points``: the run's CPU-s per 100,000 input points, the unit a user can scale with.
 
 With ``--summarise DIR`` it only reads a finished run's benchmarks (e.g. the repository's own ``results``), with the
-wall time taken from the earliest job start to the latest job end in its Snakemake logs when not given.
+wall time taken from the earliest job start to the latest job end of its benchmark files when not given.
 
     .venv/bin/python bench/dag.py --dataset demo                      # cold run of the README's main job
     .venv/bin/python bench/dag.py --dataset scannet_sample --config scannet_sample_root=../shared/data/scannet_sample
@@ -46,21 +46,28 @@ def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> floa
     return wall
 
 
-def read_benchmarks(workdir: Path, dataset: str) -> dict[str, list[dict[str, float]]]:
-    """rule -> one dict per job (``s``, ``cpu_time``, ``max_rss``) from ``benchmarks/<dataset>/<rule>/**.tsv``."""
+def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[str, float]]]:
+    """``(rule, file, {s, cpu_time, max_rss})`` per job from ``benchmarks/<dataset>/<rule>/**.tsv``."""
     root = workdir / "benchmarks" / dataset
     if not root.is_dir():
         sys.exit(f"{root}: no benchmarks (did the run write any?)")
-    jobs: dict[str, list[dict[str, float]]] = defaultdict(list)
+    found = []
     for path in sorted(root.rglob("*.tsv")):
         parts = path.relative_to(root).parts
         rule = parts[0] if len(parts) > 1 else path.stem  # per-dataset rules write benchmarks/<ds>/<rule>.tsv
         with open(path) as fh:
             rows = list(csv.DictReader(fh, delimiter="\t"))
-        if rows:  # a rerun appends no row: the file holds the last run's measurement
+        if rows:  # the last row is the last run's measurement
             row = rows[-1]
-            jobs[rule].append({key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
-                               for key in ("s", "cpu_time", "max_rss")})  # fmt: skip
+            found.append((rule, path, {key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
+                                       for key in ("s", "cpu_time", "max_rss")}))  # fmt: skip
+    return found
+
+
+def jobs_by_rule(benchmarks: list[tuple[str, Path, dict[str, float]]]) -> dict[str, list[dict[str, float]]]:
+    jobs: dict[str, list[dict[str, float]]] = defaultdict(list)
+    for rule, _, row in benchmarks:
+        jobs[rule].append(row)
     return jobs
 
 
@@ -93,19 +100,12 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
     return "\n".join(lines)
 
 
-def wall_from_logs(workdir: Path, dataset: str) -> float:
+def wall_from_benchmarks(benchmarks: list[tuple[str, Path, dict[str, float]]]) -> float:
     """Earliest job start to latest job end, from the benchmark files' modification times and durations."""
-    starts, ends = [], []
-    for path in (workdir / "benchmarks" / dataset).rglob("*.tsv"):
-        with open(path) as fh:
-            rows = list(csv.DictReader(fh, delimiter="\t"))
-        if rows:
-            end = path.stat().st_mtime
-            ends.append(end)
-            starts.append(end - float(rows[-1]["s"]))
-    if not ends:
+    if not benchmarks:
         sys.exit("no benchmark files to take the wall time from")
-    return max(ends) - min(starts)
+    ends = [path.stat().st_mtime for _, path, _ in benchmarks]
+    return max(ends) - min(end - row["s"] for end, (_, _, row) in zip(ends, benchmarks))
 
 
 def main() -> None:
@@ -119,12 +119,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.summarise:
         workdir = args.summarise
-        wall = args.wall or wall_from_logs(workdir, args.dataset)
     else:
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
         print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
-        wall = run_cold(args.dataset, args.cores, workdir, args.config)
-    print(table(read_benchmarks(workdir, args.dataset), wall, args.cores, input_points(workdir, args.dataset)))
+        args.wall = run_cold(args.dataset, args.cores, workdir, args.config)
+    benchmarks = job_benchmarks(workdir, args.dataset)
+    wall = args.wall or wall_from_benchmarks(benchmarks)
+    print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset)))
 
 
 if __name__ == "__main__":
