@@ -233,7 +233,10 @@ def test_sample_scales_thresholds_and_ranges():
 # sparse rendering agrees with the rasterizer
 
 
-def test_sparse_feature_render_matches_rasterizer(tmp_path):
+@pytest.mark.parametrize("backend", ["reference", "cpu"])
+@pytest.mark.parametrize("pool_share", [1.0, 0.3])
+def test_sparse_feature_render_matches_rasterizer(tmp_path, backend, pool_share):
+    # the pool's rows (the rasterizer composites only the pool's pixels) render what the dense rasterizer renders
     rng = np.random.default_rng(1)
     n, size = 60, 24
     means = torch.from_numpy(rng.uniform(-1, 1, (n, 3)).astype(np.float32))
@@ -243,8 +246,8 @@ def test_sparse_feature_render_matches_rasterizer(tmp_path):
     K = torch.tensor([[20.0, 0, 12], [0, 20.0, 12], [0, 0, 1]])
     camera = splat.Camera(torch.from_numpy(_look_at(np.array([0.0, -4.0, 0.5]), np.zeros(3))), K, size, size)
     tensors = {"means": means, "quats": quats, "log_scales": log_scales, "opacities": opacities}
-    pixel, gauss, weight = view_weights.composite_view_weights(tensors, camera, "reference", 0.0)
-    pool = np.arange(size * size)
+    pool = np.sort(rng.choice(size * size, size=int(pool_share * size * size), replace=False))
+    pixel, gauss, weight = view_weights.composite_view_weights(tensors, camera, backend, 0.0, pool)
     view = view_weights.pool_weights(pixel, gauss, weight, pool, max_entries=10**6)
     feats = torch.from_numpy(rng.normal(size=(n, 5)).astype(np.float32))
     rows = np.arange(len(pool))
@@ -252,7 +255,7 @@ def test_sparse_feature_render_matches_rasterizer(tmp_path):
     sparse = torch.zeros(len(rows), 5).index_add_(0, torch.from_numpy(out_row), feats[g] * torch.from_numpy(w)[:, None])
     projected = splat.project_gaussians(means, quats, log_scales, camera)
     dense = splat.rasterize(projected, opacities, feats, camera, backend="reference").color.reshape(-1, 5)
-    torch.testing.assert_close(sparse, dense.detach(), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(sparse, dense.detach()[torch.from_numpy(pool)], atol=1e-5, rtol=1e-4)
 
 
 def test_pool_weights_keeps_heaviest_entries_per_pixel():

@@ -426,3 +426,22 @@ def test_resolve_backend():
         assert resolve_backend("auto") == "cpu"
     with pytest.raises(ValueError, match="unknown rasterizer backend"):
         resolve_backend("vulkan")
+
+
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+@pytest.mark.parametrize("share", [0.0, 0.05, 0.3, 1.0])
+def test_composite_weights_of_some_pixels_equal_those_of_all(backend, share):
+    # the cpu backend composites only the asked pixels; each pixel composites on its own, so their triplets must be
+    # exactly those of the full list (same values, same order), on a scene dense enough to saturate pixels
+    camera = make_camera(45, 33)
+    means, quats, log_scales, opacity_logits, _ = random_scene(300, 1, seed=7)
+    projected = project_gaussians(means, quats, log_scales, camera)
+    opacities = torch.sigmoid(opacity_logits + 2.0)
+    all_pixel, all_gaussian, all_weight = composite_weights(projected, opacities, camera, backend=backend)
+    rng = np.random.default_rng(3)
+    pixels = np.sort(rng.choice(45 * 33, size=int(share * 45 * 33), replace=False))
+    pixel, gaussian, weight = composite_weights(projected, opacities, camera, backend=backend, pixels=pixels)
+    keep = torch.from_numpy(np.isin(all_pixel.numpy(), pixels))
+    assert torch.equal(pixel, all_pixel[keep])
+    assert torch.equal(gaussian, all_gaussian[keep])
+    assert torch.equal(weight, all_weight[keep])

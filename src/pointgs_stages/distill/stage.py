@@ -61,7 +61,8 @@ def prepare_views(
         width: Image width.
         height: Image height.
         config: The stage configuration.
-        composite: ``(cloud_tensors, camera, backend, min_weight) -> (pixel, gaussian, weight)`` (the rasterizer).
+        composite: ``(cloud_tensors, camera, backend, min_weight, pixels) -> (pixel, gaussian, weight)`` (the
+            rasterizer, over the pool's pixels).
         source: The masks file's name, for error messages.
 
     Returns:
@@ -87,7 +88,7 @@ def prepare_views(
         pool = _select_pool(covered_pixels(vm, width * height), config.pixel_pool_per_view, rng)
         if len(pool) == 0:
             continue
-        pixel, gauss, weight = composite(cloud_tensors, camera, config.backend, config.min_weight)
+        pixel, gauss, weight = composite(cloud_tensors, camera, config.backend, config.min_weight, pool)
         weights_out.append(pool_weights(pixel, gauss, weight, pool, config.max_entries_per_pixel))
         masks_out.append(vm)
         progress.update(v + 1)

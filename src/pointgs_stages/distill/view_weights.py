@@ -177,16 +177,17 @@ def gather_rows(view: ViewWeights, rows: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def composite_view_weights(
-    cloud_tensors: dict[str, torch.Tensor], camera: Any, backend: str, min_weight: float
+    cloud_tensors: dict[str, torch.Tensor], camera: Any, backend: str, min_weight: float, pixels: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """All per-pixel compositing weights of one view from the rasterizer: (pixel, gaussian, weight) arrays."""
+    """The compositing weights of some pixels of one view from the rasterizer: (pixel, gaussian, weight) arrays."""
     from pointgs_stages import splat
 
     projected = splat.project_gaussians(
         cloud_tensors["means"], cloud_tensors["quats"], cloud_tensors["log_scales"], camera
     )
     pixel, gauss, weight = splat.composite_weights(
-        projected, cloud_tensors["opacities"], camera, backend=backend, min_weight=min_weight
+        projected, cloud_tensors["opacities"], camera, backend=backend, min_weight=min_weight,
+        pixels=torch.from_numpy(np.asarray(pixels, dtype=np.int64)),
     )
     as_np = lambda t: t.detach().cpu().numpy() if isinstance(t, torch.Tensor) else np.asarray(t)  # noqa: E731
     return as_np(pixel), as_np(gauss), as_np(weight)

@@ -229,6 +229,7 @@ def composite_weights(
     camera: Camera,
     backend: str = "auto",
     min_weight: float = 1.0 / 255.0,
+    pixels: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All per-pixel compositing weights w_i = alpha_i T_i >= ``min_weight``, as sparse triplets (no gradient).
 
@@ -241,6 +242,8 @@ def composite_weights(
         camera: The camera (width and height).
         backend: auto | cpu | reference | gsplat (gsplat computes them with the cpu kernels).
         min_weight: Weights below this are dropped from the list (they still attenuate what lies behind).
+        pixels: Only these pixels' triplets (flat indices row * W + col); None: every pixel. The cpu backend then
+            composites only these pixels, so a pool of a quarter of the pixels costs about a third. [P] int.
 
     Returns:
         pixel_index (row * W + col) [E] int64, gaussian_index [E] int64, weight [E] float32, on the device of
@@ -257,9 +260,9 @@ def composite_weights(
         if name == "reference":
             from pointgs_stages.splat import reference
 
-            return reference.composite_weights(*args)
+            return reference.composite_weights(*args, pixels=pixels)
         from pointgs_stages.splat import cpu
 
         device = opacities.device
-        pixel_index, gaussian_index, weight = cpu.composite_weights(*args)
+        pixel_index, gaussian_index, weight = cpu.composite_weights(*args, pixels=pixels)
         return pixel_index.to(device), gaussian_index.to(device), weight.to(device)

@@ -60,6 +60,9 @@ _PIXEL_FASTMATH = {"contract", "arcp"}
 # ~1.6x faster at 32 channels. It takes no skip decisions of its own: it walks the forward's records.
 _BACKWARD_FASTMATH = {"contract", "arcp", "reassoc"}
 
+# the forward's ``active`` argument when it composites every pixel
+_NO_MASK = np.zeros(0, dtype=np.uint8)
+
 # exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
 _EXP_STEPS = 8
 _EXP_STEP = math.log(2.0) / _EXP_STEPS
@@ -148,7 +151,7 @@ def _record_capacity(tile_order, offsets, entries, boxes, width, height, tiles_x
 
 
 @functools.cache
-def _forward_kernel(rgb: bool, record: bool):
+def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
     """Front-to-back compositing, Gaussian-major per tile.
 
     With ``record``, every contributing (pixel, entry) pair is written for the backward: the tile-local pixel
@@ -157,9 +160,14 @@ def _forward_kernel(rgb: bool, record: bool):
     ``rgb`` (colours have 3 channels) keeps the colour in registers: a loop over a run-time channel count costs
     ~25% of the forward at 3 channels, the case fit trains on.
 
+    With ``masked``, only the pixels with ``active[pixel]`` set are composited (the others start saturated, so they
+    take no work and leave no record, and a tile stops once its active pixels saturate); an active pixel's values
+    are the same as without the mask, since pixels composite independently. The other pixels' outputs are
+    meaningless. Without it, ``active`` is ignored (pass an empty array).
+
     Returns the kernel ``(tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height,
-    tiles_x, record_offsets) -> (color, transmittance, depth, slot_weight, visited, record_pixel, record_alpha,
-    record_start, record_stop)``, compiled for these flags.
+    tiles_x, record_offsets, active) -> (color, transmittance, depth, slot_weight, visited, record_pixel,
+    record_alpha, record_start, record_stop)``, compiled for these flags.
     """
     # rgb and record are compile-time constants of the kernel (closure variables; numba keys its cache on them):
     # each specialisation carries neither the other cases' code nor their registers (~4% of a training step)
@@ -167,7 +175,7 @@ def _forward_kernel(rgb: bool, record: bool):
     @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
     def forward_kernel(
         tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x,
-        record_offsets,
+        record_offsets, active,
     ):  # pragma: no cover - numba
         n_tiles = offsets.shape[0] - 1
         channels = colors.shape[1]
@@ -192,6 +200,12 @@ def _forward_kernel(rgb: bool, record: bool):
             acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
             done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
             n_done = 0
+            if masked:
+                for row in range(ty0, ty1 + 1):
+                    for col in range(tx0, tx1 + 1):
+                        if not active[row * width + col]:
+                            done[(row - ty0) * TILE_SIZE + (col - tx0)] = True
+                            n_done += 1
             n_visited = 0
             cursor = record_offsets[tile] if record else 0
             for k in range(offsets[tile], offsets[tile + 1]):
@@ -443,7 +457,7 @@ class _RasterizeFunction(torch.autograd.Function):
             forward_kernel = _forward_kernel(colors64.shape[1] == 3, record)
             color, transmittance, depth, slot_weight, visited, *records = forward_kernel(
                 p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, colors64, background64, width,
-                height, p.tiles_x, record_offsets,
+                height, p.tiles_x, record_offsets, _NO_MASK,
             )  # fmt: skip
         if with_contrib:
             contrib_t = p.per_gaussian(slot_weight[:, None], colors.dtype)[:, 0].to(colors.device)
@@ -496,20 +510,25 @@ def rasterize(means2d, conics, opacities, colors, depths, radii, width, height, 
     return color, alpha, depth, contrib, int(visited)
 
 
-def composite_weights(means2d, conics, opacities, depths, radii, width, height, min_weight):
+def composite_weights(means2d, conics, opacities, depths, radii, width, height, min_weight, pixels=None):
     """Cpu-backend compositing weights; same arguments and returns as ``reference.composite_weights``.
 
-    Triplets are grouped by tile and, within a pixel, ordered front to back.
+    Triplets are grouped by tile and, within a pixel, ordered front to back. With ``pixels``, the forward composites
+    only those pixels (the others cost nothing), which is what makes a pool of a quarter of the pixels ~3x cheaper.
     """
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
     n_tiles = len(p.offsets) - 1
     empty_i = np.zeros(0, dtype=np.int64)
+    active = _NO_MASK
+    if pixels is not None:
+        active = np.zeros(width * height, dtype=np.uint8)
+        active[torch.as_tensor(pixels).cpu().numpy().astype(np.int64)] = 1
     with _threads_for(len(p.entries)):
         # the forward (one zero channel) records the composited pairs; the weights are read off its records
         record_offsets = _record_capacity(p.tile_order, p.offsets, p.entries, p.boxes, width, height, p.tiles_x)
-        records = _forward_kernel(False, True)(
+        records = _forward_kernel(False, True, pixels is not None)(
             p.tile_order, p.offsets, p.entries, p.entry_slots, p.boxes, p.params, np.zeros((len(p.order), 1)),
-            np.zeros(1), width, height, p.tiles_x, record_offsets,
+            np.zeros(1), width, height, p.tiles_x, record_offsets, active,
         )[5:]  # fmt: skip
         counts = _weights_kernel(
             p.tile_order, p.offsets, p.entries, p.order, width, p.tiles_x, *records, min_weight,

@@ -136,8 +136,20 @@ def composite_weights(
     width: int,
     height: int,
     min_weight: float,
+    pixels: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Every compositing weight >= ``min_weight`` (and > 0) as (pixel_index, gaussian_index, weight) triplets."""
+    """Every compositing weight >= ``min_weight`` (and > 0) as (pixel_index, gaussian_index, weight) triplets.
+
+    With ``pixels`` (flat indices), only those pixels' triplets: all of them are computed, then filtered.
+    """
+    if pixels is not None:
+        pixel_index, gaussian_index, weight = composite_weights(
+            means2d, conics, opacities, depths, radii, width, height, min_weight
+        )
+        wanted = torch.zeros(width * height, dtype=torch.bool)
+        wanted[torch.as_tensor(pixels, dtype=torch.int64)] = True
+        keep = wanted[pixel_index.cpu()].to(pixel_index.device)
+        return pixel_index[keep], gaussian_index[keep], weight[keep]
     pixels, gaussians, values = [], [], []
     with torch.no_grad():
         for pixel_index, ids, weights, _ in _tiles(means2d, conics, opacities, depths, radii, width, height):
