@@ -17,7 +17,9 @@ rule distill:
         log_path("distill", per_part=True),
     benchmark:
         bench_path("distill", per_part=True)
-    threads: 2
+    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
+    # that leaves a core idle. `--set-threads distill=2` for a dataset of one single-part scene.
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=60,
@@ -63,7 +65,9 @@ rule cluster:
         log_path("cluster", per_part=True),
     benchmark:
         bench_path("cluster", per_part=True)
-    threads: 2
+    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
+    # that leaves a core idle. `--set-threads cluster=2` for a dataset of one single-part scene.
+    threads: 1
     resources:
         mem_mb=6000,
         runtime=30,

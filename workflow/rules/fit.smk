@@ -59,7 +59,9 @@ rule render:
         log_path("render", per_part=True),
     benchmark:
         bench_path("render", per_part=True)
-    threads: 2
+    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
+    # that leaves a core idle. `--set-threads render=2` for a dataset of one single-part scene.
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=30,
