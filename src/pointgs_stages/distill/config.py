@@ -15,9 +15,10 @@ class DistillConfig:
         feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
         iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
             (bench/distill.py, 100k Gaussians x 150 views of 256x256, 2 threads on an idle 2-core machine: 19 s
-            of compositing-weight setup, 15 s of it the rasterizer, plus 0.092 s/iteration: 116 s for the stage,
-            within the 5-minute goal; 217 s on the same machine loaded to about 4 by other jobs. The first run
-            after an install also compiles the numba kernels once, about 15 s).
+            of compositing-weight setup, 15 s of it the rasterizer, plus 0.092 s/iteration: 116 s for the stage;
+            the first run after an install also compiles the numba kernels once, about 15 s). Fewer cost
+            accuracy (``config/sweeps/distill_budget.yaml``, demo mIoU over 3 distill seeds): 1000 x 1000 pixels
+            49.11 +- 1.36, 500 x 500 43.89 +- 0.38, 400 x 700 43.08 +- 2.49, 250 x 1000 37.98 +- 3.37.
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
@@ -29,7 +30,8 @@ class DistillConfig:
         backend: Rasterizer backend for the compositing weights (``splat`` backends: "auto", "cpu", ...).
         quantile_bins: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
         pixel_pool_per_view: Mask-covered pixels per view whose compositing weights are kept (a random subset;
-            all covered pixels when fewer). Bounds memory: about pool x entries x 8 bytes per view.
+            all covered pixels when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup:
+            the rasterizer composites only the pool's pixels.
         max_entries_per_pixel: The heaviest compositing entries kept per pixel (the rest carry little weight).
         min_weight: Compositing weights below this are dropped by the rasterizer (1/255 as 3D-GS).
         init_std: Standard deviation of the initial random features.
