@@ -1,6 +1,6 @@
 """Benchmark of the whole DAG: wall time, CPU-seconds per stage and how busy the cores were.
 
-Runs ``snakemake -j CORES`` on a dataset's PointGS and baseline targets in a fresh working directory (cold: nothing
+Runs ``snakemake -j CORES`` on a dataset's PointGS, baseline and figures targets in a fresh working directory (cold: nothing
 cached but numba's on-disk kernel cache) and then reads the rules' benchmark TSVs (Snakemake's ``benchmark:``
 files: wall seconds, ``cpu_time``, ``max_rss`` per job). Prints one row per rule (jobs, wall-s summed over its jobs,
 CPU-s, CPU-s per job, peak RSS of one job) and the totals:
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import resource
 import subprocess
 import sys
 import tempfile
@@ -31,19 +32,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> float:
-    """Runs the dataset's PointGS and baseline targets in ``workdir``; returns the wall seconds."""
-    targets = [f"results/{dataset}/miou.json", f"results/{dataset}/baseline/miou.json"]
+def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> tuple[float, float]:
+    """Runs the dataset's PointGS, baseline and figures targets in ``workdir`` (what ``snakemake -j2`` runs for the
+    default dataset); returns the wall seconds and the CPU seconds of snakemake and all its jobs (rusage)."""
+    targets = [f"results/{dataset}/miou.json", f"results/{dataset}/baseline/miou.json",
+               f"results/{dataset}/figures.done"]  # fmt: skip
     cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(workdir), "-j", str(cores),
            *targets]  # fmt: skip
     if config:
         cmd += ["--config", *config]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         sys.exit(f"snakemake failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
-    return wall
+    return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
 def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[str, float]]]:
@@ -81,7 +86,8 @@ def input_points(workdir: Path, dataset: str) -> int:
     return total
 
 
-def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int) -> str:
+def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
+          run_cpu: float | None = None) -> str:
     lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'peak MB':>8}"]
     total_cpu = total_wall = 0.0
     for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu_time"] for r in kv[1])):
@@ -94,6 +100,10 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
     lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
     lines.append(f"wall {wall:.1f} s ({wall / 60:.1f} min) on {cores} cores; busy {total_cpu / (cores * wall):.2f} "
                  f"(sum of CPU-s / (cores x wall)); ideal wall at full use {total_cpu / cores / 60:.1f} min")
+    if run_cpu is not None:
+        # the benchmark files' cpu_time is sampled by snakemake and misses short phases; rusage counts everything
+        lines.append(f"CPU-s of the whole run (rusage, snakemake itself included): {run_cpu:.0f}; busy "
+                     f"{run_cpu / (cores * wall):.2f}")
     if points:
         lines.append(f"{points} input points: {total_cpu / points * 1e5:.0f} CPU-s and "
                      f"{wall / points * 1e5 / 60:.2f} min wall per 100k points")
@@ -122,10 +132,11 @@ def main() -> None:
     else:
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
         print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
-        args.wall = run_cold(args.dataset, args.cores, workdir, args.config)
+        args.wall, run_cpu = run_cold(args.dataset, args.cores, workdir, args.config)
     benchmarks = job_benchmarks(workdir, args.dataset)
     wall = args.wall or wall_from_benchmarks(benchmarks)
-    print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset)))
+    print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset),
+                None if args.summarise else run_cpu))  # fmt: skip
 
 
 if __name__ == "__main__":
