@@ -189,7 +189,7 @@ properties:
     properties:
       iterations:
         type: integer
-        default: 450
+        default: 700
         description: optimisation steps (one training view each).
         minimum: 0
       max_init_gaussians:
@@ -244,11 +244,11 @@ properties:
         maximum: 1
       densify_from:
         type: integer
-        default: 100
+        default: 150
         description: first iteration at which densification runs.
       densify_until:
         type: integer
-        default: 300
+        default: 500
         description: last iteration at which densification runs.
       densify_every:
         type: integer
@@ -495,18 +495,18 @@ properties:
         minimum: 1
       iterations:
         type: integer
-        default: 500
-        description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 500 of 500 pixels
-          at lr 0.005 (config/sweeps/distill_budget.yaml measures the budget against the demo''s mIoU).'
+        default: 1000
+        description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 of 1,000
+          pixels (config/sweeps/distill_budget.yaml measures smaller budgets against the demo''s mIoU: they lose accuracy).'
         minimum: 1
       lr:
         type: number
-        default: 0.005
+        default: 0.0025
         description: 'Adam learning rate of the features and the gate (SAGA: 0.0025 over 10,000 iterations).'
         exclusiveMinimum: 0
       pixels_per_iter:
         type: integer
-        default: 500
+        default: 1000
         description: Mask-covered pixels sampled per iteration (their pairs form the loss).
         minimum: 2
       scales_per_iter:
@@ -542,7 +542,7 @@ properties:
         description: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
       pixel_pool_per_view:
         type: integer
-        default: 4096
+        default: 16384
         description: 'Mask-covered pixels per view whose compositing weights are kept (a random subset; all covered pixels
           when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup: only the pool is composited.'
       max_entries_per_pixel:

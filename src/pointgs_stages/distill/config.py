@@ -13,14 +13,13 @@ class DistillConfig:
 
     Attributes:
         feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
-        iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU. The CPU default, 500
-            iterations of 500 pixels at lr 0.005, costs about a quarter of the former 1000 x 1000 at lr 0.0025
-            (pairs per iteration go with the square of the pixels). The budget against the demo's mIoU
-            (``config/sweeps/distill_budget.yaml``, 3 distill seeds, the same fits and masks): 1000 x 1000 at
-            0.0025 49.11 +- 1.36; at 0.0025, 500 x 500 43.89 +- 0.38, 400 x 700 43.08 +- 2.49, 250 x 1000
-            37.98 +- 3.37; 500 x 500 at 0.005 48.71 (seed 0), at 0.01 46.46 (seed 0). A smaller budget needs a
-            larger step: Adam moves a row by about lr per update, and a Gaussian is updated only in the iterations
-            whose sampled pixels reach it, a quarter as often at 500 x 500.
+        iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
+            of 1,000 pixels at lr 0.0025. Smaller budgets were measured (``config/sweeps/distill_budget.yaml``,
+            demo mIoU over 3 distill seeds, the same fits and masks): 1000 x 1000 49.11 +- 1.36; at lr 0.0025,
+            500 x 500 43.89 +- 0.38, 400 x 700 43.08 +- 2.49, 250 x 1000 37.98 +- 3.37; 500 x 500 at lr 0.005
+            48.71 (seed 0; a Gaussian is updated a quarter as often, so each step must move it further), at 0.01
+            46.46. With 450 fit iterations beside it the whole demo pipeline fell from 49.89 +- 1.28 to
+            47.95 +- 2.76 over 3 seeds (oracle 80.37 -> 75.69, fewer segments), so the default keeps the budget.
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025 over 10,000 iterations).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
@@ -45,9 +44,9 @@ class DistillConfig:
     """
 
     feature_dim: int = 32
-    iterations: int = 500
-    lr: float = 0.005
-    pixels_per_iter: int = 500
+    iterations: int = 1000
+    lr: float = 0.0025
+    pixels_per_iter: int = 1000
     scales_per_iter: int = 10
     knn_smooth: int = 16
     smooth_dropout: float = 0.5
@@ -55,7 +54,7 @@ class DistillConfig:
     seed: int = 0
     backend: str = "auto"
     quantile_bins: int = 1001
-    pixel_pool_per_view: int = 4096
+    pixel_pool_per_view: int = 16384
     max_entries_per_pixel: int = 16
     min_weight: float = 1.0 / 255.0
     init_std: float = 0.1

@@ -12,14 +12,14 @@ class FitConfig:
     """Parameters of the fit stage.
 
     Defaults are the CPU configuration, sized for a demo room (~100k points in 4 parts of ~25k, 150 views of 256x256
-    each): 450 iterations, densification every 100 from 100 to 300, no opacity reset (a reset needs ~1000
-    iterations to recover from, more than the whole CPU run). Against the earlier 700 iterations (densification
-    150-500) on one thread, a demo part fitted to 31.54 dB held-out instead of 31.95 and a ScanNet part
-    (scene0000_00 p0) to 30.18 instead of 30.47, for about 30 % less CPU time (the loss still falls slowly after
-    400 iterations, so a stop on a held-out plateau would not end the run earlier). Training the first iterations
-    at half resolution bought nothing: 500 iterations with the first 200 at 128x128 gave 31.38 dB for the CPU time
-    of 450 at full resolution, as the per-Gaussian work (projection, binning, Adam) does not shrink with the
-    pixels. The input point cloud is a far denser
+    each) in under 5 minutes on 2 cores (bench/fit.py --part all --threads 1 --jobs 2: 218 s, ~1.7 min per part on
+    one thread): 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
+    needs ~1000 iterations to recover from, more than the whole CPU run). Measured and not adopted: 450 iterations
+    (densification 100-300) cost about 30 % less CPU for 0.41 dB held-out on a demo part (31.95 -> 31.54) and
+    0.29 dB on a ScanNet part (30.47 -> 30.18), but together with a smaller distill budget the demo's mIoU fell
+    from 49.89 +- 1.28 to 47.95 +- 2.76 over 3 seeds. Training the first iterations at half resolution bought
+    nothing (500 iterations with the first 200 at 128x128: 31.38 dB for the CPU time of 450 at full resolution;
+    the per-Gaussian work does not shrink with the pixels). The input point cloud is a far denser
     initialisation than 3D-GS's SfM points, which is why so short a run suffices. The paper's GPU run is
     ``iterations=10000, densify_from=500, densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and
     ``max_gaussians`` large.
@@ -64,7 +64,7 @@ class FitConfig:
         log_every: log the loss every this many iterations (and at least every ~10 s).
     """
 
-    iterations: int = 450
+    iterations: int = 700
     max_init_gaussians: int = 60000
     sh_degree: int = 0
     init_opacity: float = 0.5
@@ -75,8 +75,8 @@ class FitConfig:
     lr_scales: float = 0.005
     lr_quats: float = 0.001
     ssim_weight: float = 0.2
-    densify_from: int = 100
-    densify_until: int = 300
+    densify_from: int = 150
+    densify_until: int = 500
     densify_every: int = 100
     densify_grad_threshold: float = 0.0002
     densify_percent_dense: float = 0.01
