@@ -19,9 +19,7 @@ rule align:
         log_path("align", per_part=True),
     benchmark:
         bench_path("align", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads align=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=6000,
         runtime=20,
@@ -59,9 +57,7 @@ rule transfer:
         log_path("transfer"),
     benchmark:
         bench_path("transfer")
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads transfer=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=6000,
         runtime=20,

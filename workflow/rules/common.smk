@@ -312,6 +312,13 @@ def bench_path(rule, per_part=False):
 # The interpreter running Snakemake runs the stages too: no reliance on which `python` comes first on PATH.
 PY = f"{shlex.quote(sys.executable)} -m pointgs_stages"
 
+# Threads of every per-part and per-scene job (project, fit, render, segment, distill, cluster, align, transfer):
+# one, so that `-j2` runs two parts side by side and no job's serial phase leaves a core idle (a cold demo run kept
+# both cores busy 96 % of its wall time, bench/dag.py). Two such jobs slow each other about 1.4x through the
+# shared cache, about what one job loses on two threads (distill: 1.47x faster on two than on one), so the gain
+# is in the serial phases. `--set-threads <rule>=2` for a dataset of one single-part scene.
+PART_THREADS = 1
+
 
 def cli_flags(files, names):
     """' --name PATH [PATH ...]' for each of `names` present in a job's input or output (a params function's value).

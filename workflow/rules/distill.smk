@@ -17,9 +17,7 @@ rule distill:
         log_path("distill", per_part=True),
     benchmark:
         bench_path("distill", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads distill=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=8000,
         runtime=60,
@@ -65,9 +63,7 @@ rule cluster:
         log_path("cluster", per_part=True),
     benchmark:
         bench_path("cluster", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads cluster=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=6000,
         runtime=30,

@@ -15,9 +15,9 @@ rule fit:
         log_path("fit", per_part=True),
     benchmark:
         bench_path("fit", per_part=True)
-    # One thread per part: `-j2` then fits two parts at once, which beats one part on two threads (a 4-part
-    # 100k-point room: 269 s against 352 s, bench/fit.py --part all). `--set-threads fit=2` for one-part scenes.
-    threads: 1
+    # (fit: two parts at once beat one part on two threads, a 4-part 100k-point room in 269 s against 352 s,
+    # bench/fit.py --part all)
+    threads: PART_THREADS
     resources:
         mem_mb=8000,
         runtime=120,
@@ -59,9 +59,7 @@ rule render:
         log_path("render", per_part=True),
     benchmark:
         bench_path("render", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads render=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=8000,
         runtime=30,

@@ -49,11 +49,9 @@ rule project:
         log_path("project", per_part=True),
     benchmark:
         bench_path("project", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads project=2` for a dataset of one single-part scene.
-    threads: 1
-    # projections first: a project job takes both cores of `-j2`, and one scheduled between fits leaves a part's fit
-    # to run alone at the end (seen on a 4-part demo room: p1's projection waited for p0's fit, then p1 fitted alone)
+    threads: PART_THREADS
+    # projections first: one scheduled between fits leaves a part's fit to run alone at the end (seen on a 4-part
+    # demo room when projections took both cores: p1's projection waited for p0's fit, then p1 fitted alone)
     priority: 1
     resources:
         mem_mb=6000,

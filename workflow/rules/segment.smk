@@ -20,9 +20,7 @@ rule segment:
         log_path("segment", per_part=True),
     benchmark:
         bench_path("segment", per_part=True)
-    # One thread per part (see fit): `-j2` runs two parts at once, and a one-thread job has no serial phase
-    # that leaves a core idle. `--set-threads segment=2` for a dataset of one single-part scene.
-    threads: 1
+    threads: PART_THREADS
     resources:
         mem_mb=6000,
         runtime=30,

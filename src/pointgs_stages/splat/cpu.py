@@ -514,7 +514,8 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     """Cpu-backend compositing weights; same arguments and returns as ``reference.composite_weights``.
 
     Triplets are grouped by tile and, within a pixel, ordered front to back. With ``pixels``, the forward composites
-    only those pixels (the others cost nothing), which is what makes a pool of a quarter of the pixels ~3x cheaper.
+    only those pixels (the others start saturated and leave no record); the binning and each footprint's row walk
+    remain, so a demo part's 256x256 view takes 31 ms for a quarter of the pixels and 22 ms for 1/16, against 47.
     """
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
     n_tiles = len(p.offsets) - 1
