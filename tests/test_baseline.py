@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from pointgs_stages import baseline, evaluate
+from pointgs_stages.geometry.features3d import voxelise
+from pointgs_stages.geometry.superpoints import felzenszwalb_reference, felzenszwalb_segments, knn_graph
 from pointgs_stages.io import read_h5, write_h5
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -57,8 +59,8 @@ def test_felzenszwalb_kernel_matches_reference():
         weights = rng.random(len(edges)).round(2)  # ties exercise the stable order
         threshold = float(rng.choice([0.05, 0.5, 3.0]))
         min_size = int(rng.integers(1, 6))
-        fast = baseline.felzenszwalb_segments(nodes, edges, weights, threshold, min_size)
-        slow = baseline.felzenszwalb_reference(nodes, edges.tolist(), weights.tolist(), threshold, min_size)
+        fast = felzenszwalb_segments(nodes, edges, weights, threshold, min_size)
+        slow = felzenszwalb_reference(nodes, edges.tolist(), weights.tolist(), threshold, min_size)
         np.testing.assert_array_equal(fast, slow)
 
 
@@ -66,21 +68,21 @@ def test_felzenszwalb_separates_two_cliques():
     # two triangles joined by one heavy edge: two regions at a small threshold, one at a huge one
     edges = np.array([[0, 1], [1, 2], [0, 2], [3, 4], [4, 5], [3, 5], [2, 3]])
     weights = np.array([0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.9])
-    np.testing.assert_array_equal(baseline.felzenszwalb_segments(6, edges, weights, 0.1, 1), [0, 0, 0, 1, 1, 1])
-    np.testing.assert_array_equal(baseline.felzenszwalb_segments(6, edges, weights, 100.0, 1), [0] * 6)
+    np.testing.assert_array_equal(felzenszwalb_segments(6, edges, weights, 0.1, 1), [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(felzenszwalb_segments(6, edges, weights, 100.0, 1), [0] * 6)
     # min_size 4 forces the merge of the two 3-node regions
-    np.testing.assert_array_equal(baseline.felzenszwalb_segments(6, edges, weights, 0.1, 4), [0] * 6)
+    np.testing.assert_array_equal(felzenszwalb_segments(6, edges, weights, 0.1, 4), [0] * 6)
 
 
 def test_voxelise_and_knn_graph():
     rng = np.random.default_rng(1)
     xyz = rng.uniform(0, 1, size=(2000, 3))
-    voxel_of_point, count = baseline.voxelise(xyz, 0.25)
+    voxel_of_point, count = voxelise(xyz, 0.25)
     cells = np.floor((xyz - xyz.min(axis=0)) / 0.25).astype(int)
     assert count == len(np.unique(cells, axis=0))
     for v in range(count):
         assert len(np.unique(cells[voxel_of_point == v], axis=0)) == 1
-    edges = baseline.knn_graph(xyz, 6, 0.1)
+    edges = knn_graph(xyz, 6, 0.1)
     assert np.all(edges[:, 0] < edges[:, 1])
     assert len(np.unique(edges, axis=0)) == len(edges)
     assert np.linalg.norm(xyz[edges[:, 0]] - xyz[edges[:, 1]], axis=1).max() <= 0.1
