@@ -4,7 +4,7 @@ Synthetic rooms (the demo's generator, 100,000 points each) whose instances are 
 the per-scene segments (about 1,000-1,300 per room: more than the 70-200 that PointGS gives, so the k-means part is
 not flattered). Each row runs in a fresh process, so its peak RSS is the stage's own (inputs included): method,
 scenes x points, segments, wall time of ``group_dataset``, the per-scene preparation part of it (descriptors, or
-the learned grouping's voxels and inputs), and the peak RSS. Two threads, as the workflow's group rule.
+the learned grouping's voxels, inputs and training superpoints), and the peak RSS. Two threads, as the workflow's group rule.
 
     .venv/bin/python bench/group.py [--rooms 1 3 10] [--points 100000] [--methods descriptors learned]
 """
@@ -37,7 +37,7 @@ def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, n
 
 def child(method: str, rooms: int, points: int) -> dict:
     from pointgs_stages.group import config as group_config
-    from pointgs_stages.group import descriptors, learned, stage
+    from pointgs_stages.group import stage
     from pointgs_stages.cli import set_threads
 
     set_threads(2)
@@ -45,20 +45,15 @@ def child(method: str, rooms: int, points: int) -> dict:
     config = group_config.GroupConfig(num_classes=13, method=method)
     start = time.perf_counter()
     for xyz, rgb, segments in scenes:
-        compact, count = stage.compact_segments(segments)
-        if method == "learned":
-            learned.scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
-                                 config.up_axis, config.learned)  # fmt: skip
-        else:
-            descriptors.segment_descriptors(xyz, rgb, compact, config)
-    descriptors = time.perf_counter() - start
+        stage.prepare_scene(xyz, rgb, *stage.compact_segments(segments), config)
+    preparation = time.perf_counter() - start
     start = time.perf_counter()
     stage.group_dataset(scenes, config)
     total = time.perf_counter() - start
     return {
         "method": method, "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
         "segments": sum(stage.compact_segments(s[2])[1] for s in scenes), "seconds": total,
-        "descriptor_seconds": descriptors, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "preparation_seconds": preparation, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }  # fmt: skip
 
 
@@ -80,7 +75,7 @@ def main() -> int:
             out = subprocess.run(command, capture_output=True, text=True, check=True).stdout
             row = json.loads(out.strip().splitlines()[-1])
             print(f"{method:<12} {row['scenes']:>6} {row['points']:>10} {row['segments']:>9} {row['seconds']:>8.1f} "
-                  f"{row['descriptor_seconds']:>8.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
+                  f"{row['preparation_seconds']:>8.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
     return 0
 
 

@@ -14,12 +14,14 @@ from pointgs_stages.group import config as group_config
 from pointgs_stages.group import learned as learned_grouping
 from pointgs_stages.group import stage as group_stage
 from pointgs_stages.errors import ConfigError
+from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
 from pointgs_stages.group.learned import LearnedConfig
 
 from test_group import _box_room, _run, _write_scene
 
 #: Small and fast: the tests check behaviour, not accuracy.
-FAST = {"rounds": 2, "steps_per_round": 5, "hidden": 16, "embedding_dim": 8, "kmeans_init": 4}
+FAST = {"rounds": 2, "steps_per_round": 5, "hidden": 16, "embedding_dim": 8, "kmeans_init": 4, "round_kmeans_init": 3}
 
 
 @pytest.mark.parametrize("groups,values_max,size", [(1, 1, 5), (7, 3, 200), (50, 20, 3000)])
@@ -98,7 +100,47 @@ def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     assert checkpoint["centroids"].shape[0] == 3 and any(k.startswith("model/") for k in checkpoint)
 
 
+def test_scene_voxels_train_on_other_segments():
+    rng = np.random.default_rng(4)
+    xyz, rgb, segments = _box_room(rng, n=600)
+    config = LearnedConfig(**FAST)
+    own = _voxels(xyz, rgb, segments, config)
+    assert own.train_segment is own.voxel_segment and own.num_train == own.num_segments  # None: train on the segments
+    # finer training segments: each segment cut in two by the sign of x
+    finer = group_stage.compact_segments(segments * 2 + (xyz[:, 0] > np.median(xyz[:, 0])))[0]
+    compact, count = group_stage.compact_segments(segments)
+    other = learned_grouping.scene_voxels(xyz, rgb, compact, count, 0.05, 16, 2, config, finer)
+    np.testing.assert_array_equal(other.voxel_segment, own.voxel_segment)  # the grouped segments are unchanged
+    np.testing.assert_array_equal(other.inputs, own.inputs)
+    np.testing.assert_array_equal(other.train_sizes, np.bincount(finer))
+    assert other.num_train == len(np.unique(finer)) > own.num_segments
+    np.testing.assert_array_equal(other.train_segment, learned_grouping.majority_reference(
+        features3d.voxelise(xyz.astype(np.float64), 0.05)[0], finer, len(other.inputs)))
+
+
+def test_learned_grouping_trained_on_superpoints_classes_the_grouped_segments():
+    rng = np.random.default_rng(1)
+    xyz, rgb, segments = _box_room(rng, n=800)
+    config = LearnedConfig(**FAST)
+    compact, count = group_stage.compact_segments(segments)
+    superpoints = scene_superpoints(xyz, rgb, SuperpointParams()).superpoint_of_point
+    assert len(np.unique(superpoints)) > count  # more training targets than grouped segments
+    scenes = [learned_grouping.scene_voxels(xyz + np.float32(shift), rgb, compact, count, 0.05, 16, 2, config,
+                                            superpoints) for shift in (0.0, 10.0)]  # fmt: skip
+    torch.set_num_threads(1)
+    classes, checkpoint = learned_grouping.learned_grouping(scenes, 3, 0, config)
+    again, _ = learned_grouping.learned_grouping(scenes, 3, 0, config)
+    assert [len(c) for c in classes] == [count, count]  # one class per grouped segment, not per superpoint
+    assert [c.tolist() for c in classes] == [c.tolist() for c in again]
+    np.testing.assert_array_equal(classes[0], classes[1])
+    own = [learned_grouping.scene_voxels(xyz, rgb, compact, count, 0.05, 16, 2, config)] * 2
+    assert learned_grouping.learned_grouping(own, 3, 0, config)[1]["model/encode.0.weight"].tolist() != \
+        checkpoint["model/encode.0.weight"].tolist()  # the superpoints, not the segments, trained the network
+
+
 def test_learned_config_refuses_bad_values():
+    with pytest.raises(ConfigError, match="group.learned.train_on"):
+        LearnedConfig(train_on="objects")
     with pytest.raises(ConfigError, match="group.learned.rounds"):
         LearnedConfig(rounds=0)
     with pytest.raises(ConfigError, match="group.learned.pool_scales"):

@@ -194,14 +194,16 @@ def planned_params(proc: subprocess.CompletedProcess, stage: str) -> dict[str, d
 def test_dry_run_learned_grouping_params_reach_only_the_stages_that_learn(tmp_path):
     """group.learned is in the group job's params only with method learned, and the baseline's learned grouping
     is the group stage's unless baseline.learned is set; a descriptors baseline does not see it."""
-    targets = ["results/tiny~group.method=learned/miou.json", "results/tiny/miou.json",
+    targets = ["results/tiny/miou.json", "results/tiny~group.method=descriptors/miou.json",
                "results/tiny~baseline.grouping=learned/baseline/miou.json", "results/tiny/baseline/miou.json"]
     extra = tmp_path / "learned.yaml"
     extra.write_text("group:\n  learned: {rounds: 2}\n")
     proc = snakemake(tmp_path, "-n", "-p", *targets, "--configfile", str(extra))
     group_params, baseline_params = planned_params(proc, "group"), planned_params(proc, "baseline")
-    assert group_params["tiny~group.method=learned"]["learned"]["rounds"] == 2
-    assert "learned" not in group_params["tiny"]
+    assert group_params["tiny"]["method"] == "learned"  # the default
+    assert group_params["tiny"]["learned"]["rounds"] == 2
+    assert group_params["tiny"]["learned"]["train_on"] == "superpoints"
+    assert "learned" not in group_params["tiny~group.method=descriptors"]
     assert baseline_params["tiny~baseline.grouping=learned"]["learned"]["rounds"] == 2
     assert "learned" not in baseline_params["tiny"]
 

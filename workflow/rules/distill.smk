@@ -91,7 +91,9 @@ rule group:
         "logs/{ds}/group.log",
     benchmark:
         "benchmarks/{ds}/group.tsv"
-    threads: 2
+    # one: the learned grouping trains on one torch thread anyway (bit-reproducible), and a seed sweep runs two
+    # groupings side by side
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=30,

@@ -54,7 +54,8 @@ rule baseline:
         "logs/{ds}/baseline.log",
     benchmark:
         "benchmarks/{ds}/baseline.tsv"
-    threads: 2
+    # one, as group: its learned grouping trains on one torch thread, and a sweep runs two baselines side by side
+    threads: 1
     resources:
         mem_mb=8000,
         runtime=30,

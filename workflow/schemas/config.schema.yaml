@@ -849,15 +849,15 @@ properties:
       method:
         type: string
         enum: [descriptors, learned]
-        default: descriptors
-        description: How segments become the dataset's K classes. ``descriptors``, k-means of handcrafted segment
-          descriptors (the feature groups above); ``learned``, a small network trained across all the dataset's
-          scenes on k-means pseudo-labels of the segments (GrowSP-style; group.learned), then k-means of the
-          segments' learned features.
+        default: learned
+        description: How segments become the dataset's K classes. ``learned`` (the default), a small network
+          trained across all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style;
+          group.learned), then k-means of the segments' learned features beside their own input statistics;
+          ``descriptors``, k-means of handcrafted segment descriptors (the feature groups above).
       learned: &learned_grouping
         type: object
         additionalProperties: false
-        description: Parameters of the learned grouping (pointgs_stages.learned_grouping.LearnedConfig), also used
+        description: Parameters of the learned grouping (pointgs_stages.group.learned.LearnedConfig), also used
           by the baseline with grouping set to learned.
         default:
           rounds: 3
@@ -871,10 +871,12 @@ properties:
           temperature: 1.0
           max_train_voxels: 30000
           scenes_per_step: 8
-          input_weight: 0.5
+          input_weight: 1.0
           descriptor_weight: 0.0
           network_colour: false
-          kmeans_init: 100
+          kmeans_init: 1000
+          round_kmeans_init: 10
+          train_on: superpoints
         properties:
           rounds:
             type: integer
@@ -936,7 +938,19 @@ properties:
           kmeans_init:
             type: integer
             minimum: 1
-            description: restarts of the final k-means (each round's takes a tenth, at least 3).
+            description: restarts of the final k-means.
+          round_kmeans_init:
+            type: integer
+            minimum: 1
+            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best
+              optimum; a restart costs about 0.7 s on the ScanNet sample's superpoints).
+          train_on:
+            type: string
+            enum: [superpoints, segments]
+            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints
+              (pointgs_stages.geometry.superpoints, the baseline's defaults on this stage's voxel grid), many more
+              targets than PointGS's segments; ``segments``, the segments being grouped. The baseline's segments
+              are its superpoints, so for it both are the same.
   evaluate:
     type: object
     additionalProperties: false

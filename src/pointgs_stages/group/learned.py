@@ -17,24 +17,34 @@ whole dataset, the network retrained on them for a few rounds. What differs, to 
   light), and a network fed with colour learns to tell the rooms apart: on the three synthetic demo rooms 73 % of
   the round-0 primitives' weight fell in one room (37 % by chance), 85 % after two rounds, and the demo's mIoU
   fell from 48 on one room to 28 on three; without colour in the network, 45 on three;
-* the superpoints are the given per-scene segments (PointGS segments, or the baseline's superpoints) and stay
-  fixed; GrowSP grows its superpoints over rounds because its initial ones are tiny, ours are objects already;
-* pseudo-labels: ``primitives_per_class * K`` k-means primitives of the segment features (round 0: the segments'
-  mean and std of the input features; later rounds: the learned features), every voxel taking its segment's
-  primitive; cross-entropy with a cosine classifier and inverse-frequency class weights. The classifier's
+* the network trains on the scenes' FH superpoints (:mod:`pointgs_stages.geometry.superpoints`, the geometric
+  baseline's), not on the segments it then groups (``train_on``). PointGS gives 33-82 segments per scene, objects
+  already; a few hundred superpoints per scene give the rounds' k-means many more targets to tell apart, as
+  GrowSP's superpoints do. Trained on PointGS's own segments the grouping was 26.6 +- 2.8 mIoU on the ScanNet
+  sample and 42.4 +- 5.1 on the demo; trained on superpoints and then grouping the same PointGS segments, 29.4 and
+  48.5 (group seeds 0-2, final k-means as before). The superpoints stay fixed (GrowSP grows its superpoints over
+  rounds because its initial ones are tiny);
+* pseudo-labels: ``primitives_per_class * K`` k-means primitives of the training superpoints' features (round 0:
+  their mean and std of the input features; later rounds: the learned features), every voxel taking its
+  superpoint's primitive; cross-entropy with a cosine classifier and inverse-frequency class weights. The classifier's
   ``temperature`` is 1, not the 0.1 usual in contrastive work: at 0.1 the features collapse onto P equidistant
   primitive directions, so the final k-means can no longer tell which primitives are alike (demo 24, ScanNet
   sample 25 mIoU, against 28 and 29 at 1, each with colour in the network);
-* finally the segments' learned features, beside the standardised input statistics (``input_weight``) and, if
-  asked, the calling stage's handcrafted descriptors (``descriptor_weight``), are clustered into the dataset's K
-  classes.
+* finally the grouped segments' learned features (each the mean over its voxels), beside the segments' standardised
+  input statistics (``input_weight``) and the calling stage's handcrafted descriptors (``descriptor_weight``), are
+  clustered into the dataset's K classes. Each block is scaled to a total variance of about 1 (the features are
+  unit vectors; the statistics and descriptors standardised columns over the square root of their count), so a
+  weight of 1 gives each source of evidence the same say: the network's learned context, the segment's own
+  colour and shape statistics, the descriptors' floor-to-ceiling geometry.
 
 Every k-means here weights a segment by the square root of its point count. With point-count weights k-means
 spends most of its K on the few classes that hold most points (walls and floors, split by position and colour)
 and leaves the small classes, which count as much in mIoU, to share clusters; unweighted, a few-point fragment
 counts as much as a wall. The square root sits between.
 
-Deterministic for a fixed seed and thread count (torch's CPU reductions depend on the number of threads).
+Deterministic for a fixed seed: the network trains on one torch thread whatever the stage's thread count. With two,
+its CPU matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2 loss
+2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
 
 Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
 so its cost does not grow with the dataset beyond the per-scene preparation and one pass over all voxels per round
@@ -46,7 +56,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 import torch
@@ -83,8 +93,14 @@ class LearnedConfig:
             features in the final k-means (0: none; the descriptors are computed only when it is above 0).
         network_colour: whether the network sees the colour inputs. Without them it learns from geometry alone,
             and colour enters the grouping only through the segments' input statistics (``input_weight``).
-        kmeans_init: restarts of the final k-means (each round's takes a tenth, at least 3); see
-            ``group.kmeans_init`` for why a hundred.
+        kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
+        round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
+            the best optimum (the network only learns which superpoints are alike), and its k-means over
+            thousands of superpoints into P primitives costs about 0.7 s per restart on the ScanNet sample.
+        train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
+            :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
+            ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
+            for it the two are the same.
     """
 
     rounds: int = 3
@@ -98,14 +114,16 @@ class LearnedConfig:
     temperature: float = 1.0
     max_train_voxels: int = 30000
     scenes_per_step: int = 8
-    input_weight: float = 0.5
+    input_weight: float = 1.0
     descriptor_weight: float = 0.0
     network_colour: bool = False
-    kmeans_init: int = 100
+    kmeans_init: int = 1000
+    round_kmeans_init: int = 10
+    train_on: Literal["superpoints", "segments"] = "superpoints"
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
-                     "max_train_voxels", "scenes_per_step", "kmeans_init"):  # fmt: skip
+                     "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init"):  # fmt: skip
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
@@ -118,6 +136,8 @@ class LearnedConfig:
         for name in ("input_weight", "descriptor_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
+        if self.train_on not in ("superpoints", "segments"):
+            raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 
 
 @dataclass
@@ -131,6 +151,8 @@ class SceneVoxels:
         voxel_points: points per voxel. [V] int64.
         segment_of_point: compact segment id per point. [N] int64.
         segment_sizes: points per segment. [S] int64.
+        train_segment: the segment each voxel trains on (its superpoint, or ``voxel_segment``). [V] int64.
+        train_sizes: points per training segment. [T] int64.
     """
 
     inputs: np.ndarray
@@ -139,10 +161,16 @@ class SceneVoxels:
     voxel_points: np.ndarray
     segment_of_point: np.ndarray
     segment_sizes: np.ndarray
+    train_segment: np.ndarray
+    train_sizes: np.ndarray
 
     @property
     def num_segments(self) -> int:
         return len(self.segment_sizes)
+
+    @property
+    def num_train(self) -> int:
+        return len(self.train_sizes)
 
 
 def majority(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
@@ -195,7 +223,7 @@ def is_colour(column: str) -> bool:
 
 def scene_voxels(
     xyz: np.ndarray, rgb: np.ndarray, segments: np.ndarray, num_segments: int, voxel_size: float, normal_k: int,
-    up_axis: int, config: LearnedConfig,
+    up_axis: int, config: LearnedConfig, train_segments: np.ndarray | None = None,
 ) -> SceneVoxels:  # fmt: skip
     """Voxels of one scene with their input features.
 
@@ -208,6 +236,8 @@ def scene_voxels(
         normal_k: voxels in each normal's PCA neighbourhood.
         up_axis: index of the up coordinate.
         config: the learned grouping's parameters.
+        train_segments: compact id per point of the segments the network trains on (``0..T-1``; the scene's
+            superpoints); None trains on ``segments``. [N].
 
     Returns:
         The scene's :class:`SceneVoxels`; ``inputs`` columns: height above the floor (m), height between floor and
@@ -231,13 +261,22 @@ def scene_voxels(
         features3d.neighbourhood_context(voxel_xyz, surroundings, config.input_scales),
     ])  # fmt: skip
     segments = np.asarray(segments, np.int64).reshape(-1)
+    voxel_segment = majority(voxel_of_point, segments, num_voxels)
+    segment_sizes = np.bincount(segments, minlength=num_segments)
+    train_segment, train_sizes = voxel_segment, segment_sizes
+    if train_segments is not None:
+        train_segments = np.asarray(train_segments, np.int64).reshape(-1)
+        train_segment = majority(voxel_of_point, train_segments, num_voxels)
+        train_sizes = np.bincount(train_segments, minlength=int(train_segments.max()) + 1 if len(train_segments) else 0)
     return SceneVoxels(
         inputs=inputs.astype(np.float32),
         voxel_xyz=voxel_xyz,
-        voxel_segment=majority(voxel_of_point, segments, num_voxels),
+        voxel_segment=voxel_segment,
         voxel_points=voxel_points,
         segment_of_point=segments,
-        segment_sizes=np.bincount(segments, minlength=num_segments),
+        segment_sizes=segment_sizes,
+        train_segment=train_segment,
+        train_sizes=train_sizes,
     )
 
 
@@ -299,11 +338,13 @@ class GroupingNet(nn.Module):
         return F.normalize(self.decode(torch.cat([hidden, *pooled], dim=1)), dim=1)
 
 
-def segment_features(features: Tensor, voxels: SceneVoxels) -> np.ndarray:
-    """Unit-length mean of the voxel features of each segment, voxels weighted by their points. [S, C] float64."""
+def segment_features(features: Tensor, voxels: SceneVoxels, train: bool = False) -> np.ndarray:
+    """Unit-length mean of the voxel features of each segment (``train``: of each training segment), voxels
+    weighted by their points. [S, C] (or [T, C]) float64."""
     weights = torch.from_numpy(voxels.voxel_points.astype(np.float32))[:, None]
-    index = torch.from_numpy(voxels.voxel_segment)
-    sums = features.new_zeros(voxels.num_segments, features.shape[1]).index_add_(0, index, features * weights)
+    index = torch.from_numpy(voxels.train_segment if train else voxels.voxel_segment)
+    count = voxels.num_train if train else voxels.num_segments
+    sums = features.new_zeros(count, features.shape[1]).index_add_(0, index, features * weights)
     return F.normalize(sums, dim=1).double().numpy()
 
 
@@ -344,6 +385,17 @@ def learned_grouping(
         ``model/...`` parameters, ``input_mean``/``input_std`` (input standardisation), ``final_mean``/``final_std``
         (of the input statistics in the final k-means) and the final k-means ``centroids``.
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # bit-reproducible whatever else loads the cores (module docstring)
+    try:
+        return _learned_grouping(scenes, num_classes, seed, config, descriptors)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _learned_grouping(
+    scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None
+) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
@@ -360,37 +412,41 @@ def learned_grouping(
         if len(rows) > config.max_train_voxels:
             rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
         cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]
-        samples.append((rows, cells, torch.from_numpy(scene.voxel_segment[rows])))
+        samples.append((rows, cells, torch.from_numpy(scene.train_segment[rows])))
 
-    def embed(scene: SceneVoxels) -> np.ndarray:
+    def embed(scene: SceneVoxels, train: bool) -> np.ndarray:
         cells = [cell_index(scene.voxel_xyz, scale) for scale in config.pool_scales]
-        return segment_features(network(network_inputs(scene), cells), scene)
+        return segment_features(network(network_inputs(scene), cells), scene, train)
 
-    sizes = np.concatenate([s.segment_sizes for s in scenes]).astype(np.float64)
-    weights = np.sqrt(sizes)
-    offsets = np.cumsum([0] + [s.num_segments for s in scenes])
-    # the segments' own statistics of the inputs: round 0's features, and beside the learned ones at the end
-    statistics = np.concatenate([
-        np.column_stack(features3d.segment_mean_std(s.voxel_segment, s.inputs.astype(np.float64), s.num_segments))
-        for s in scenes
-    ])  # fmt: skip
-    final_mean, final_std = features3d.weighted_mean_std(statistics, weights)
-    statistics = (statistics - final_mean) / final_std
+    def standardised_statistics(train: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (training or grouped) segments' mean and std of the inputs, standardised under their sqrt-size
+        weights: ``(statistics, weights, mean, std)``."""
+        weights = np.sqrt(np.concatenate([s.train_sizes if train else s.segment_sizes for s in scenes]).astype(np.float64))
+        statistics = np.concatenate([
+            np.column_stack(features3d.segment_mean_std(s.train_segment if train else s.voxel_segment,
+                                                        s.inputs.astype(np.float64), s.num_train if train else s.num_segments))
+            for s in scenes
+        ])  # fmt: skip
+        mean, std = features3d.weighted_mean_std(statistics, weights)
+        return (statistics - mean) / std, weights, mean, std
+
+    # round 0 clusters the training segments' own statistics of the inputs; later rounds their learned features
+    features, train_weights, _, _ = standardised_statistics(train=True)
+    train_offsets = np.cumsum([0] + [s.num_train for s in scenes])
     network = GroupingNet(len(network_columns), config.hidden, config.embedding_dim, len(config.pool_scales))
-    features = statistics
     primitives = config.primitives_per_class * num_classes
     for round_index in range(config.rounds):
         start = time.perf_counter()
-        segment_primitive, _ = _kmeans(features, weights, primitives, max(3, config.kmeans_init // 10), seed + round_index)
+        segment_primitive, _ = _kmeans(features, train_weights, primitives, config.round_kmeans_init, seed + round_index)
         found = len(np.unique(segment_primitive))
         # a primitive's weight is the inverse of its share, so the many wall and floor voxels do not drown the rest
-        share = np.bincount(segment_primitive, weights=weights, minlength=found) + 1e-6
+        share = np.bincount(segment_primitive, weights=train_weights, minlength=found) + 1e-6
         class_weight = torch.tensor(share.sum() / (found * share), dtype=torch.float32)
         classifier = nn.Linear(config.embedding_dim, found, bias=False)
         optimiser = torch.optim.Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
         targets = [
             torch.from_numpy(scene_primitive)[segment]
-            for scene_primitive, (_, _, segment) in zip(np.split(segment_primitive, offsets[1:-1]), samples)
+            for scene_primitive, (_, _, segment) in zip(np.split(segment_primitive, train_offsets[1:-1]), samples)
         ]
         for _ in range(config.steps_per_round):
             batch = np.arange(len(scenes))
@@ -405,11 +461,17 @@ def learned_grouping(
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
-        with torch.no_grad():
-            features = np.concatenate([embed(scene) for scene in scenes])
+        if round_index + 1 < config.rounds:
+            with torch.no_grad():
+                features = np.concatenate([embed(scene, train=True) for scene in scenes])
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
-    final = features
+    # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
+    # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
+    with torch.no_grad():
+        final = np.concatenate([embed(scene, train=False) for scene in scenes])
+    statistics, weights, final_mean, final_std = standardised_statistics(train=False)
+    offsets = np.cumsum([0] + [s.num_segments for s in scenes])
     if config.input_weight > 0:
         final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
     if descriptors is not None and config.descriptor_weight > 0:

@@ -13,9 +13,10 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
 from pointgs_stages.group.config import GroupConfig
 from pointgs_stages.group.descriptors import group_segments, segment_descriptors
-from pointgs_stages.group.learned import learned_grouping, scene_voxels
+from pointgs_stages.group.learned import SceneVoxels, learned_grouping, scene_voxels
 from pointgs_stages.io import read_h5, write_h5
 from pointgs_stages.io.points import read_points
 
@@ -28,6 +29,37 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
     raw = np.where(raw < 0, -1, raw)
     _, compact = np.unique(raw, return_inverse=True)
     return compact.reshape(-1), int(compact.max()) + 1 if compact.size else 0
+
+
+def prepare_scene(
+    xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig
+) -> tuple[SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
+    """What the grouping keeps of one scene: its voxels (``learned``; with the FH superpoints the network trains
+    on when ``learned.train_on`` is ``superpoints``) and its segments' handcrafted descriptors (``descriptors``, or
+    ``learned`` with ``descriptor_weight`` above 0).
+
+    Args:
+        xyz: points. [N, 3].
+        rgb: colours uint8. [N, 3].
+        compact: compact segment id per point, ``0..count-1``. [N].
+        count: segments S.
+        config: the stage parameters.
+
+    Returns:
+        ``(voxels or None, (descriptors [S, F], point counts [S], group of each column [F]) or None)``.
+    """
+    learned = config.method == "learned"
+    voxels = descriptors = None
+    if learned:
+        train_segments = None
+        if config.learned.train_on == "superpoints":
+            params = SuperpointParams(voxel_size=config.voxel_size, normal_k=config.normal_k, up_axis=config.up_axis)
+            train_segments = scene_superpoints(xyz, rgb, params).superpoint_of_point
+        voxels = scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k, config.up_axis,
+                              config.learned, train_segments)  # fmt: skip
+    if not learned or config.learned.descriptor_weight > 0:
+        descriptors = segment_descriptors(xyz, rgb, compact, config)
+    return voxels, descriptors
 
 
 def group_dataset(
@@ -47,26 +79,24 @@ def group_dataset(
         arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
-    learned = config.method == "learned"
-    with_descriptors = not learned or config.learned.descriptor_weight > 0
     compacts, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
         compacts.append(compact.astype(np.int32))
         counts.append(count)
-        if learned:
-            voxels.append(scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k,
-                                       config.up_axis, config.learned))  # fmt: skip
-        if with_descriptors:
-            scene_descriptors, scene_sizes, groups = segment_descriptors(xyz, rgb, compact, config)
-            descriptors.append(scene_descriptors)
-            sizes.append(scene_sizes)
+        prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
+        if prepared_voxels is not None:
+            voxels.append(prepared_voxels)
+        if scene_descriptors is not None:
+            descriptors.append(scene_descriptors[0])
+            sizes.append(scene_descriptors[1])
+            groups = scene_descriptors[2]
     if not compacts:
         raise InputError("no scene given to group")
     log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(counts), config.num_classes)
-    if learned:
+    if config.method == "learned":
         matrix = None
-        if with_descriptors:
+        if descriptors:
             matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
         per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
     else:
