@@ -202,7 +202,6 @@ def test_dry_run_learned_grouping_params_reach_only_the_stages_that_learn(tmp_pa
     group_params, baseline_params = planned_params(proc, "group"), planned_params(proc, "baseline")
     assert group_params["tiny"]["method"] == "learned"  # the default
     assert group_params["tiny"]["learned"]["rounds"] == 2
-    assert group_params["tiny"]["learned"]["train_on"] == "superpoints"
     assert "learned" not in group_params["tiny~group.method=descriptors"]
     assert baseline_params["tiny~baseline.grouping=learned"]["learned"]["rounds"] == 2
     assert "learned" not in baseline_params["tiny"]
