@@ -57,7 +57,7 @@ def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     a = _write_scene(tmp_path, "room_a", xyz, rgb, segments)
     b = _write_scene(tmp_path, "room_b", xyz + np.float32(10.0), rgb, segments + 100)
     out = tmp_path / "classes.h5"
-    assert _run([a, b], out, num_classes=3) == 0
+    assert _run([a, b], out, num_classes=3, method="descriptors") == 0
     data_a, attrs = read_h5(out, "group", [])
     assert attrs["scenes"] == ["room_a", "room_b"] and attrs["num_classes"] == 3
     import h5py
@@ -75,7 +75,7 @@ def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     assert pred_a[segments == 0][0] != pred_a[segments == 1][0]
     assert pred_a[segments == 2][0] == pred_a[segments == 3][0]
     out2 = tmp_path / "classes2.h5"
-    assert _run([a, b], out2, num_classes=3) == 0
+    assert _run([a, b], out2, num_classes=3, method="descriptors") == 0
     with h5py.File(out2) as f:
         np.testing.assert_array_equal(f["scenes/room_a/pred"][()], pred_a)
 

@@ -16,3 +16,4 @@ tiny:
     fit: {iterations: 60, densify_from: 20, densify_until: 50, densify_every: 15}
     distill: {iterations: 30, pixels_per_iter: 256, pixel_pool_per_view: 2048}
     cluster: {min_samples_count: 500, min_cluster_size: 10}
+    group: {learned: {steps_per_round: 20, max_train_voxels: 5000, kmeans_init: 100}}
