@@ -42,7 +42,7 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
-from pointgs_stages.geometry.superpoints import SceneGeometry, scene_superpoints
+from pointgs_stages.geometry.superpoints import SceneGeometry, SuperpointParams, scene_superpoints
 from pointgs_stages.io import write_h5
 from pointgs_stages.io.points import read_points
 from pointgs_stages.group.learned import LearnedConfig, learned_grouping, scene_voxels
@@ -59,19 +59,13 @@ DEFAULT_FEATURE_WEIGHTS = {
 
 
 @dataclass
-class BaselineConfig:
-    """Parameters of the geometric baseline.
+class BaselineConfig(SuperpointParams):
+    """Parameters of the geometric baseline: the superpoints' (:class:`SuperpointParams`: ``voxel_size``,
+    ``normal_k``, ``graph_k``, ``colour_weight``, ``threshold``, ``min_superpoint_voxels``, ``max_edge_length``,
+    ``up_axis``, with their defaults) and these.
 
     Attributes:
         num_classes: classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).
-        voxel_size: voxel edge (metres) of the grid the superpoints are grown on.
-        normal_k: voxels in the PCA neighbourhood of a voxel normal.
-        graph_k: nearest voxels each voxel is linked to in the superpoint graph.
-        colour_weight: weight of the Lab colour difference (per 100 Lab units) against the normal change
-            ``1 - |cos|`` in an edge weight.
-        threshold: Felzenszwalb-Huttenlocher constant k: larger gives larger superpoints.
-        min_superpoint_voxels: superpoints smaller than this (in voxels) are merged into a neighbour.
-        max_edge_length: graph edges longer than this (metres) are dropped, so separate objects are not linked.
         feature_weights: multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``):
             ``verticality`` (|n_z| of the superpoint normal and of its voxels), ``height`` (normalised centroid
             height), ``extent_up`` (normalised bottom and top), ``colour`` (Lab), ``planarity``, ``size`` (log
@@ -81,7 +75,6 @@ class BaselineConfig:
         kmeans_init: k-means restarts (the best inertia wins); as many as the group stage's, so neither side's
             classes depend more on its seed than the other's.
         seed: random seed of k-means.
-        up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
         grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
             ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.group.learned`, on these
             superpoints; with it, the baseline against PointGS measures what PointGS's segments contribute).
@@ -89,17 +82,9 @@ class BaselineConfig:
     """
 
     num_classes: int = 13
-    voxel_size: float = 0.05
-    normal_k: int = 16
-    graph_k: int = 10
-    colour_weight: float = 1.0
-    threshold: float = 1.0
-    min_superpoint_voxels: int = 8
-    max_edge_length: float = 0.15
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
     kmeans_init: int = 1000
     seed: int = 0
-    up_axis: int = 2
     grouping: Literal["descriptors", "learned"] = "descriptors"
     learned: LearnedConfig = field(default_factory=LearnedConfig)
 

@@ -20,7 +20,7 @@ from pointgs_stages.geometry import features3d
 
 @dataclass
 class SuperpointParams:
-    """Parameters of :func:`scene_superpoints` (the geometric baseline's, which has the same keys).
+    """Parameters of :func:`scene_superpoints` (the geometric baseline's config extends them).
 
     Attributes:
         voxel_size: voxel edge (metres) of the grid the superpoints are grown on.
@@ -31,7 +31,7 @@ class SuperpointParams:
         threshold: Felzenszwalb-Huttenlocher constant k: larger gives larger superpoints.
         min_superpoint_voxels: superpoints smaller than this (in voxels) are merged into a neighbour.
         max_edge_length: graph edges longer than this (metres) are dropped, so separate objects are not linked.
-        up_axis: index of the up coordinate.
+        up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
     """
 
     voxel_size: float = 0.05
@@ -201,8 +201,7 @@ def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: SuperpointParams
     Args:
         xyz: points (metres, z up). [N, 3].
         rgb: colours uint8. [N, 3].
-        config: the superpoint parameters (a :class:`SuperpointParams`, or any object with its attributes, such as
-            the baseline's config).
+        config: the superpoint parameters (the baseline's config is one).
         threads: kd-tree threads.
 
     Returns:
