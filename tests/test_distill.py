@@ -208,6 +208,50 @@ def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
     torch.testing.assert_close(fn_grad, ref_g_grad, rtol=1e-4, atol=1e-6)
 
 
+def test_pixel_blocks_partition_the_pixels_evenly():
+    rng = np.random.default_rng(0)
+    blocks = pair_loss.pixel_blocks(1003, 250, rng)
+    assert len(blocks) == 5 and {len(b) for b in blocks} <= {200, 201}
+    assert np.array_equal(np.sort(np.concatenate(blocks)), np.arange(1003))
+    assert all(np.all(np.diff(b) > 0) for b in blocks)
+    state = rng.bit_generator.state
+    (whole,) = pair_loss.pixel_blocks(40, 40, rng)  # one block: all pairs, and no random draw
+    assert np.array_equal(whole, np.arange(40)) and rng.bit_generator.state == state
+
+
+@pytest.mark.slow  # compiles the fused kernels on a first run
+def test_blocked_pair_loss_is_the_mean_of_the_blocks_reference_losses():
+    # every block keeps its own gradient buffer until the one backward (a shared buffer would be overwritten)
+    rng = np.random.default_rng(3)
+    m, p, s_count = 6, 90, 4
+    member = rng.random((m, p)) < 0.4
+    member[rng.integers(0, m, p), np.arange(p)] = True
+    thresholds = np.array([m, 2, 4, 0])
+    mean_area = rng.uniform(10, 500, p)
+    feats = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(s_count, p, 4)).astype(np.float32)), dim=-1)
+    config = DistillConfig()
+    blocks = pair_loss.pixel_blocks(p, 30, rng)
+    draws = [rng.random((len(b), len(b))).astype(np.float32) for b in blocks]
+    gated = feats.clone().requires_grad_(True)
+    buffers = pair_loss._Buffers()
+    loss = sum(
+        pair_loss.PairLoss.apply(gated[:, torch.from_numpy(b)], member[:, b], thresholds, mean_area[b], d, config,
+                                 buffers, slot)  # fmt: skip
+        for slot, (b, d) in enumerate(zip(blocks, draws))
+    ) / len(blocks)
+    (grad,) = torch.autograd.grad(loss, gated)
+    ref_g = feats.clone().requires_grad_(True)
+    ref = sum(
+        pair_loss.reference_pair_loss(member[:, b], thresholds, mean_area[b], ref_g[:, b] @ ref_g[:, b].transpose(1, 2),
+                                      d, config)  # fmt: skip
+        for b, d in zip(blocks, draws)
+    ) / len(blocks)
+    (ref_grad,) = torch.autograd.grad(ref, ref_g)
+    assert loss.item() == pytest.approx(ref.item(), rel=1e-5, abs=1e-7)
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-4, atol=1e-6)
+    assert grad.abs().sum() > 0
+
+
 def test_unit_rows_matches_torch_normalize_and_its_gradient():
     x = torch.randn(7, 5, dtype=torch.float64, requires_grad=True)
     torch.autograd.gradcheck(smoothing.unit_rows, (x,))

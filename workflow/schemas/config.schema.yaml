@@ -514,6 +514,13 @@ properties:
         default: 10
         description: Scales per iteration, including the smallest mask's and one above the largest.
         minimum: 1
+      pair_block_size:
+        type: integer
+        default: 250
+        description: 'The iteration''s pixels are split at random into blocks of at most this many and pairs are formed
+          within each block (the blocks'' losses averaged); >= pixels_per_iter forms all pairs (SAGA). The pair terms
+          cost pixels x block x scales instead of pixels^2 x scales.'
+        minimum: 1
       knn_smooth:
         type: integer
         default: 16

@@ -20,9 +20,16 @@ class DistillConfig:
             48.71 (seed 0; a Gaussian is updated a quarter as often, so each step must move it further), at 0.01
             46.46. With 450 fit iterations beside it the whole demo pipeline fell from 49.89 +- 1.28 to
             47.95 +- 2.76 over 3 seeds (oracle 80.37 -> 75.69, fewer segments), so the default keeps the budget.
+            With pairs in blocks of 250 pixels (``config/sweeps/distill_blocks.yaml``, learned grouping, distill
+            seeds 0-2) the smaller budgets still lose: 500 x 1000 at lr 0.005 54.08 +- 2.38 (oracle 78.46 +- 0.71),
+            500 x 500 51.40 +- 2.30 (76.63 +- 0.93), against an oracle of 80.58 +- 1.01 for 1000 x 1000.
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025 over 10,000 iterations).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
+        pair_block_size: The iteration's pixels are split at random into blocks of at most this many, and pairs are
+            formed within each block (the blocks' losses averaged). ``>= pixels_per_iter`` forms all pairs (SAGA).
+            The pair terms (three [S, P, P] matmuls and the fused loss kernels) cost P x block x S instead of
+            P^2 x S, while every sampled pixel still gets a gradient.
         knn_smooth: Neighbours (including itself) over which each Gaussian's feature is averaged (SAGA: 16).
             1 disables smoothing.
         smooth_dropout: Fraction of the neighbours used per training iteration (SAGA: 0.5); the output uses all.
@@ -48,6 +55,7 @@ class DistillConfig:
     lr: float = 0.0025
     pixels_per_iter: int = 1000
     scales_per_iter: int = 10
+    pair_block_size: int = 250
     knn_smooth: int = 16
     smooth_dropout: float = 0.5
     norm_weight: float = 1.0
@@ -65,7 +73,7 @@ class DistillConfig:
 
     def __post_init__(self) -> None:
         positive = ("feature_dim", "iterations", "pixels_per_iter", "knn_smooth", "quantile_bins",
-                    "pixel_pool_per_view", "max_entries_per_pixel")  # fmt: skip
+                    "pixel_pool_per_view", "max_entries_per_pixel", "pair_block_size")  # fmt: skip
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"config key distill.{name} must be >= 1, got {getattr(self, name)}")

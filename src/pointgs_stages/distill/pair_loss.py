@@ -370,17 +370,35 @@ def fused_pair_loss(
 
 
 class _Buffers:
-    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient (allocated once per shape)."""
+    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient, one pair per slot (a pixel block of the
+    iteration: every block's gradient must live until the backward), reallocated only when a slot's shape changes."""
 
     def __init__(self):
-        self.shape: tuple[int, ...] | None = None
+        self.slots: dict[int, tuple[tuple[int, ...], torch.Tensor, torch.Tensor]] = {}
 
-    def get(self, shape: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.shape != shape:
-            self.shape = shape
-            self.corr = torch.empty(shape, dtype=torch.float32)
-            self.grad = torch.zeros(shape, dtype=torch.float32)
-        return self.corr, self.grad
+    def get(self, shape: tuple[int, ...], slot: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        held = self.slots.get(slot)
+        if held is None or held[0] != shape:
+            held = (shape, torch.empty(shape, dtype=torch.float32), torch.zeros(shape, dtype=torch.float32))
+            self.slots[slot] = held
+        return held[1], held[2]
+
+
+def pixel_blocks(n_pixels: int, block_size: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Splits an iteration's pixels at random into blocks whose pairs form the loss.
+
+    Args:
+        n_pixels: P, the iteration's sampled pixels.
+        block_size: The most pixels per block; ``>= P`` keeps one block, all pairs (SAGA), and draws nothing.
+        rng: Random generator.
+
+    Returns:
+        ``ceil(P / block_size)`` index arrays of near-equal size (they differ by at most one), each sorted.
+    """
+    if block_size >= n_pixels:
+        return [np.arange(n_pixels)]
+    n_blocks = -(-n_pixels // block_size)
+    return [np.sort(block) for block in np.array_split(rng.permutation(n_pixels), n_blocks)]
 
 
 class PairLoss(torch.autograd.Function):
@@ -391,8 +409,8 @@ class PairLoss(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers):  # noqa: D102
-        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]))
+    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers, slot=0):  # noqa: D102
+        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]), slot)
         torch.bmm(gated.detach(), gated.detach().transpose(1, 2), out=corr)
         loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
         ctx.save_for_backward(gated.detach())
@@ -404,7 +422,7 @@ class PairLoss(torch.autograd.Function):
         (gated,) = ctx.saved_tensors
         grad = ctx.grad
         grad_gated = torch.bmm(grad, gated) + torch.bmm(grad.transpose(1, 2), gated)
-        return grad_gated * grad_output, None, None, None, None, None, None
+        return grad_gated * grad_output, None, None, None, None, None, None, None
 
 
 def reference_pair_loss(

@@ -11,7 +11,7 @@ import torch
 from pointgs_stages.cli import Progress
 from pointgs_stages.distill.config import DistillConfig
 from pointgs_stages.distill.mask_bounds import ViewMaskBounds, membership
-from pointgs_stages.distill.pair_loss import PairLoss, _Buffers, sample_scales
+from pointgs_stages.distill.pair_loss import PairLoss, _Buffers, pixel_blocks, sample_scales
 from pointgs_stages.distill.scale_gate import quantile_table, scale_to_quantile
 from pointgs_stages.distill.smoothing import knn_table, smoothed_features, unit_rows
 from pointgs_stages.distill.sparse_rows import LazyAdam, bag_sum, unique_inverse
@@ -130,8 +130,20 @@ def train_features(
 
         gates = gate(quantiles)  # [S, D]
         gated = unit_rows(rendered[None, :, :] * gates[:, None, :])
-        draw = rng.random((len(rows), len(rows)), dtype=np.float32)
-        loss = PairLoss.apply(gated, member, thresholds, mean_area, draw, config, buffers)
+        # pairs within random blocks of pixels: the pair terms cost P x block instead of P^2, every pixel still
+        # gets a gradient; each block's loss is SAGA's over its pixels, and the blocks are averaged
+        blocks = pixel_blocks(len(rows), config.pair_block_size, rng)
+        loss = 0.0
+        for slot, block in enumerate(blocks):
+            draw = rng.random((len(block), len(block)), dtype=np.float32)
+            if len(blocks) == 1:  # all pairs: no gather (the default before blocks, bit for bit)
+                block_loss = PairLoss.apply(gated, member, thresholds, mean_area, draw, config, buffers)
+            else:
+                index = torch.from_numpy(block)
+                block_loss = PairLoss.apply(
+                    gated[:, index], member[:, block], thresholds, mean_area[block], draw, config, buffers, slot
+                )
+            loss = loss + block_loss / len(blocks)
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
         loss = loss + config.norm_weight * norm_reg
 
