@@ -321,3 +321,24 @@ def test_sh_colour_matches_dc_for_degree_zero_coefficients():
     w2c = torch.eye(4)
     torch.testing.assert_close(degree3.colors(w2c), model.colors(w2c))
     assert math.isclose(float(model.colors(w2c)[0, 0].detach()), 0.5)
+
+
+@pytest.mark.slow
+def test_fit_stops_when_validation_psnr_stops_improving(tiny_inputs, tmp_path):
+    points_path, views_path = tiny_inputs
+    base = dict(iterations=200, densify_from=50, densify_until=50, densify_every=50, max_gaussians=300,
+                backend="cpu", log_every=50, validate_every=25)  # fmt: skip
+    # no gain of 100 dB is possible: the first measurement (75) has nothing to compare with, the second (100) stops
+    out = stage.run(FitConfig(**base, stop_min_gain_db=100.0), points=points_path, views=views_path,
+                    gaussians=tmp_path / "a.ply", metrics=tmp_path / "a.json")  # fmt: skip
+    assert out["iterations_run"] == 100 and [it for it, _ in out["validation_curve"]] == [75, 100]
+    held = views.holdout_split(TINY_VIEWS, 8)[1]
+    # validation and reported views split the held-out views
+    assert out["n_validation_views"] == len(held[1::2]) > 0
+    assert out["n_heldout_views"] + out["n_validation_views"] == len(held)
+    # without measurements it runs every iteration, and reports on all held-out views
+    out = stage.run(FitConfig(**dict(base, validate_every=0, iterations=120)), points=points_path,
+                    views=views_path, gaussians=tmp_path / "b.ply", metrics=tmp_path / "b.json")  # fmt: skip
+    assert out["iterations_run"] == 120 and out["validation_curve"] == [] and out["n_heldout_views"] == len(held)
+    with pytest.raises(ConfigError, match="fit.stop_min_gain_db"):
+        FitConfig(stop_min_gain_db=-1.0)

@@ -189,8 +189,10 @@ properties:
     properties:
       iterations:
         type: integer
-        default: 700
-        description: optimisation steps (one training view each).
+        default: 500
+        description: optimisation steps (one training view each), the most a fit runs; it stops earlier when the
+          validation PSNR stops improving (validate_every, stop_min_gain_db). The learning-rate schedule runs over
+          all of them.
         minimum: 0
       max_init_gaussians:
         type: integer
@@ -244,11 +246,11 @@ properties:
         maximum: 1
       densify_from:
         type: integer
-        default: 150
+        default: 100
         description: first iteration at which densification runs.
       densify_until:
         type: integer
-        default: 500
+        default: 300
         description: last iteration at which densification runs.
       densify_every:
         type: integer
@@ -284,7 +286,21 @@ properties:
       holdout_every:
         type: integer
         default: 8
-        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none.
+        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none. With
+          validate_every, every second held-out view (n, 3n, ...) is the stopping rule's validation set and
+          psnr_heldout is measured on the others.
+        minimum: 0
+      validate_every:
+        type: integer
+        default: 50
+        description: after densify_until, the validation views' PSNR is measured every this many iterations; 0
+          measures none and runs all iterations.
+        minimum: 0
+      stop_min_gain_db:
+        type: number
+        default: 0.05
+        description: the fit stops when the validation PSNR gained less than this (dB) since the previous
+          measurement; 0 stops only when it fell.
         minimum: 0
       hole_close_px:
         type: integer

@@ -11,21 +11,24 @@ from pointgs_stages.errors import ConfigError
 class FitConfig:
     """Parameters of the fit stage.
 
-    Defaults are the CPU configuration, sized for a demo room (~100k points in 4 parts of ~25k, 150 views of 256x256
-    each) in under 5 minutes on 2 cores (bench/fit.py --part all --threads 1 --jobs 2: 218 s, ~1.7 min per part on
-    one thread): 700 iterations, densification every 100 from 150 to 500, no opacity reset (a reset
-    needs ~1000 iterations to recover from, more than the whole CPU run). Measured and not adopted: 450 iterations
-    (densification 100-300) cost about 30 % less CPU for 0.41 dB held-out on a demo part (31.95 -> 31.54) and
-    0.29 dB on a ScanNet part (30.47 -> 30.18), but together with a smaller distill budget the demo's mIoU fell
-    from 49.89 +- 1.28 to 47.95 +- 2.76 over 3 seeds. Training the first iterations at half resolution bought
-    nothing (500 iterations with the first 200 at 128x128: 31.38 dB for the CPU time of 450 at full resolution;
-    the per-Gaussian work does not shrink with the pixels). The input point cloud is a far denser
-    initialisation than 3D-GS's SfM points, which is why so short a run suffices. The paper's GPU run is
-    ``iterations=10000, densify_from=500, densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and
-    ``max_gaussians`` large.
+    Defaults are the CPU configuration, sized for a part of a room (~25-50k Gaussians, 150 views of 256x256) in
+    about 40 CPU-s on one thread: at most 500 iterations, densification every 100 from 100 to 300, no opacity
+    reset (a reset needs ~1000 iterations to recover from, more than the whole CPU run), and a stop once the
+    validation PSNR gains under 0.05 dB in 50 iterations (measured at 350, 400 and 450). On a demo part and a
+    ScanNet part both stop at 450 and lose 0.39 and 0.31 dB held-out against the 700 iterations (densification
+    150-500) that were the default before (32.05 -> 31.66 dB and 30.41 -> 30.10 dB, the same held-out views),
+    for about a third less CPU. The validation PSNR still rose 0.05 dB per 50 iterations at 650 of 700, so
+    stopping on it alone would not cut the longer schedule much: the short one comes from the compressed
+    densification. Training the first iterations at half resolution bought nothing (500 iterations with the first
+    200 at 128x128: 31.38 dB for the CPU time of 450 at full resolution; the per-Gaussian work does not shrink with
+    the pixels). The input point cloud is a far denser initialisation than 3D-GS's SfM points, which is why so
+    short a run suffices. The paper's GPU run is ``iterations=10000, densify_from=500, densify_until=5000,
+    opacity_reset_every=3000, max_init_gaussians`` and ``max_gaussians`` large (and ``validate_every=0``).
 
     Attributes:
-        iterations: optimisation steps (one training view each).
+        iterations: optimisation steps (one training view each), the most a fit runs: it stops earlier when the
+            validation PSNR stops improving (``validate_every``, ``stop_min_gain_db``). The learning-rate schedule
+            runs over all of them.
         max_init_gaussians: budget of initial Gaussians; more input points are voxel-downsampled to it.
         sh_degree: degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from
             the start (no progressive degree schedule).
@@ -53,6 +56,12 @@ class FitConfig:
             extent are removed (3D-GS's big-point pruning in world space).
         opacity_reset_every: interval of the opacity reset (to at most 0.01); 0 disables it.
         holdout_every: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none.
+            With ``validate_every``, every second held-out view (n, 3n, ...) is the validation set of the stopping
+            rule and ``psnr_heldout`` is measured on the others (0, 2n, ...).
+        validate_every: after ``densify_until``, the validation views' PSNR is measured every this many iterations;
+            0 measures none and runs all ``iterations``.
+        stop_min_gain_db: the fit stops when the validation PSNR gained less than this (dB) since the previous
+            measurement; 0 stops only when it fell.
         hole_close_px: radius in pixels of the closing that tells holes (ignored) from background (fitted).
         consistency_check: run the multi-view consistency pruning (an ablation of the paper).
         consistency_window: number of consecutive views of the trajectory a Gaussian must contribute to.
@@ -64,7 +73,7 @@ class FitConfig:
         log_every: log the loss every this many iterations (and at least every ~10 s).
     """
 
-    iterations: int = 700
+    iterations: int = 500
     max_init_gaussians: int = 60000
     sh_degree: int = 0
     init_opacity: float = 0.5
@@ -75,8 +84,8 @@ class FitConfig:
     lr_scales: float = 0.005
     lr_quats: float = 0.001
     ssim_weight: float = 0.2
-    densify_from: int = 150
-    densify_until: int = 500
+    densify_from: int = 100
+    densify_until: int = 300
     densify_every: int = 100
     densify_grad_threshold: float = 0.0002
     densify_percent_dense: float = 0.01
@@ -85,6 +94,8 @@ class FitConfig:
     prune_max_scale_fraction: float = 0.1
     opacity_reset_every: int = 0
     holdout_every: int = 8
+    validate_every: int = 50
+    stop_min_gain_db: float = 0.05
     hole_close_px: int = 2
     consistency_check: bool = True
     consistency_window: int = 3
@@ -107,6 +118,7 @@ class FitConfig:
             raise ConfigError(f"config key fit.ssim_weight must be in [0, 1], got {self.ssim_weight}")
         if len(self.background) != 3:
             raise ConfigError(f"config key fit.background must hold 3 numbers, got {self.background}")
-        for name in ("holdout_every", "opacity_reset_every", "hole_close_px", "densify_from", "densify_until"):
+        for name in ("holdout_every", "opacity_reset_every", "hole_close_px", "densify_from", "densify_until",
+                     "validate_every", "stop_min_gain_db"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key fit.{name} must be >= 0, got {getattr(self, name)}")

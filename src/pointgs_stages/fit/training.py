@@ -85,12 +85,15 @@ class Evaluation:
 
 
 def evaluate(model: GaussianModel, views: ViewSet, masks: np.ndarray, backend: str, background: torch.Tensor,
-             cameras: list, with_contrib: bool = False) -> Evaluation:
-    """Renders every view (in trajectory order) and measures it against the targets."""
+             cameras: list, with_contrib: bool = False, view_ids: np.ndarray | None = None) -> Evaluation:
+    """Renders every view (in trajectory order), or only ``view_ids``, and measures it against the targets.
+
+    Views outside ``view_ids`` keep zero errors and counts (their PSNR is None).
+    """
     n_views = len(views)
     sse_fit, count_fit, sse_all, count_all = (np.zeros(n_views) for _ in range(4))
     contrib = np.zeros((n_views, len(model)), np.float32) if with_contrib else None
-    for v in range(n_views):
+    for v in range(n_views) if view_ids is None else (int(v) for v in view_ids):
         raster = render_model(model, cameras[v], backend, background, return_contrib=with_contrib)
         image = raster.color.clamp(0, 1)
         target = torch.from_numpy(views.rgb[v]).float() / 255.0
@@ -134,6 +137,12 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
              len(xyz), n_initial, len(views), views.width, views.height, extent, backend)  # fmt: skip
 
     train_ids, heldout_ids = holdout_split(len(views), config.holdout_every)
+    # The stopping rule reads every second held-out view (validation); psnr_heldout is measured on the others, so
+    # the reported number is not the one the schedule was chosen on.
+    validation_ids = heldout_ids[1::2] if config.validate_every and len(heldout_ids) >= 2 else heldout_ids[:0]
+    test_ids = np.setdiff1d(heldout_ids, validation_ids)
+    validation_curve: list[tuple[int, float]] = []
+    stopped_at = config.iterations
     masks = fit_masks(views.depth, config.hole_close_px)
     cameras = [make_camera(w2c, views.K, views.width, views.height) for w2c in views.world_to_camera]
     ndc_scale = torch.tensor([views.width / 2.0, views.height / 2.0])
@@ -192,6 +201,16 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
                 and iteration <= config.densify_until):  # fmt: skip
             model.reset_opacity()
             max_world_scale = config.prune_max_scale_fraction * extent
+        if (len(validation_ids) and iteration > config.densify_until and iteration % config.validate_every == 0
+                and iteration < config.iterations):  # fmt: skip
+            check = evaluate(model, views, masks, backend, background, cameras, view_ids=validation_ids)
+            validation_curve.append((iteration, check.psnr(validation_ids)))
+            gain = validation_curve[-1][1] - validation_curve[-2][1] if len(validation_curve) > 1 else math.inf
+            log.info("fit: iteration %d validation PSNR %.2f dB (%s)", iteration, validation_curve[-1][1],
+                     f"{gain:+.2f}" if math.isfinite(gain) else "first")  # fmt: skip
+            if gain < config.stop_min_gain_db:
+                stopped_at = iteration
+                break
         now = time.perf_counter()
         if iteration % config.log_every == 0 or now - last_log >= 10.0 or iteration == config.iterations:
             last_log = now
@@ -219,12 +238,16 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
             after = evaluate(model, views, masks, backend, background, cameras)
     seconds = time.perf_counter() - start
     metrics = {
-        "psnr_heldout": after.psnr(heldout_ids),
+        "psnr_heldout": after.psnr(test_ids),
+        "psnr_validation": after.psnr(validation_ids) if len(validation_ids) else None,
+        "validation_curve": [list(point) for point in validation_curve],
+        "iterations_run": stopped_at,
         "psnr_train": after.psnr(train_ids),
-        "psnr_heldout_all_pixels": after.psnr(heldout_ids, all_pixels=True),
-        "psnr_heldout_before_consistency": before.psnr(heldout_ids) if config.consistency_check else None,
+        "psnr_heldout_all_pixels": after.psnr(test_ids, all_pixels=True),
+        "psnr_heldout_before_consistency": before.psnr(test_ids) if config.consistency_check else None,
         "n_views": len(views),
-        "n_heldout_views": len(heldout_ids),
+        "n_heldout_views": len(test_ids),
+        "n_validation_views": len(validation_ids),
         "n_input_points": len(xyz),
         "n_initial": n_initial,
         "n_final": len(model),
@@ -234,7 +257,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
         "n_cloned": n_cloned,
         "n_split": n_split,
         "iterations": config.iterations,
-        "iterations_per_second": config.iterations / max(train_seconds, 1e-9),
+        "iterations_per_second": stopped_at / max(train_seconds, 1e-9),
         "loss_first": float(np.mean(loss_history[: min(20, len(loss_history))])),
         "loss_last": float(np.mean(loss_history[-min(20, len(loss_history)):])),
         "scene_extent": extent,
