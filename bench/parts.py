@@ -12,7 +12,7 @@ A part directory is ``results/<ds>/<scene>/<part>`` of a finished run: fit reads
     .venv/bin/python bench/parts.py fit --parts results/demo/Area_1_room_0/p0 results/scannet_sample/scene0000_00/p0 \\
         --configs 'before={"iterations": 700, "densify_from": 150, "densify_until": 500}' 'now={}'
     .venv/bin/python bench/parts.py distill --parts results/demo/Area_1_room_0/p0 \\
-        --configs 'before={"iterations": 1000, "pixels_per_iter": 1000, "pixel_pool_per_view": 16384}' 'now={}'
+        --configs 'before={"pair_block_size": 1000}' 'now={}'
 """
 
 from __future__ import annotations
