@@ -136,13 +136,10 @@ def train_features(
         loss = 0.0
         for slot, block in enumerate(blocks):
             draw = rng.random((len(block), len(block)), dtype=np.float32)
-            if len(blocks) == 1:  # all pairs: no gather (the default before blocks, bit for bit)
-                block_loss = PairLoss.apply(gated, member, thresholds, mean_area, draw, config, buffers)
-            else:
-                index = torch.from_numpy(block)
-                block_loss = PairLoss.apply(
-                    gated[:, index], member[:, block], thresholds, mean_area[block], draw, config, buffers, slot
-                )
+            block_loss = PairLoss.apply(
+                gated[:, torch.from_numpy(block)], member[:, block], thresholds, mean_area[block], draw, config,
+                buffers, slot,
+            )  # fmt: skip
             loss = loss + block_loss / len(blocks)
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
         loss = loss + config.norm_weight * norm_reg

@@ -142,7 +142,6 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
     validation_ids = heldout_ids[1::2] if config.validate_every and len(heldout_ids) >= 2 else heldout_ids[:0]
     test_ids = np.setdiff1d(heldout_ids, validation_ids)
     validation_curve: list[tuple[int, float]] = []
-    stopped_at = config.iterations
     masks = fit_masks(views.depth, config.hole_close_px)
     cameras = [make_camera(w2c, views.K, views.width, views.height) for w2c in views.world_to_camera]
     ndc_scale = torch.tensor([views.width / 2.0, views.height / 2.0])
@@ -209,7 +208,6 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
             log.info("fit: iteration %d validation PSNR %.2f dB (%s)", iteration, validation_curve[-1][1],
                      f"{gain:+.2f}" if math.isfinite(gain) else "first")  # fmt: skip
             if gain < config.stop_min_gain_db:
-                stopped_at = iteration
                 break
         now = time.perf_counter()
         if iteration % config.log_every == 0 or now - last_log >= 10.0 or iteration == config.iterations:
@@ -218,6 +216,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
             log.info("fit: iteration %d/%d loss %.4f, %d Gaussians, %.2f it/s", iteration, config.iterations,
                      float(np.mean(recent)), len(model), iteration / (now - start))  # fmt: skip
     train_seconds = time.perf_counter() - start
+    iterations_run = iteration  # the last iteration trained: config.iterations, or where the stop rule broke off
 
     before = evaluate(model, views, masks, backend, background, cameras, with_contrib=config.consistency_check)
     after = before
@@ -241,7 +240,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
         "psnr_heldout": after.psnr(test_ids),
         "psnr_validation": after.psnr(validation_ids) if len(validation_ids) else None,
         "validation_curve": [list(point) for point in validation_curve],
-        "iterations_run": stopped_at,
+        "iterations_run": iterations_run,
         "psnr_train": after.psnr(train_ids),
         "psnr_heldout_all_pixels": after.psnr(test_ids, all_pixels=True),
         "psnr_heldout_before_consistency": before.psnr(test_ids) if config.consistency_check else None,
@@ -257,7 +256,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
         "n_cloned": n_cloned,
         "n_split": n_split,
         "iterations": config.iterations,
-        "iterations_per_second": stopped_at / max(train_seconds, 1e-9),
+        "iterations_per_second": iterations_run / max(train_seconds, 1e-9),
         "loss_first": float(np.mean(loss_history[: min(20, len(loss_history))])),
         "loss_last": float(np.mean(loss_history[-min(20, len(loss_history)):])),
         "scene_extent": extent,

@@ -172,6 +172,11 @@ class SceneVoxels:
     def num_train(self) -> int:
         return len(self.train_sizes)
 
+    def segmentation(self, train: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(segment per voxel [V], points per segment [S or T])`` of the training segments (``train``) or of
+        the grouped ones."""
+        return (self.train_segment, self.train_sizes) if train else (self.voxel_segment, self.segment_sizes)
+
 
 def majority(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
     """The most frequent value per group (ties to the smallest value). [num_groups] int64 (-1 for empty groups)."""
@@ -342,9 +347,9 @@ def segment_features(features: Tensor, voxels: SceneVoxels, train: bool = False)
     """Unit-length mean of the voxel features of each segment (``train``: of each training segment), voxels
     weighted by their points. [S, C] (or [T, C]) float64."""
     weights = torch.from_numpy(voxels.voxel_points.astype(np.float32))[:, None]
-    index = torch.from_numpy(voxels.train_segment if train else voxels.voxel_segment)
-    count = voxels.num_train if train else voxels.num_segments
-    sums = features.new_zeros(count, features.shape[1]).index_add_(0, index, features * weights)
+    voxel_segment, sizes = voxels.segmentation(train)
+    index = torch.from_numpy(voxel_segment)
+    sums = features.new_zeros(len(sizes), features.shape[1]).index_add_(0, index, features * weights)
     return F.normalize(sums, dim=1).double().numpy()
 
 
@@ -421,11 +426,11 @@ def _learned_grouping(
     def standardised_statistics(train: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The (training or grouped) segments' mean and std of the inputs, standardised under their sqrt-size
         weights: ``(statistics, weights, mean, std)``."""
-        weights = np.sqrt(np.concatenate([s.train_sizes if train else s.segment_sizes for s in scenes]).astype(np.float64))
+        segmentations = [s.segmentation(train) for s in scenes]
+        weights = np.sqrt(np.concatenate([sizes for _, sizes in segmentations]).astype(np.float64))
         statistics = np.concatenate([
-            np.column_stack(features3d.segment_mean_std(s.train_segment if train else s.voxel_segment,
-                                                        s.inputs.astype(np.float64), s.num_train if train else s.num_segments))
-            for s in scenes
+            np.column_stack(features3d.segment_mean_std(voxel_segment, s.inputs.astype(np.float64), len(sizes)))
+            for s, (voxel_segment, sizes) in zip(scenes, segmentations)
         ])  # fmt: skip
         mean, std = features3d.weighted_mean_std(statistics, weights)
         return (statistics - mean) / std, weights, mean, std
