@@ -65,6 +65,25 @@ def test_pool_mean_matches_reference_values_and_gradients(rows, channels, count)
     torch.testing.assert_close(fast_in.grad, reference_in.grad)
 
 
+@pytest.mark.parametrize("rows,in_channels,hidden,pools", [(1, 1, 4, 1), (50, 5, 8, 2), (400, 12, 16, 3)])
+def test_grouping_net_per_cell_decode_matches_reference_values_and_gradients(rows, in_channels, hidden, pools):
+    torch.manual_seed(rows)
+    net = learned_grouping.GroupingNet(in_channels, hidden, 6, pools).double()
+    inputs = torch.randn(rows, in_channels, dtype=torch.float64)
+    cells = []
+    for s in range(pools):
+        count = max(1, rows // (3 * (s + 1)))
+        cells.append((torch.randint(0, count, (rows,)), count + 2))  # two cells stay empty
+    weights = torch.randn(rows, 6, dtype=torch.float64)
+    fast = net(inputs, cells)
+    fast_grads = torch.autograd.grad((fast * weights).sum(), list(net.parameters()))
+    reference = net.forward_reference(inputs, cells)
+    reference_grads = torch.autograd.grad((reference * weights).sum(), list(net.parameters()))
+    torch.testing.assert_close(fast, reference)
+    for fast_grad, reference_grad in zip(fast_grads, reference_grads):
+        torch.testing.assert_close(fast_grad, reference_grad)
+
+
 def _voxels(xyz, rgb, segments, config):
     compact, count = group_stage.compact_segments(segments)
     return learned_grouping.scene_voxels(xyz, rgb, compact, count, 0.05, 16, 2, config)
@@ -98,6 +117,25 @@ def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     np.testing.assert_array_equal(classes[0], classes[1])  # the same room twice: the same classes
     assert len(np.unique(np.concatenate(classes))) == 3
     assert checkpoint["centroids"].shape[0] == 3 and any(k.startswith("model/") for k in checkpoint)
+
+
+def test_learned_grouping_same_bits_on_one_and_on_two_threads():
+    rng = np.random.default_rng(1)
+    config = LearnedConfig(**FAST)
+    scenes = []
+    for shift in (0.0, 10.0, 20.0):  # three scenes: two workers take them unevenly
+        xyz, rgb, segments = _box_room(rng, n=700)
+        scenes.append(_voxels(xyz + np.float32(shift), rgb, segments, config))
+    results = []
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        results.append(learned_grouping.learned_grouping(scenes, 3, 0, config))
+    torch.set_num_threads(1)
+    (one, one_checkpoint), (two, two_checkpoint) = results
+    assert [c.tolist() for c in one] == [c.tolist() for c in two]
+    assert one_checkpoint.keys() == two_checkpoint.keys()
+    for name in one_checkpoint:
+        np.testing.assert_array_equal(one_checkpoint[name], two_checkpoint[name], err_msg=name)
 
 
 def test_scene_voxels_train_on_other_segments():

@@ -91,9 +91,9 @@ rule group:
         "logs/{ds}/group.log",
     benchmark:
         "benchmarks/{ds}/group.tsv"
-    # one: the learned grouping trains on one torch thread anyway (bit-reproducible), and a seed sweep runs two
-    # groupings side by side
-    threads: 1
+    # two: the learned grouping trains the scenes of a step on two threads (the same bits as on one), and it runs at
+    # the end of the DAG with nothing beside it (demo: 81 s on two threads, 113 s on one)
+    threads: 2
     resources:
         mem_mb=8000,
         runtime=30,

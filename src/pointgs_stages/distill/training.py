@@ -17,6 +17,7 @@ from pointgs_stages.distill.smoothing import knn_table, smoothed_features, unit_
 from pointgs_stages.distill.sparse_rows import LazyAdam, bag_sum, unique_inverse
 from pointgs_stages.distill.view_weights import ViewWeights, gather_rows
 from pointgs_stages.errors import InputError
+from pointgs_stages.optim import Adam
 
 
 class ScaleGate(torch.nn.Module):
@@ -88,7 +89,7 @@ def train_features(
         gate.linear.weight.copy_((torch.rand((dim, 1), generator=generator) * 2 - 1) * bound)
         gate.linear.bias.copy_((torch.rand(dim, generator=generator) * 2 - 1) * bound)
     feature_opt = LazyAdam(raw, config.lr)
-    gate_opt = torch.optim.Adam(gate.parameters(), lr=config.lr)
+    gate_opt = Adam(gate.parameters(), lr=config.lr)  # torch.optim.Adam's arithmetic, without its 1.5 s import
 
     usable = [i for i, vw in enumerate(view_weights) if len(vw.pixels) and vw.row_ptr[-1] > 0]
     if not usable:
@@ -144,7 +145,7 @@ def train_features(
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
         loss = loss + config.norm_weight * norm_reg
 
-        gate_opt.zero_grad(set_to_none=True)
+        gate_opt.zero_grad()
         loss.backward()
         feature_opt.step(flat_rows, leaf.grad)
         gate_opt.step()

@@ -42,9 +42,12 @@ spends most of its K on the few classes that hold most points (walls and floors,
 and leaves the small classes, which count as much in mIoU, to share clusters; unweighted, a few-point fragment
 counts as much as a wall. The square root sits between.
 
-Deterministic for a fixed seed: the network trains on one torch thread whatever the stage's thread count. With two,
-its CPU matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2 loss
-2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
+Deterministic for a fixed seed, whatever the stage's thread count: every torch op runs on one thread, and the
+stage's threads take the scenes of a step instead (each scene's forward and backward on one worker, torch ops
+release the GIL; the gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own
+two-thread matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2
+loss 2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
+On the demo's three rooms the grouping takes 81 s on two threads and 113 s on one, with the same bits.
 
 Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
 so its cost does not grow with the dataset beyond the per-scene preparation and one pass over all voxels per round
@@ -55,6 +58,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
@@ -65,6 +69,7 @@ from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
 from pointgs_stages.errors import ConfigError
+from pointgs_stages.optim import Adam
 
 log = logging.getLogger("pointgs.group")
 
@@ -294,11 +299,16 @@ def cell_index(xyz: np.ndarray, scale: float) -> tuple[Tensor, int]:
     return torch.from_numpy(cell.astype(np.int64)), int(cell.max()) + 1
 
 
-def pool_mean(values: Tensor, index: Tensor, count: int) -> Tensor:
-    """Mean of ``values`` over each index group, broadcast back to the rows. [V, C]."""
+def cell_means(values: Tensor, index: Tensor, count: int) -> Tensor:
+    """Mean of ``values`` over each index group (0 for an empty group). [count, C]."""
     sums = values.new_zeros(count, values.shape[1]).index_add_(0, index, values)
     sizes = torch.bincount(index, minlength=count).clamp_min(1).to(values.dtype)
-    return (sums / sizes[:, None])[index]
+    return sums / sizes[:, None]
+
+
+def pool_mean(values: Tensor, index: Tensor, count: int) -> Tensor:
+    """Mean of ``values`` over each index group, broadcast back to the rows. [V, C]."""
+    return cell_means(values, index, count)[index]
 
 
 def pool_mean_reference(values: Tensor, index: Tensor, count: int) -> Tensor:
@@ -338,6 +348,20 @@ class GroupingNet(nn.Module):
         Returns:
             Unit-length features. [V, embedding_dim].
         """
+        hidden = self.encode(inputs)
+        # decode's first layer on [hidden, pooled_1, ...] is W_0 hidden + sum_s W_s pooled_s; a pooled block is
+        # constant over its cell, so W_s is applied to the cells' means ([cells, H]) and gathered back: a third of
+        # the layer's per-voxel work instead of all of it (the network's costliest layer, forward and backward)
+        first = self.decode[0]
+        width = hidden.shape[1]
+        out = F.linear(hidden, first.weight[:, :width], first.bias)
+        for s, (cell, count) in enumerate(cells):
+            weight = first.weight[:, width * (s + 1) : width * (s + 2)]
+            out = out + (cell_means(hidden, cell, count) @ weight.T)[cell]
+        return F.normalize(self.decode[2](self.decode[1](out)), dim=1)
+
+    def forward_reference(self, inputs: Tensor, cells: Sequence[tuple[Tensor, int]]) -> Tensor:
+        """Obviously-correct :meth:`forward`: decode on the voxels' concatenated pooled features."""
         hidden = self.encode(inputs)
         pooled = [pool_mean(hidden, cell, count) for cell, count in cells]
         return F.normalize(self.decode(torch.cat([hidden, *pooled], dim=1)), dim=1)
@@ -393,14 +417,16 @@ def learned_grouping(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # bit-reproducible whatever else loads the cores (module docstring)
     try:
-        return _learned_grouping(scenes, num_classes, seed, config, descriptors)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            return _learned_grouping(scenes, num_classes, seed, config, descriptors, pool)
     finally:
         torch.set_num_threads(threads)
 
 
 def _learned_grouping(
-    scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None
-) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+    scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None,
+    pool: ThreadPoolExecutor,
+) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
@@ -421,7 +447,8 @@ def _learned_grouping(
 
     def embed(scene: SceneVoxels, train: bool) -> np.ndarray:
         cells = [cell_index(scene.voxel_xyz, scale) for scale in config.pool_scales]
-        return segment_features(network(network_inputs(scene), cells), scene, train)
+        with torch.no_grad():  # inside: grad mode is per thread, and embed runs on the pool's threads
+            return segment_features(network(network_inputs(scene), cells), scene, train)
 
     def standardised_statistics(train: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The (training or grouped) segments' mean and std of the inputs, standardised under their sqrt-size
@@ -448,33 +475,37 @@ def _learned_grouping(
         share = np.bincount(segment_primitive, weights=train_weights, minlength=found) + 1e-6
         class_weight = torch.tensor(share.sum() / (found * share), dtype=torch.float32)
         classifier = nn.Linear(config.embedding_dim, found, bias=False)
-        optimiser = torch.optim.Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
+        optimiser = Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
         targets = [
             torch.from_numpy(scene_primitive)[segment]
             for scene_primitive, (_, _, segment) in zip(np.split(segment_primitive, train_offsets[1:-1]), samples)
         ]
+        parameters = [*network.parameters(), *classifier.parameters()]
+
+        def scene_gradients(i: int, batch_size: int) -> tuple[Tensor, tuple[Tensor, ...]]:
+            rows, cells, _ = samples[i]
+            logits = network(network_inputs(scenes[i], rows), cells) @ F.normalize(classifier.weight, dim=1).T / config.temperature
+            loss = F.cross_entropy(logits, targets[i], weight=class_weight) / batch_size
+            return loss.detach(), torch.autograd.grad(loss, parameters)
+
         for _ in range(config.steps_per_round):
             batch = np.arange(len(scenes))
             if len(batch) > config.scenes_per_step:
                 batch = np.sort(rng.choice(batch, config.scenes_per_step, replace=False))
-            loss = torch.zeros(())
-            for i in batch:
-                rows, cells, _ = samples[i]
-                logits = network(network_inputs(scenes[i], rows), cells) @ F.normalize(classifier.weight, dim=1).T / config.temperature
-                loss = loss + F.cross_entropy(logits, targets[i], weight=class_weight)
-            loss = loss / len(batch)
-            optimiser.zero_grad()
-            loss.backward()
+            # each scene's forward and backward on its own (one per worker thread; torch ops release the GIL),
+            # summed in batch order: the same bits whatever the number of workers
+            results = list(pool.map(scene_gradients, batch, [len(batch)] * len(batch)))
+            loss = sum((scene_loss for scene_loss, _ in results), torch.zeros(()))
+            for k, param in enumerate(parameters):
+                param.grad = sum((grads[k] for _, grads in results[1:]), results[0][1][k].clone())
             optimiser.step()
         if round_index + 1 < config.rounds:
-            with torch.no_grad():
-                features = np.concatenate([embed(scene, train=True) for scene in scenes])
+            features = np.concatenate(list(pool.map(lambda scene: embed(scene, train=True), scenes)))
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
     # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
     # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
-    with torch.no_grad():
-        final = np.concatenate([embed(scene, train=False) for scene in scenes])
+    final = np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes)))
     statistics, weights, final_mean, final_std = standardised_statistics(train=False)
     offsets = np.cumsum([0] + [s.num_segments for s in scenes])
     if config.input_weight > 0:
