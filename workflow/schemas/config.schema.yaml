@@ -565,7 +565,7 @@ properties:
         description: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
       pixel_pool_per_view:
         type: integer
-        default: 16384
+        default: 8192
         description: 'Mask-covered pixels per view whose compositing weights are kept (a random subset; all covered pixels
           when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup: only the pool is composited.'
       max_entries_per_pixel:

@@ -39,7 +39,9 @@ class DistillConfig:
         quantile_bins: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
         pixel_pool_per_view: Mask-covered pixels per view whose compositing weights are kept (a random subset;
             all covered pixels when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup:
-            the rasterizer composites only the pool's pixels.
+            the rasterizer composites only the pool's pixels. 1000 iterations of 1000 pixels over ~150 views draw
+            ~6,700 pixels per view, under the default's 8,192; a demo part's setup took 8.7 s at 8,192 and 11.9 s
+            at 16,384 (one thread).
         max_entries_per_pixel: The heaviest compositing entries kept per pixel (the rest carry little weight).
         min_weight: Compositing weights below this are dropped by the rasterizer (1/255 as 3D-GS).
         init_std: Standard deviation of the initial random features.
@@ -62,7 +64,7 @@ class DistillConfig:
     seed: int = 0
     backend: str = "auto"
     quantile_bins: int = 1001
-    pixel_pool_per_view: int = 16384
+    pixel_pool_per_view: int = 8192
     max_entries_per_pixel: int = 16
     min_weight: float = 1.0 / 255.0
     init_std: float = 0.1
