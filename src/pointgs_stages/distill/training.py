@@ -117,10 +117,11 @@ def train_features(
         out_row, gauss, w = gather_rows(vw, rows)
         unique, inverse = unique_inverse(gauss, n_gaussians)
         columns = torch.randperm(k, generator=generator)[:k_train] if k_train < k else torch.arange(k)
-        nbr = neighbours[unique][:, columns.numpy()]
+        nbr = np.take(neighbours, unique, axis=0)[:, columns.numpy()]
         flat_nbr, nbr_inverse = unique_inverse(nbr.reshape(-1), n_gaussians)
         flat_rows = torch.from_numpy(flat_nbr)
-        leaf = raw[flat_rows].requires_grad_(True)  # the only rows that get a gradient (lazy Adam)
+        # the only rows that get a gradient (lazy Adam); index_select gathers rows ~5x faster than raw[flat_rows]
+        leaf = raw.index_select(0, flat_rows).requires_grad_(True)
         normed = unit_rows(leaf)
         # gather-mean (smoothing) and gather-weighted-sum (compositing); same maths as smoothed_features
         n_bags = len(unique)
@@ -138,7 +139,7 @@ def train_features(
         for slot, block in enumerate(blocks):
             draw = rng.random((len(block), len(block)), dtype=np.float32)
             block_loss = PairLoss.apply(
-                gated[:, torch.from_numpy(block)], member[:, block], thresholds, mean_area[block], draw, config,
+                gated.index_select(1, torch.from_numpy(block)), member[:, block], thresholds, mean_area[block], draw, config,
                 buffers, slot,
             )  # fmt: skip
             loss = loss + block_loss / len(blocks)
