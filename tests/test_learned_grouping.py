@@ -138,6 +138,26 @@ def test_learned_grouping_same_bits_on_one_and_on_two_threads():
         np.testing.assert_array_equal(one_checkpoint[name], two_checkpoint[name], err_msg=name)
 
 
+def test_learned_grouping_round_ensemble_clusters_every_rounds_features():
+    rng = np.random.default_rng(2)
+    xyz, rgb, segments = _box_room(rng, n=700)
+    torch.set_num_threads(1)
+    checkpoints = {}
+    for ensemble in (False, True):
+        config = LearnedConfig(**{**FAST, "rounds": 3, "ensemble_rounds": ensemble})
+        scenes = [_voxels(xyz, rgb, segments, config), _voxels(xyz + np.float32(10.0), rgb, segments, config)]
+        classes, checkpoints[ensemble] = learned_grouping.learned_grouping(scenes, 3, 0, config)
+        assert len(np.unique(np.concatenate(classes))) == 3
+        np.testing.assert_array_equal(classes[0], classes[1])
+    statistics = checkpoints[False]["centroids"].shape[1] - FAST["embedding_dim"]
+    # the final k-means sees three rounds' features (3 x embedding_dim) beside the same input statistics
+    assert checkpoints[True]["centroids"].shape[1] == 3 * FAST["embedding_dim"] + statistics
+    # the network itself trains the same way either way
+    np.testing.assert_array_equal(checkpoints[False]["model/encode.0.weight"], checkpoints[True]["model/encode.0.weight"])
+    with pytest.raises(ConfigError, match="group.learned.ensemble_rounds"):
+        LearnedConfig(ensemble_rounds="yes")
+
+
 def test_scene_voxels_train_on_other_segments():
     rng = np.random.default_rng(4)
     xyz, rgb, segments = _box_room(rng, n=600)

@@ -900,6 +900,7 @@ properties:
           kmeans_init: 1000
           round_kmeans_init: 10
           train_on: superpoints
+          ensemble_rounds: true
         properties:
           rounds:
             type: integer
@@ -974,6 +975,12 @@ properties:
               (pointgs_stages.geometry.superpoints, the baseline's defaults on this stage's voxel grid), many more
               targets than PointGS's segments; ``segments``, the segments being grouped. The baseline's segments
               are its superpoints, so for it both are the same.
+          ensemble_rounds:
+            type: boolean
+            description: the final k-means clusters every round's learned features of the grouped segments side
+              by side (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the
+              rounds); false, the last round's alone. Demo, group seeds 0-2 on the same segments, 60.15 +- 0.14
+              mIoU against 58.31 +- 2.16.
   evaluate:
     type: object
     additionalProperties: false

@@ -30,7 +30,8 @@ whole dataset, the network retrained on them for a few rounds. What differs, to 
   ``temperature`` is 1, not the 0.1 usual in contrastive work: at 0.1 the features collapse onto P equidistant
   primitive directions, so the final k-means can no longer tell which primitives are alike (demo 24, ScanNet
   sample 25 mIoU, against 28 and 29 at 1, each with colour in the network);
-* finally the grouped segments' learned features (each the mean over its voxels), beside the segments' standardised
+* finally the grouped segments' learned features (each the mean over its voxels; with ``ensemble_rounds``, every
+  round's network's side by side), beside the segments' standardised
   input statistics (``input_weight``) and the calling stage's handcrafted descriptors (``descriptor_weight``), are
   clustered into the dataset's K classes. Each block is scaled to a total variance of about 1 (the features are
   unit vectors; the statistics and descriptors standardised columns over the square root of their count), so a
@@ -106,6 +107,12 @@ class LearnedConfig:
             :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
             ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
             for it the two are the same.
+        ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
+            side (each round's network after its training, the blocks over the square root of the rounds, so
+            together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
+            False clusters the last round's alone. The rounds' networks learn from different pseudo-labels, and
+            one network's features vary with the seed more than their concatenation does: on the demo (group
+            seeds 0-2, the same segments) 60.15 +- 0.14 mIoU against 58.31 +- 2.16 with the last round alone.
     """
 
     rounds: int = 3
@@ -125,6 +132,7 @@ class LearnedConfig:
     kmeans_init: int = 1000
     round_kmeans_init: int = 10
     train_on: Literal["superpoints", "segments"] = "superpoints"
+    ensemble_rounds: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
@@ -141,6 +149,8 @@ class LearnedConfig:
         for name in ("input_weight", "descriptor_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
+        if not isinstance(self.ensemble_rounds, bool):
+            raise ConfigError(f"config key group.learned.ensemble_rounds must be true or false, got {self.ensemble_rounds!r}")
         if self.train_on not in ("superpoints", "segments"):
             raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 
@@ -467,6 +477,7 @@ def _learned_grouping(
     train_offsets = np.cumsum([0] + [s.num_train for s in scenes])
     network = GroupingNet(len(network_columns), config.hidden, config.embedding_dim, len(config.pool_scales))
     primitives = config.primitives_per_class * num_classes
+    round_finals = []
     for round_index in range(config.rounds):
         start = time.perf_counter()
         segment_primitive, _ = _kmeans(features, train_weights, primitives, config.round_kmeans_init, seed + round_index)
@@ -499,6 +510,8 @@ def _learned_grouping(
             for k, param in enumerate(parameters):
                 param.grad = sum((grads[k] for _, grads in results[1:]), results[0][1][k].clone())
             optimiser.step()
+        if config.ensemble_rounds:
+            round_finals.append(np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes))))
         if round_index + 1 < config.rounds:
             features = np.concatenate(list(pool.map(lambda scene: embed(scene, train=True), scenes)))
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
@@ -506,6 +519,8 @@ def _learned_grouping(
     # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
     # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
     final = np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes)))
+    if config.ensemble_rounds:
+        final = np.column_stack(round_finals) / np.sqrt(len(round_finals))
     statistics, weights, final_mean, final_std = standardised_statistics(train=False)
     offsets = np.cumsum([0] + [s.num_segments for s in scenes])
     if config.input_weight > 0:
