@@ -21,7 +21,7 @@ STAGE_ORDER = [
     "baseline", "evaluate",
 ]  # fmt: skip
 #: Below every stage: they import no stage.
-LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets"}
+LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim"}
 #: Above every stage: they may import any stage; no stage or lower layer imports them.
 UPPER_LAYERS = {"report", "ablation"}
 MAX_LINES = 700
