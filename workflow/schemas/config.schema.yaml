@@ -900,7 +900,7 @@ properties:
           kmeans_init: 1000
           round_kmeans_init: 10
           train_on: superpoints
-          ensemble_rounds: true
+          ensemble_rounds: false
         properties:
           rounds:
             type: integer
@@ -979,8 +979,9 @@ properties:
             type: boolean
             description: the final k-means clusters every round's learned features of the grouped segments side
               by side (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the
-              rounds); false, the last round's alone. Demo, group seeds 0-2 on the same segments, 60.15 +- 0.14
-              mIoU against 58.31 +- 2.16.
+              rounds); false (default), the last round's alone. Group seeds 0-2 on the same segments, demo
+              60.15 +- 0.14 mIoU against 58.31 +- 2.16, but the ScanNet sample 27.16 +- 3.86 against 29.29 +- 2.14
+              (30.58, 30.46, 26.82).
   evaluate:
     type: object
     additionalProperties: false

@@ -110,9 +110,10 @@ class LearnedConfig:
         ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
             side (each round's network after its training, the blocks over the square root of the rounds, so
             together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
-            False clusters the last round's alone. The rounds' networks learn from different pseudo-labels, and
-            one network's features vary with the seed more than their concatenation does: on the demo (group
-            seeds 0-2, the same segments) 60.15 +- 0.14 mIoU against 58.31 +- 2.16 with the last round alone.
+            False (the default) clusters the last round's alone. Measured on the same segments over group seeds
+            0-2, it helped on the demo (60.15 +- 0.14 mIoU against 58.31 +- 2.16) and hurt on the real ScanNet
+            sample (30.89 / 27.40 / 23.18 against 30.58 / 30.46 / 26.82 with the last round alone), so it stays
+            off: a change of the grouping must hold on real scans.
     """
 
     rounds: int = 3
@@ -132,7 +133,7 @@ class LearnedConfig:
     kmeans_init: int = 1000
     round_kmeans_init: int = 10
     train_on: Literal["superpoints", "segments"] = "superpoints"
-    ensemble_rounds: bool = True
+    ensemble_rounds: bool = False
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
