@@ -153,7 +153,9 @@ def test_learned_grouping_round_ensemble_clusters_every_rounds_features():
     # the final k-means sees three rounds' features (3 x embedding_dim) beside the same input statistics
     assert checkpoints[True]["centroids"].shape[1] == 3 * FAST["embedding_dim"] + statistics
     # the network itself trains the same way either way
-    np.testing.assert_array_equal(checkpoints[False]["model/encode.0.weight"], checkpoints[True]["model/encode.0.weight"])
+    np.testing.assert_array_equal(
+        checkpoints[False]["model/encode.0.weight"], checkpoints[True]["model/encode.0.weight"]
+    )
     with pytest.raises(ConfigError, match="group.learned.ensemble_rounds"):
         LearnedConfig(ensemble_rounds="yes")
 

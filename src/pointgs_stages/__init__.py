@@ -4,8 +4,8 @@ One module or package per stage, in data-flow order: ``ingest``, ``partition``, 
 ``segment``, ``distill``, ``cluster``, ``align``, ``transfer``, ``group``, ``evaluate``, and the geometric
 ``baseline``; each runs as ``python -m pointgs_stages.<stage>``. Below them: ``geometry`` (camera maths, point-cloud
 geometry), ``splat`` (rasterizer backends), ``datasets`` (readers, the synthetic generator), ``io`` (artifacts),
-``optim`` (a dense Adam without torch.optim's import cost), ``cli``, ``provenance``, ``errors``. Above them: ``report`` (figures, tables) and ``ablation`` (Table 6's extra
-paths). ``docs/ARCHITECTURE.md`` draws the layers and where new code goes.
+``optim`` (a dense Adam without torch.optim's import cost), ``cli``, ``provenance``, ``errors``. Above them:
+``report`` (figures, tables) and ``ablation`` (Table 6's extra paths). ``docs/ARCHITECTURE.md`` draws the layers and where new code goes.
 """
 
 import os

@@ -139,8 +139,8 @@ def train_features(
         for slot, block in enumerate(blocks):
             draw = rng.random((len(block), len(block)), dtype=np.float32)
             block_loss = PairLoss.apply(
-                gated.index_select(1, torch.from_numpy(block)), member[:, block], thresholds, mean_area[block], draw, config,
-                buffers, slot,
+                gated.index_select(1, torch.from_numpy(block)), member[:, block], thresholds, mean_area[block], draw,
+                config, buffers, slot,
             )  # fmt: skip
             loss = loss + block_loss / len(blocks)
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2

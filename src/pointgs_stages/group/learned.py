@@ -151,7 +151,9 @@ class LearnedConfig:
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
         if not isinstance(self.ensemble_rounds, bool):
-            raise ConfigError(f"config key group.learned.ensemble_rounds must be true or false, got {self.ensemble_rounds!r}")
+            raise ConfigError(
+                f"config key group.learned.ensemble_rounds must be true or false, got {self.ensemble_rounds!r}"
+            )
         if self.train_on not in ("superpoints", "segments"):
             raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 
@@ -487,12 +489,12 @@ def _learned_grouping(
         share = np.bincount(segment_primitive, weights=train_weights, minlength=found) + 1e-6
         class_weight = torch.tensor(share.sum() / (found * share), dtype=torch.float32)
         classifier = nn.Linear(config.embedding_dim, found, bias=False)
-        optimiser = Adam([*network.parameters(), *classifier.parameters()], lr=config.learning_rate)
+        parameters = [*network.parameters(), *classifier.parameters()]
+        optimiser = Adam(parameters, lr=config.learning_rate)
         targets = [
             torch.from_numpy(scene_primitive)[segment]
             for scene_primitive, (_, _, segment) in zip(np.split(segment_primitive, train_offsets[1:-1]), samples)
         ]
-        parameters = [*network.parameters(), *classifier.parameters()]
 
         def scene_gradients(i: int, batch_size: int) -> tuple[Tensor, tuple[Tensor, ...]]:
             rows, cells, _ = samples[i]
@@ -519,9 +521,10 @@ def _learned_grouping(
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
     # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
     # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
-    final = np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes)))
-    if config.ensemble_rounds:
+    if config.ensemble_rounds:  # every round's embedding, the last one included, is already in round_finals
         final = np.column_stack(round_finals) / np.sqrt(len(round_finals))
+    else:
+        final = np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes)))
     statistics, weights, final_mean, final_std = standardised_statistics(train=False)
     offsets = np.cumsum([0] + [s.num_segments for s in scenes])
     if config.input_weight > 0:
