@@ -342,3 +342,31 @@ def test_fit_stops_when_validation_psnr_stops_improving(tiny_inputs, tmp_path):
     assert out["iterations_run"] == 120 and out["validation_curve"] == [] and out["n_heldout_views"] == len(held)
     with pytest.raises(ConfigError, match="fit.stop_min_gain_db"):
         FitConfig(stop_min_gain_db=-1.0)
+
+
+def test_fit_gives_the_same_gaussians_on_one_and_two_threads(tiny_inputs):
+    """The rasterizer's parallel loops write per tile and per entry (no reduction across threads), so a fit's
+    thread count (``--set-threads fit=N``) is no rounding-level change: the Gaussians are the same bits."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here")
+    points_path, views_path = tiny_inputs
+    view_set = views.load_views(views_path)
+    xyz, rgb = views.load_part_points(points_path, view_set.point_index, views_path)
+    config = FitConfig(iterations=30, densify_from=10, densify_until=20, densify_every=10, validate_every=0,
+                       backend="cpu", log_every=50)  # fmt: skip
+    params = []
+    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            numba.set_num_threads(threads)
+            model = training.fit_gaussians(config, view_set, xyz, rgb).model
+            params.append({name: value.detach().numpy().copy() for name, value in model.params.items()})
+    finally:
+        torch.set_num_threads(torch_threads)
+        numba.set_num_threads(numba_threads)
+    assert params[0].keys() == params[1].keys()
+    for name in params[0]:
+        np.testing.assert_array_equal(params[0][name], params[1][name], err_msg=name)

@@ -160,6 +160,31 @@ def test_learned_grouping_round_ensemble_clusters_every_rounds_features():
         LearnedConfig(ensemble_rounds="yes")
 
 
+def test_learned_grouping_network_ensemble_clusters_every_networks_features():
+    rng = np.random.default_rng(3)
+    xyz, rgb, segments = _box_room(rng, n=700)
+    torch.set_num_threads(1)
+    checkpoints = {}
+    for networks in (1, 3):
+        config = LearnedConfig(**{**FAST, "networks": networks})
+        scenes = [_voxels(xyz, rgb, segments, config), _voxels(xyz + np.float32(10.0), rgb, segments, config)]
+        classes, checkpoints[networks] = learned_grouping.learned_grouping(scenes, 3, 0, config)
+        assert len(np.unique(np.concatenate(classes))) == 3
+        np.testing.assert_array_equal(classes[0], classes[1])
+    single, ensemble = checkpoints[1], checkpoints[3]
+    statistics = single["centroids"].shape[1] - FAST["embedding_dim"]
+    # the final k-means sees three networks' features beside the same input statistics
+    assert ensemble["centroids"].shape[1] == 3 * FAST["embedding_dim"] + statistics
+    # the first network is the single one, bit for bit; the others start and train differently
+    for name in [k for k in single if k.startswith("model/")]:
+        np.testing.assert_array_equal(single[name], ensemble[name.replace("model/", "model/0/")], err_msg=name)
+    first, second = ensemble["model/0/encode.0.weight"], ensemble["model/1/encode.0.weight"]
+    assert first.shape == second.shape and not np.array_equal(first, second)
+    assert sum(k.startswith("model/2/") for k in ensemble) == sum(k.startswith("model/") for k in single)
+    with pytest.raises(ConfigError, match="group.learned.networks"):
+        LearnedConfig(networks=0)
+
+
 def test_scene_voxels_train_on_other_segments():
     rng = np.random.default_rng(4)
     xyz, rgb, segments = _box_room(rng, n=600)

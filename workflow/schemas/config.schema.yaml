@@ -901,6 +901,7 @@ properties:
           round_kmeans_init: 10
           train_on: superpoints
           ensemble_rounds: false
+          networks: 1
         properties:
           rounds:
             type: integer
@@ -982,6 +983,12 @@ properties:
               rounds); false (default), the last round's alone. Group seeds 0-2 on the same segments, demo
               60.15 +- 0.14 mIoU against 58.31 +- 2.16, but the ScanNet sample 27.16 +- 3.86 against 29.29 +- 2.14
               (30.58, 30.46, 26.82).
+          networks:
+            type: integer
+            minimum: 1
+            description: independently trained grouping networks (own initialisation, samples and pseudo-labels)
+              whose final features the last k-means clusters side by side, each block over the square root of
+              their count; an ensemble against the training's seed-to-seed variance, at a cost linear in it.
   evaluate:
     type: object
     additionalProperties: false

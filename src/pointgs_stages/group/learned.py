@@ -114,6 +114,10 @@ class LearnedConfig:
             0-2, it helped on the demo (60.15 +- 0.14 mIoU against 58.31 +- 2.16) and hurt on the real ScanNet
             sample (30.89 / 27.40 / 23.18 against 30.58 / 30.46 / 26.82 with the last round alone), so it stays
             off: a change of the grouping must hold on real scans.
+        networks: independently trained networks (each its own initialisation, training samples and pseudo-label
+            k-means; the first seeded as a single network is) whose final features the last k-means clusters side
+            by side, each block over the square root of their count: an ensemble that averages out the training's
+            seed-to-seed variance. The cost grows linearly with it.
     """
 
     rounds: int = 3
@@ -134,10 +138,11 @@ class LearnedConfig:
     round_kmeans_init: int = 10
     train_on: Literal["superpoints", "segments"] = "superpoints"
     ensemble_rounds: bool = False
+    networks: int = 1
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
-                     "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init"):  # fmt: skip
+                     "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init", "networks"):  # fmt: skip
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
@@ -440,8 +445,6 @@ def _learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None,
     pool: ThreadPoolExecutor,
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
     input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
     network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
 
@@ -449,19 +452,6 @@ def _learned_grouping(
         # standardised when needed, so the dataset's voxels are held once (float32 inputs), not twice
         inputs = (scene.inputs[rows][:, network_columns] - input_mean[network_columns]) / input_std[network_columns]
         return torch.from_numpy(inputs.astype(np.float32))
-
-    samples = []  # per scene, the training voxels and their pooling cells
-    for scene in scenes:
-        rows = np.arange(len(scene.inputs))
-        if len(rows) > config.max_train_voxels:
-            rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
-        cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]
-        samples.append((rows, cells, torch.from_numpy(scene.train_segment[rows])))
-
-    def embed(scene: SceneVoxels, train: bool) -> np.ndarray:
-        cells = [cell_index(scene.voxel_xyz, scale) for scale in config.pool_scales]
-        with torch.no_grad():  # inside: grad mode is per thread, and embed runs on the pool's threads
-            return segment_features(network(network_inputs(scene), cells), scene, train)
 
     def standardised_statistics(train: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The (training or grouped) segments' mean and std of the inputs, standardised under their sqrt-size
@@ -475,10 +465,75 @@ def _learned_grouping(
         mean, std = features3d.weighted_mean_std(statistics, weights)
         return (statistics - mean) / std, weights, mean, std
 
-    # round 0 clusters the training segments' own statistics of the inputs; later rounds their learned features
-    features, train_weights, _, _ = standardised_statistics(train=True)
+    # round 0 of every network clusters the training segments' own statistics of the inputs
+    train_statistics, train_weights, _, _ = standardised_statistics(train=True)
+    member_finals, checkpoint = [], {}
+    for member in range(config.networks):
+        # member 0 is seeded as a single network is; the others far from any group seed a sweep would use
+        member_seed = seed + _MEMBER_SEED_STRIDE * member
+        member_final, network = _train_network(
+            scenes, num_classes, member_seed, config, train_statistics, train_weights, network_inputs,
+            len(network_columns), pool,
+        )  # fmt: skip
+        member_finals.append(member_final)
+        prefix = "model/" if config.networks == 1 else f"model/{member}/"
+        checkpoint.update({prefix + name: value.detach().numpy() for name, value in network.state_dict().items()})
+    # each member's block over sqrt(networks): together they keep the total variance of one network's features
+    final = np.column_stack(member_finals) / np.sqrt(config.networks)
+    # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
+    # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
+    statistics, weights, final_mean, final_std = standardised_statistics(train=False)
+    offsets = np.cumsum([0] + [s.num_segments for s in scenes])
+    if config.input_weight > 0:
+        final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
+    if descriptors is not None and config.descriptor_weight > 0:
+        final = np.column_stack([final, config.descriptor_weight * descriptors / np.sqrt(np.sum(descriptors.var(axis=0)))])
+    classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
+    log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
+    checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
+                      final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip
+    return np.split(classes, offsets[1:-1]), checkpoint
+
+
+
+# seed offset between the ensemble's networks (group.learned.networks): far above any group seed of a sweep
+_MEMBER_SEED_STRIDE = 1_000_003
+
+
+def _train_network(
+    scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, train_statistics: np.ndarray,
+    train_weights: np.ndarray, network_inputs, in_channels: int, pool: ThreadPoolExecutor,
+) -> tuple[np.ndarray, nn.Module]:  # fmt: skip
+    """Trains one grouping network over its pseudo-label rounds.
+
+    Args:
+        train_statistics: the training segments' standardised input statistics, round 0's k-means input. [T, F].
+        train_weights: their k-means weights (square roots of their point counts). [T].
+        network_inputs: ``(scene, rows) -> standardised network inputs of those voxels`` [rows, in_channels].
+
+    Returns:
+        ``(final, network)``: the grouped segments' features of every scene in order [S, E] (with
+        ``ensemble_rounds``, every round's side by side over the square root of the rounds, [S, rounds * E]), and
+        the trained network.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    samples = []  # per scene, the training voxels and their pooling cells
+    for scene in scenes:
+        rows = np.arange(len(scene.inputs))
+        if len(rows) > config.max_train_voxels:
+            rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
+        cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]
+        samples.append((rows, cells, torch.from_numpy(scene.train_segment[rows])))
+
+    def embed(scene: SceneVoxels, train: bool) -> np.ndarray:
+        cells = [cell_index(scene.voxel_xyz, scale) for scale in config.pool_scales]
+        with torch.no_grad():  # inside: grad mode is per thread, and embed runs on the pool's threads
+            return segment_features(network(network_inputs(scene), cells), scene, train)
+
+    features = train_statistics  # later rounds: the training segments' learned features
     train_offsets = np.cumsum([0] + [s.num_train for s in scenes])
-    network = GroupingNet(len(network_columns), config.hidden, config.embedding_dim, len(config.pool_scales))
+    network = GroupingNet(in_channels, config.hidden, config.embedding_dim, len(config.pool_scales))
     primitives = config.primitives_per_class * num_classes
     round_finals = []
     for round_index in range(config.rounds):
@@ -513,28 +568,12 @@ def _learned_grouping(
             for k, param in enumerate(parameters):
                 param.grad = sum((grads[k] for _, grads in results[1:]), results[0][1][k].clone())
             optimiser.step()
-        if config.ensemble_rounds:
+        if config.ensemble_rounds or round_index + 1 == config.rounds:
             round_finals.append(np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes))))
         if round_index + 1 < config.rounds:
             features = np.concatenate(list(pool.map(lambda scene: embed(scene, train=True), scenes)))
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
-    # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
-    # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
-    if config.ensemble_rounds:  # every round's embedding, the last one included, is already in round_finals
-        final = np.column_stack(round_finals) / np.sqrt(len(round_finals))
-    else:
-        final = np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes)))
-    statistics, weights, final_mean, final_std = standardised_statistics(train=False)
-    offsets = np.cumsum([0] + [s.num_segments for s in scenes])
-    if config.input_weight > 0:
-        final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
-    if descriptors is not None and config.descriptor_weight > 0:
-        final = np.column_stack([final, config.descriptor_weight * descriptors / np.sqrt(np.sum(descriptors.var(axis=0)))])
-    classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
-    log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
-    checkpoint = {f"model/{name}": value.detach().numpy() for name, value in network.state_dict().items()}
-    checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
-                      final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip
-    return np.split(classes, offsets[1:-1]), checkpoint
-
+    if config.ensemble_rounds:
+        return np.column_stack(round_finals) / np.sqrt(len(round_finals)), network
+    return round_finals[0], network
