@@ -142,24 +142,29 @@ def peak_rss_mb() -> float:
 
 
 def set_threads(threads: int) -> None:
-    """Caps torch, numba and BLAS threads to what the scheduler gave this job."""
+    """Caps torch, numba and BLAS threads to what the scheduler gave this job, without importing torch or numba.
+
+    A stage that uses neither (ingest, partition, cluster, transfer, evaluate, the reports) should not pay for
+    their import: torch alone costs 1.5-2 CPU-s per job, and the demo's DAG starts about 50 such jobs. Where a
+    library is already imported (the stage's module imports it, or tests run several stages in one process) its
+    thread count is set directly; where it is not, its environment variable is, which it reads when imported.
+    """
     threads = max(1, int(threads))
-    # not NUMBA_NUM_THREADS: numba re-reads it and refuses a change once its pool has started (tests call several
-    # stages in one process); numba.set_num_threads below caps the pool instead
+    torch = sys.modules.get("torch")
+    numba = sys.modules.get("numba")
+    # BLAS pools read these when they start; without torch loaded they also fix torch's intra-op threads
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(var, str(threads))
-    try:
-        import torch
-
+        if torch is None:
+            os.environ[var] = str(threads)
+        else:
+            os.environ.setdefault(var, str(threads))
+    if torch is not None:
         torch.set_num_threads(threads)
-    except ImportError:  # pragma: no cover - torch is a hard dependency, but keep the CLI importable
-        pass
-    try:
-        import numba
-
+    if numba is not None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    except ImportError:  # pragma: no cover
-        pass
+    else:
+        # read once, when numba starts its pool; never changed after (numba refuses a change once launched)
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)
 
 
 def run_stage(
