@@ -892,7 +892,7 @@ properties:
           pool_scales: [0.3, 1.0]
           learning_rate: 0.003
           temperature: 1.0
-          max_train_voxels: 30000
+          max_train_voxels: 10000
           scenes_per_step: 8
           input_weight: 1.0
           descriptor_weight: 0.0
@@ -942,7 +942,8 @@ properties:
           max_train_voxels:
             type: integer
             minimum: 1
-            description: per scene, the voxels a round trains on (a fixed random sample).
+            description: per scene, the voxels a round trains on (a fixed random sample). 10000 trains in a third of
+              the time of 30000 and varied less over seeds (LearnedConfig has the figures).
           scenes_per_step:
             type: integer
             minimum: 1

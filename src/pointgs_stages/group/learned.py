@@ -48,7 +48,8 @@ stage's threads take the scenes of a step instead (each scene's forward and back
 release the GIL; the gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own
 two-thread matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2
 loss 2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
-On the demo's three rooms the grouping takes 81 s on two threads and 113 s on one, with the same bits.
+On the demo's three rooms the grouping took 81 s on two threads and 113 s on one with 30000 training voxels
+per scene, with the same bits; with the default 10000 it takes about a third of that.
 
 Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
 so its cost does not grow with the dataset beyond the per-scene preparation and one pass over all voxels per round
@@ -91,7 +92,11 @@ class LearnedConfig:
         learning_rate: Adam step size.
         temperature: of the cosine classifier's logits.
         max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
-            embedded for the clustering.
+            embedded for the clustering. 10000 (about a fifth of a 100k-point room's 5 cm voxels) trains in a third
+            of the time of 30000 and varied less from seed to seed: over group seeds 0-4 on the same segments,
+            demo 59.46 +- 0.74 mIoU against 58.74 +- 1.64 with 30000, ScanNet sample 28.51 +- 0.66 against
+            29.47 +- 1.69; over the whole pipeline's seeds 0-2, demo 57.23 +- 1.23 against 56.91 +- 3.73 and
+            ScanNet sample 29.20 +- 1.39 against 28.72 +- 3.97.
         scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
         input_weight: weight of the standardised input statistics beside the learned features in the final
             k-means (0 clusters the learned features alone).
@@ -129,7 +134,7 @@ class LearnedConfig:
     pool_scales: list = field(default_factory=lambda: [0.3, 1.0])
     learning_rate: float = 3e-3
     temperature: float = 1.0
-    max_train_voxels: int = 30000
+    max_train_voxels: int = 10000
     scenes_per_step: int = 8
     input_weight: float = 1.0
     descriptor_weight: float = 0.0
