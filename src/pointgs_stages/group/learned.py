@@ -122,7 +122,9 @@ class LearnedConfig:
         networks: independently trained networks (each its own initialisation, training samples and pseudo-label
             k-means; the first seeded as a single network is) whose final features the last k-means clusters side
             by side, each block over the square root of their count: an ensemble that averages out the training's
-            seed-to-seed variance. The cost grows linearly with it.
+            seed-to-seed variance. The cost grows linearly with it. Three networks of 10000 voxels came within 0.4
+            mIoU of one on the demo and the ScanNet sample, with about the same spread, at three times the time,
+            so the default is one.
     """
 
     rounds: int = 3
