@@ -409,6 +409,12 @@ def _kmeans(data: np.ndarray, weights: np.ndarray, clusters: int, restarts: int,
     return kmeans.labels_.astype(np.int64), kmeans.cluster_centers_
 
 
+def _side_by_side(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """Feature blocks of the same rows side by side, each over the square root of their count, so that together they
+    keep one block's total variance (the ensembles' features: each block is unit vectors). [S, sum of widths]."""
+    return np.column_stack(blocks) / np.sqrt(len(blocks))
+
+
 def _column_mean_std(blocks: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std (population; 1 for a constant column) of the rows of all blocks, one block at a time. [D] each."""
     count = sum(len(b) for b in blocks)
@@ -485,8 +491,7 @@ def _learned_grouping(
         member_finals.append(member_final)
         prefix = "model/" if config.networks == 1 else f"model/{member}/"
         checkpoint.update({prefix + name: value.detach().numpy() for name, value in network.state_dict().items()})
-    # each member's block over sqrt(networks): together they keep the total variance of one network's features
-    final = np.column_stack(member_finals) / np.sqrt(config.networks)
+    final = _side_by_side(member_finals)
     # the grouped segments: their learned features beside their own statistics and the descriptors, each block of
     # total variance about 1 (unit feature vectors; standardised columns over the square root of their count)
     statistics, weights, final_mean, final_std = standardised_statistics(train=False)
@@ -582,5 +587,5 @@ def _train_network(
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
     if config.ensemble_rounds:
-        return np.column_stack(round_finals) / np.sqrt(len(round_finals)), network
+        return _side_by_side(round_finals), network
     return round_finals[0], network
