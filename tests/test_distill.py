@@ -179,12 +179,13 @@ def test_select_pairs_keeps_hard_and_inconsistent_pairs():
 
 @pytest.mark.slow  # the first run compiles the numba kernels (cached afterwards)
 @pytest.mark.parametrize("clamp_positive", [True, False])
-def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive):
+@pytest.mark.parametrize("s_count", [5, 40])  # 40: past the 31 scales that int32 pair bits hold
+def test_fused_pair_loss_matches_reference_loss_and_gradient(clamp_positive, s_count):
     rng = np.random.default_rng(5)
-    m, p, s_count = 7, 60, 5
+    m, p = 7, 60
     member = rng.random((m, p)) < 0.4
     member[rng.integers(0, m, p), np.arange(p)] = True  # every pixel in some mask
-    thresholds = np.array([m, 3, 1, 5, 0])
+    thresholds = np.array([m, 3, 1, 5, 0]) if s_count == 5 else np.concatenate([[m], rng.integers(0, m, s_count - 2), [0]])
     areas = rng.uniform(10, 500, m)
     mean_area = (member * areas[:, None]).sum(0) / member.sum(0)
     feats = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(s_count, p, 4)).astype(np.float32)), dim=-1)
@@ -221,7 +222,7 @@ def test_pixel_blocks_partition_the_pixels_evenly():
 
 @pytest.mark.slow  # compiles the fused kernels on a first run
 def test_blocked_pair_loss_is_the_mean_of_the_blocks_reference_losses():
-    # every block keeps its own gradient buffer until the one backward (a shared buffer would be overwritten)
+    # the blocks share one Corr_f buffer: each block's feature gradient must be taken before the next overwrites it
     rng = np.random.default_rng(3)
     m, p, s_count = 6, 90, 4
     member = rng.random((m, p)) < 0.4
@@ -236,8 +237,8 @@ def test_blocked_pair_loss_is_the_mean_of_the_blocks_reference_losses():
     buffers = pair_loss._Buffers()
     loss = sum(
         pair_loss.PairLoss.apply(gated[:, torch.from_numpy(b)], member[:, b], thresholds, mean_area[b], d, config,
-                                 buffers, slot)  # fmt: skip
-        for slot, (b, d) in enumerate(zip(blocks, draws))
+                                 buffers)  # fmt: skip
+        for b, d in zip(blocks, draws)
     ) / len(blocks)
     (grad,) = torch.autograd.grad(loss, gated)
     ref_g = feats.clone().requires_grad_(True)

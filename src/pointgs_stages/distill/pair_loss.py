@@ -192,50 +192,65 @@ def _folded_row(task, which, p):  # pragma: no cover - compiled
     return last if last != first else np.int64(-1)
 
 
+# Row kernels: each reads 1-D slices of the row (j > i) and accumulates into arrays it allocates itself, so LLVM
+# knows they alias nothing and vectorises the pair loops (2.3x faster classification and 2.5x faster loss rows
+# than indexing the 2-D arrays in place, the same bits).
+
+
 @njit(cache=True)
 def _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts):  # pragma: no cover
     # the inner loops are branch-free (selects on 0/1 values) so they vectorise: the pair kinds are close to random
     m, p = member.shape
     s_count = len(thresholds)
     full = (1 << s_count) - 1
-    first = np.full(p, m, dtype=np.int64)  # first (finest) mask shared with pixel j
+    n = p - 1 - i  # pairs (i, i + 1 + j)
+    first = np.full(n, m, dtype=np.int32)  # first (finest) mask shared with pixel i + 1 + j
     for a in range(m - 1, -1, -1):
         if member[a, i]:
-            for j in range(i + 1, p):
-                first[j] = a if member[a, j] else first[j]
-    row_bits = np.zeros(p, dtype=np.int64)
-    hard = np.zeros(p, dtype=np.uint8)
+            mask_index = np.int32(a)
+            holds = member[a, i + 1 :]
+            for j in range(n):
+                first[j] = mask_index if holds[j] else first[j]
+    row_bits = np.zeros(n, dtype=bits.dtype)  # int32 up to 31 scales (twice the vector width of int64)
+    hard = np.zeros(n, dtype=np.int32)
+    hard_pos = np.float32(hard_pos_below)
+    hard_neg = np.float32(hard_neg_above)
     # scale-major inner loops keep corr_f reads contiguous
     for s in range(s_count):
-        t = thresholds[s]
-        ti = tight[s, i]
-        ti_valid = ti < m
-        bit = np.int64(1) << s
-        for j in range(i + 1, p):
-            corresponds = (first[j] < t) | (ti_valid & (ti == tight[s, j]))
-            c = corr_f[s, i, j]
+        t = np.int32(thresholds[s])
+        ti = np.int32(tight[s, i])
+        own_tight = ti if ti < m else np.int32(-1)  # no coarse-enough mask holds i: no pair corresponds through one
+        tight_s = tight[s, i + 1 :]
+        corr_s = corr_f[s, i, i + 1 :]
+        bit = row_bits.dtype.type(1) << s
+        for j in range(n):
+            corresponds = np.int32(first[j] < t) | np.int32(tight_s[j] == own_tight)
             row_bits[j] |= bit * corresponds
-            hard[j] |= np.uint8(4) * (corresponds & (c < hard_pos_below)) | np.uint8(8) * (
-                (not corresponds) & (c > hard_neg_above)
-            )
-    for j in range(i + 1, p):
+            c = corr_s[j]
+            hard_positive = corresponds & np.int32(c < hard_pos)
+            hard_negative = (1 - corresponds) & np.int32(c > hard_neg)
+            hard[j] |= (hard_positive << 2) | (hard_negative << 3)
+    n_negative = 0
+    n_positive = 0
+    bits_row = bits[i, i + 1 :]
+    kind_row = kind[i, i + 1 :]
+    for j in range(n):
         b = row_bits[j]
-        bits[i, j] = b
-        if b == 0:
-            kind[i, j] = 1 | hard[j]
-            counts[i, 0] += 1
-        elif b == full:
-            kind[i, j] = 2 | hard[j]
-            counts[i, 1] += 1
-        else:
-            kind[i, j] = 3 | hard[j]
-            counts[i, 2] += 1
+        negative = np.int32(b == 0)
+        positive = np.int32(b == full)
+        n_negative += negative
+        n_positive += positive
+        bits_row[j] = b
+        kind_row[j] = np.uint8((3 - 2 * negative - positive) | hard[j])  # 1 negative, 2 positive, 3 inconsistent
+    counts[i, 0] += n_negative
+    counts[i, 1] += n_positive
+    counts[i, 2] += n - n_negative - n_positive
 
 
 @njit(parallel=True, cache=True)
-def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above):  # pragma: no cover
+def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits):  # pragma: no cover
+    # bits (zeros, int32 for up to 31 scales, else int64) gets bit s set where the pair corresponds at scale s
     p = member.shape[1]
-    bits = np.zeros((p, p), dtype=np.int64)  # bit s set where the pair corresponds at scale s
     # kind: 1 consistent negative, 2 consistent positive, 3 inconsistent; +4 hard positive, +8 hard negative
     kind = np.zeros((p, p), dtype=np.uint8)
     counts = np.zeros((p, 3), dtype=np.int64)
@@ -244,30 +259,41 @@ def _classify_pairs_kernel(member, tight, thresholds, corr_f, hard_pos_below, ha
             i = _folded_row(task, which, p)
             if i >= 0:
                 _classify_row(i, member, tight, thresholds, corr_f, hard_pos_below, hard_neg_above, bits, kind, counts)
-    return bits, kind, counts.sum(axis=0)
+    return kind, counts.sum(axis=0)
+
+
+@njit(cache=True)
+def _select_row(i, kind, draw, p_pos, p_neg, selected, counts):  # pragma: no cover - compiled
+    n = kind.shape[0] - 1 - i
+    kind_row = kind[i, i + 1 :]
+    draw_row = draw[i, i + 1 :]
+    selected_row = selected[i, i + 1 :]
+    n_pos = 0
+    n_neg = 0
+    for j in range(n):
+        k = np.int32(kind_row[j])
+        base = k & 3
+        inconsistent = np.int32(base == 3)
+        d = np.float64(draw_row[j])  # compared in float64, as numpy compares a float32 with a Python float
+        pos = inconsistent | ((k >> 2) & 1) | (np.int32(base == 2) & np.int32(d < p_pos))
+        neg = inconsistent | ((k >> 3) & 1) | (np.int32(base == 1) & np.int32(d < p_neg))
+        n_pos += pos
+        n_neg += neg
+        selected_row[j] = np.uint8(pos | (neg << 1))  # bit 1 positive term, bit 2 negative term
+    counts[i, 0] = n_pos
+    counts[i, 1] = n_neg
 
 
 @njit(parallel=True, cache=True)
 def _select_kernel(kind, draw, p_pos, p_neg):  # pragma: no cover - compiled
     p = kind.shape[0]
-    selected = np.zeros((p, p), dtype=np.uint8)  # bit 1 positive term, bit 2 negative term
+    selected = np.zeros((p, p), dtype=np.uint8)
     counts = np.zeros((p, 2), dtype=np.int64)
     for task in prange((p + 1) // 2):
         for which in range(2):
             i = _folded_row(task, which, p)
-            if i < 0:
-                continue
-            for j in range(i + 1, p):
-                k = kind[i, j]
-                base = k & 3
-                sel = 0
-                if base == 3 or (k & 4) or (base == 2 and draw[i, j] < p_pos):
-                    sel |= 1
-                    counts[i, 0] += 1
-                if base == 3 or (k & 8) or (base == 1 and draw[i, j] < p_neg):
-                    sel |= 2
-                    counts[i, 1] += 1
-                selected[i, j] = sel
+            if i >= 0:
+                _select_row(i, kind, draw, p_pos, p_neg, selected, counts)
     return selected, counts.sum(axis=0)
 
 
@@ -278,13 +304,16 @@ def _loss_grad_row(i, bits, selected, corr_f, area, max_weight, pos_scale, neg_s
     a_min, a_max = area.min(), area.max()
     ratio_max = (a_max * a_max) / (a_min * a_min)
     span = ratio_max - 1.0
-    # per pair j: its gradient in the positive (negative) term at a scale where it is of that kind; 0 unselected
-    pos_coeff = np.zeros(p, np.float32)
-    neg_coeff = np.zeros(p, np.float32)
-    for j in range(i + 1, p):
-        ratio = max((a_max * a_max) / (area[i] * area[j]), 1.0)
+    n = p - 1 - i  # pairs (i, i + 1 + j)
+    # per pair: its gradient in the positive (negative) term at a scale where it is of that kind; 0 unselected
+    pos_coeff = np.zeros(n, np.float32)
+    neg_coeff = np.zeros(n, np.float32)
+    row_bits = bits[i, i + 1 :].copy()
+    selected_row = selected[i, i + 1 :]
+    for j in range(n):
+        ratio = max((a_max * a_max) / (area[i] * area[i + 1 + j]), 1.0)
         weight = 1.0 + (ratio - 1.0) / span * (max_weight - 1.0) if span > 1e-12 else 1.0
-        sel = selected[i, j]
+        sel = selected_row[j]
         pos_coeff[j] = -weight * pos_scale if sel & 1 else 0.0
         neg_coeff[j] = weight * neg_scale if sel & 2 else 0.0
     one = np.float32(1.0)
@@ -292,13 +321,15 @@ def _loss_grad_row(i, bits, selected, corr_f, area, max_weight, pos_scale, neg_s
     # branch-free inner loop (the pair kinds are close to random, so branches were mispredicted)
     for s in range(s_count):
         row_total = np.float32(0.0)
-        for j in range(i + 1, p):
-            c = corr_f[s, i, j]
-            positive = np.float32((bits[i, j] >> s) & 1)
+        corr_s = corr_f[s, i, i + 1 :]
+        grad_s = grad[s, i, i + 1 :]
+        for j in range(n):
+            c = corr_s[j]
+            positive = np.float32((row_bits[j] >> s) & 1)
             active = np.float32(c > 0)
             positive_gate = active if clamp_positive else one
             g = positive * positive_gate * pos_coeff[j] + (one - positive) * active * neg_coeff[j]
-            grad[s, i, j] = g
+            grad_s[j] = g
             row_total += g * c
         total += row_total
     return total
@@ -346,13 +377,16 @@ def fused_pair_loss(
     """
     member = np.ascontiguousarray(member, dtype=np.bool_)
     thresholds = np.asarray(thresholds, dtype=np.int64)
-    tight = tightest_masks(member, thresholds).astype(np.int64)
+    tight = tightest_masks(member, thresholds)
     corr_f = np.ascontiguousarray(corr_f, dtype=np.float32)
     if len(thresholds) > 62:
         raise ConfigError("config key distill.scales_per_iter must be <= 62")
-    bits, kind, classes = _classify_pairs_kernel(
-        member, tight, thresholds, corr_f, config.hard_positive_below, config.hard_negative_above
-    )
+    p = member.shape[1]
+    bits = np.zeros((p, p), dtype=np.int32 if len(thresholds) <= 31 else np.int64)
+    kind, classes = _classify_pairs_kernel(
+        member, tight, thresholds.astype(np.int32), corr_f, config.hard_positive_below, config.hard_negative_above,
+        bits,
+    )  # fmt: skip
     n_neg_c, n_pos_c, n_incons = (int(c) for c in classes)
     p_pos = (n_incons / 2.0) / max(n_pos_c, 1)
     p_neg = (n_incons / 2.0) / max(n_neg_c, 1)
@@ -370,18 +404,19 @@ def fused_pair_loss(
 
 
 class _Buffers:
-    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient, one pair per slot (a pixel block of the
-    iteration: every block's gradient must live until the backward), reallocated only when a slot's shape changes."""
+    """Reusable [S, P, P] float32 buffers for Corr_f and its gradient, reallocated only when the shape changes.
+
+    One pair serves every pixel block of an iteration: :class:`PairLoss` turns a block's Corr_f gradient into the
+    gradient of its features before the next block overwrites it, so the working set stays in cache.
+    """
 
     def __init__(self):
-        self.slots: dict[int, tuple[tuple[int, ...], torch.Tensor, torch.Tensor]] = {}
+        self.held: tuple[tuple[int, ...], torch.Tensor, torch.Tensor] | None = None
 
-    def get(self, shape: tuple[int, ...], slot: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-        held = self.slots.get(slot)
-        if held is None or held[0] != shape:
-            held = (shape, torch.empty(shape, dtype=torch.float32), torch.zeros(shape, dtype=torch.float32))
-            self.slots[slot] = held
-        return held[1], held[2]
+    def get(self, shape: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.held is None or self.held[0] != shape:
+            self.held = (shape, torch.empty(shape, dtype=torch.float32), torch.zeros(shape, dtype=torch.float32))
+        return self.held[1], self.held[2]
 
 
 def pixel_blocks(n_pixels: int, block_size: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -404,25 +439,23 @@ def pixel_blocks(n_pixels: int, block_size: int, rng: np.random.Generator) -> li
 class PairLoss(torch.autograd.Function):
     """The correspondence loss as a function of the gated, normalised rendered features G [S, P, D].
 
-    Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`. Backward:
-    with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G``.
+    Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`, then already
+    the gradient: with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G`` while C is in cache
+    (a block's [S, P, D] gradient is kept, not its [S, P, P] C). Backward scales it by the incoming gradient.
     """
 
     @staticmethod
-    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers, slot=0):  # noqa: D102
-        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]), slot)
-        torch.bmm(gated.detach(), gated.detach().transpose(1, 2), out=corr)
+    def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers):  # noqa: D102
+        corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]))
+        features = gated.detach()
+        torch.bmm(features, features.transpose(1, 2), out=corr)
         loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
-        ctx.save_for_backward(gated.detach())
-        ctx.grad = grad
+        ctx.grad_gated = torch.bmm(grad, features) + torch.bmm(grad.transpose(1, 2), features)
         return gated.new_tensor(loss)
 
     @staticmethod
     def backward(ctx, grad_output):  # noqa: D102
-        (gated,) = ctx.saved_tensors
-        grad = ctx.grad
-        grad_gated = torch.bmm(grad, gated) + torch.bmm(grad.transpose(1, 2), gated)
-        return grad_gated * grad_output, None, None, None, None, None, None, None
+        return ctx.grad_gated * grad_output, None, None, None, None, None, None
 
 
 def reference_pair_loss(

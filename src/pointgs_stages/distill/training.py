@@ -136,11 +136,11 @@ def train_features(
         # gets a gradient; each block's loss is SAGA's over its pixels, and the blocks are averaged
         blocks = pixel_blocks(len(rows), config.pair_block_size, rng)
         loss = 0.0
-        for slot, block in enumerate(blocks):
+        for block in blocks:
             draw = rng.random((len(block), len(block)), dtype=np.float32)
             block_loss = PairLoss.apply(
                 gated.index_select(1, torch.from_numpy(block)), member[:, block], thresholds, mean_area[block], draw,
-                config, buffers, slot,
+                config, buffers,
             )  # fmt: skip
             loss = loss + block_loss / len(blocks)
         norm_reg = (1.0 - rendered.norm(dim=-1).mean()) ** 2
