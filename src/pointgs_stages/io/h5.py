@@ -91,10 +91,13 @@ def write_h5(
         path: destination ``.h5`` file.
         stage: name of the writing stage; must be a key of :data:`SCHEMA_VERSIONS`.
         datasets: name -> array. Names may contain ``/`` to create groups (``"scenes/room_1/pred"``). Arrays of
-            more than 1 KiB are gzip-compressed (chunked) unless ``compression`` is None.
+            more than 1 KiB are gzip-compressed at level 1 (chunked) unless ``compression`` is None. Level 1
+            against h5py's default 4, on a demo part's renders.h5 (127 MB raw): 41.7 MB against 41.1, written in
+            1.60 s against 2.12 and read in 0.64 s against 0.83 (views.h5: 15.6 MB against 14.1, 0.86 / 0.52 s
+            against 1.37 / 0.63).
         params: the stage's parameters, stored as JSON in the ``params`` attribute.
         attrs: extra root attributes (dicts and lists are stored as JSON strings).
-        compression: h5py compression filter for large arrays.
+        compression: h5py compression filter for large arrays ("gzip" at level 1; another filter at its default).
 
     Returns:
         The final path.
@@ -111,7 +114,8 @@ def write_h5(
             for name, value in datasets.items():
                 array = np.asarray(value)
                 big = array.nbytes > 1024 and array.ndim > 0 and compression is not None
-                f.create_dataset(name, data=array, compression=compression if big else None)
+                level = 1 if big and compression == "gzip" else None
+                f.create_dataset(name, data=array, compression=compression if big else None, compression_opts=level)
     return Path(path)
 
 
