@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from pointgs_stages.fit import losses
+from pointgs_stages.fit.fused_ssim import fused_ssim
 
 
 def _ssim_brute_force(x: np.ndarray, y: np.ndarray, size: int = 11, sigma: float = 1.5) -> np.ndarray:
@@ -84,3 +85,41 @@ def test_loss_gradient_matches_finite_differences():
 def test_shape_mismatch_is_refused():
     with pytest.raises(ValueError, match="differ in shape"):
         losses.ssim(torch.zeros(4, 4, 3), torch.zeros(4, 5, 3))
+
+
+@pytest.mark.parametrize("shape", [(256, 256, 3), (37, 53, 1), (20, 9, 4), (4, 5, 3)])  # (4, 5): under the window
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_ssim_matches_the_torch_reference_and_its_gradient(shape, dtype):
+    rng = np.random.default_rng(sum(shape))
+    x = torch.from_numpy(rng.random(shape)).to(dtype).requires_grad_(True)
+    y = torch.from_numpy(rng.random(shape)).to(dtype)
+    reference = losses.ssim(x, y)
+    (reference_grad,) = torch.autograd.grad(reference, x)
+    fused = fused_ssim(x, y)
+    (fused_grad,) = torch.autograd.grad(fused, x)
+    tolerance = {"rtol": 1e-5, "atol": 1e-7} if dtype == torch.float32 else {"rtol": 1e-10, "atol": 1e-12}
+    torch.testing.assert_close(fused, reference, **tolerance)
+    torch.testing.assert_close(fused_grad, reference_grad, rtol=tolerance["rtol"] * 10, atol=tolerance["atol"])
+
+
+def test_fused_ssim_gradient_matches_finite_differences_and_the_loss_uses_it():
+    rng = np.random.default_rng(4)
+    x = torch.from_numpy(rng.random((6, 13, 2))).requires_grad_(True)
+    y = torch.from_numpy(rng.random((6, 13, 2)))
+    assert torch.autograd.gradcheck(lambda a: fused_ssim(a, y), (x,), eps=1e-6, atol=1e-7)
+    assert float(fused_ssim(x.detach(), x.detach())) == pytest.approx(1.0)
+    # the photometric loss picks the fused SSIM for a CPU image: the same value as the torch form
+    image = torch.from_numpy(rng.random((16, 16, 3), dtype=np.float32))
+    target = torch.from_numpy(rng.random((16, 16, 3), dtype=np.float32))
+    fused_loss = losses.photometric_loss(image, target, 0.2)
+    assert float(fused_loss) == pytest.approx(float(losses.photometric_loss(image, target, 0.2, fused=False)), rel=1e-6)
+    assert float(fused_loss) != float(losses.photometric_loss(image, target, 0.5))
+
+
+def test_fused_ssim_refuses_what_it_cannot_take():
+    with pytest.raises(ValueError, match="one shape"):
+        fused_ssim(torch.zeros(4, 4, 3), torch.zeros(4, 5, 3))
+    with pytest.raises(ValueError, match="one shape"):
+        fused_ssim(torch.zeros(2, 4, 4, 3), torch.zeros(2, 4, 4, 3))
+    with pytest.raises(ValueError, match="float32/float64"):
+        fused_ssim(torch.zeros(4, 4, 3, dtype=torch.float16), torch.zeros(4, 4, 3, dtype=torch.float16))

@@ -46,6 +46,8 @@ Modules:
 - ``densify``: 3D-GS's clone / split / prune step (:func:`densify_and_prune`).
 - ``consistency``: the multi-view consistency rule (:func:`consistency_keep`).
 - ``losses``: the photometric losses (L1, SSIM / D-SSIM, PSNR) in torch.
+- ``fused_ssim``: SSIM and its analytic gradient in fused numba passes (the training loss's D-SSIM on the CPU),
+  tested against ``losses.ssim``.
 - ``training``: the optimisation loop (:func:`fit_gaussians`) and the per-view evaluation.
 - ``stage``: :func:`run` and :func:`main`, the CLI of ``python -m pointgs_stages.fit``.
 """
