@@ -71,6 +71,21 @@ def test_h5_round_trip(tmp_path):
     assert list(subset) == ["rgb"]
 
 
+def test_h5_image_stacks_are_chunked_per_view_and_compressed(tmp_path):
+    # the segment stage reads one view at a time: a chunk must not span views
+    rng = np.random.default_rng(0)
+    depth = rng.random((12, 256, 256), dtype=np.float32)
+    rgb = rng.integers(0, 255, (12, 256, 256, 3), dtype=np.uint8)
+    poses = rng.random((100, 4, 4), dtype=np.float32)
+    path = write_h5(tmp_path / "r.h5", "render", {"depth": depth, "rgb": rgb, "world_to_camera": poses})
+    with h5py.File(path) as f:
+        assert f["depth"].chunks == (1, 256, 256) and f["rgb"].chunks == (1, 256, 256, 3)
+        assert f["depth"].compression == "gzip" and f["depth"].compression_opts == 1
+        assert f["world_to_camera"].chunks[0] > 1  # 64-byte entries stay together
+        np.testing.assert_array_equal(f["depth"][5], depth[5])
+        np.testing.assert_array_equal(f["rgb"][()], rgb)
+
+
 def test_h5_refuses_another_stage(tmp_path):
     path = tmp_path / "views.h5"
     write_h5(path, "project", {"K": np.eye(3)})

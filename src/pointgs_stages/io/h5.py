@@ -77,6 +77,20 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+def _chunks(array: np.ndarray) -> tuple[int, ...] | bool:
+    """Chunk shape of a compressed dataset: one leading-axis entry per chunk for per-view image stacks.
+
+    Readers take one view at a time (the segment stage opens the file per view): with h5py's automatic chunks
+    (10 x 32 x 32 for 150 views of 256 x 256) every view read decompressed the chunks of ten views, 6 of a demo
+    segment job's 15 s. Stacks whose entries are small (``world_to_camera``) or huge keep h5py's choice.
+    """
+    if array.ndim >= 3 and array.shape[0] > 0:
+        entry_bytes = array.nbytes // array.shape[0]
+        if 64 * 1024 <= entry_bytes <= 4 * 1024 * 1024:
+            return (1, *array.shape[1:])
+    return True
+
+
 def write_h5(
     path: str | os.PathLike,
     stage: str,
@@ -115,7 +129,8 @@ def write_h5(
                 array = np.asarray(value)
                 big = array.nbytes > 1024 and array.ndim > 0 and compression is not None
                 level = 1 if big and compression == "gzip" else None
-                f.create_dataset(name, data=array, compression=compression if big else None, compression_opts=level)
+                f.create_dataset(name, data=array, compression=compression if big else None, compression_opts=level,
+                                 chunks=_chunks(array) if big else None)  # fmt: skip
     return Path(path)
 
 
