@@ -19,6 +19,7 @@ rule align:
         log_path("align", per_part=True),
     benchmark:
         bench_path("align", per_part=True)
+    priority: PRIORITY["align"]
     threads: PART_THREADS
     resources:
         mem_mb=6000,
@@ -57,6 +58,7 @@ rule transfer:
         log_path("transfer"),
     benchmark:
         bench_path("transfer")
+    priority: PRIORITY["transfer"]
     threads: PART_THREADS
     resources:
         mem_mb=6000,

@@ -319,6 +319,16 @@ PY = f"{shlex.quote(sys.executable)} -m pointgs_stages"
 # is in the serial phases. `--set-threads <rule>=2` for a dataset of one single-part scene.
 PART_THREADS = 1
 
+# Scheduling priority of a rule's jobs: about the CPU-s on its longest path to the dataset's metrics (per-job CPU-s
+# of the demo's cold run: fit 48, render 13, segment 10, distill 44, cluster 8, align 6, transfer 3, group 20 on two
+# threads, 44 s wall), so that with 2 cores the long per-part chains start first (longest path first). Without it
+# Snakemake started the ScanNet sample's last fit after other parts' distills, and its whole chain (fit, render,
+# segment, distill, cluster) ran alone at the end: 130 s of the 650 s run with one job on the machine.
+PRIORITY = {
+    "project": 180, "fit": 175, "render": 125, "segment": 112, "distill": 102, "cluster": 58, "align": 56,
+    "transfer": 50, "group": 47, "baseline": 18, "evaluate": 3, "evaluate_baseline": 3,
+}  # fmt: skip
+
 
 def cli_flags(files, names):
     """' --name PATH [PATH ...]' for each of `names` present in a job's input or output (a params function's value).

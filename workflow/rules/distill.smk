@@ -17,6 +17,7 @@ rule distill:
         log_path("distill", per_part=True),
     benchmark:
         bench_path("distill", per_part=True)
+    priority: PRIORITY["distill"]
     threads: PART_THREADS
     resources:
         mem_mb=8000,
@@ -63,6 +64,7 @@ rule cluster:
         log_path("cluster", per_part=True),
     benchmark:
         bench_path("cluster", per_part=True)
+    priority: PRIORITY["cluster"]
     threads: PART_THREADS
     resources:
         mem_mb=6000,
@@ -93,6 +95,7 @@ rule group:
         "benchmarks/{ds}/group.tsv"
     # two: the learned grouping trains the scenes of a step on two threads (the same bits as on one), and it runs at
     # the end of the DAG with nothing beside it (demo: 81 s on two threads, 113 s on one)
+    priority: PRIORITY["group"]
     threads: 2
     resources:
         mem_mb=8000,

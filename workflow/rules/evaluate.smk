@@ -33,6 +33,7 @@ rule evaluate:
         "logs/{ds}/evaluate.log",
     benchmark:
         "benchmarks/{ds}/evaluate.tsv"
+    priority: PRIORITY["evaluate"]
     threads: 1
     resources:
         mem_mb=4000,
@@ -55,6 +56,7 @@ rule baseline:
     benchmark:
         "benchmarks/{ds}/baseline.tsv"
     # one, as group: its learned grouping trains on one torch thread, and a sweep runs two baselines side by side
+    priority: PRIORITY["baseline"]
     threads: 1
     resources:
         mem_mb=8000,
@@ -86,6 +88,7 @@ rule evaluate_baseline:
         "logs/{ds}/evaluate_baseline.log",
     benchmark:
         "benchmarks/{ds}/evaluate_baseline.tsv"
+    priority: PRIORITY["evaluate_baseline"]
     threads: 1
     resources:
         mem_mb=4000,

@@ -17,6 +17,7 @@ rule fit:
         bench_path("fit", per_part=True)
     # (fit: two parts at once beat one part on two threads, a 4-part 100k-point room in 269 s against 352 s,
     # bench/fit.py --part all)
+    priority: PRIORITY["fit"]
     threads: PART_THREADS
     resources:
         mem_mb=8000,
@@ -59,6 +60,7 @@ rule render:
         log_path("render", per_part=True),
     benchmark:
         bench_path("render", per_part=True)
+    priority: PRIORITY["render"]
     threads: PART_THREADS
     resources:
         mem_mb=8000,

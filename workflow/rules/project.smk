@@ -49,6 +49,7 @@ rule project:
         log_path("project", per_part=True),
     benchmark:
         bench_path("project", per_part=True)
+    priority: PRIORITY["project"]
     threads: PART_THREADS
     # projections first: one scheduled between fits leaves a part's fit to run alone at the end (seen on a 4-part
     # demo room when projections took both cores: p1's projection waited for p0's fit, then p1 fitted alone)

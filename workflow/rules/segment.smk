@@ -20,6 +20,7 @@ rule segment:
         log_path("segment", per_part=True),
     benchmark:
         bench_path("segment", per_part=True)
+    priority: PRIORITY["segment"]
     threads: PART_THREADS
     resources:
         mem_mb=6000,
