@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pointgs_stages.fit import losses
-from pointgs_stages.fit.fused_ssim import fused_ssim
+from pointgs_stages.fit.fused_ssim import fused_ssim, ssim_for
 
 
 def _ssim_brute_force(x: np.ndarray, y: np.ndarray, size: int = 11, sigma: float = 1.5) -> np.ndarray:
@@ -108,12 +108,13 @@ def test_fused_ssim_gradient_matches_finite_differences_and_the_loss_uses_it():
     y = torch.from_numpy(rng.random((6, 13, 2)))
     assert torch.autograd.gradcheck(lambda a: fused_ssim(a, y), (x,), eps=1e-6, atol=1e-7)
     assert float(fused_ssim(x.detach(), x.detach())) == pytest.approx(1.0)
-    # the photometric loss picks the fused SSIM for a CPU image: the same value as the torch form
+    # fit's loss takes the fused SSIM for a CPU image (the torch form for batches): the same value
     image = torch.from_numpy(rng.random((16, 16, 3), dtype=np.float32))
     target = torch.from_numpy(rng.random((16, 16, 3), dtype=np.float32))
-    fused_loss = losses.photometric_loss(image, target, 0.2)
-    assert float(fused_loss) == pytest.approx(float(losses.photometric_loss(image, target, 0.2, fused=False)), rel=1e-6)
-    assert float(fused_loss) != float(losses.photometric_loss(image, target, 0.5))
+    assert ssim_for(image) is fused_ssim and ssim_for(image[None]) is losses.ssim
+    fused_loss = losses.photometric_loss(image, target, 0.2, ssim_for(image))
+    assert float(fused_loss) == pytest.approx(float(losses.photometric_loss(image, target, 0.2)), rel=1e-6)
+    assert float(fused_loss) != float(losses.photometric_loss(image, target, 0.5, ssim_for(image)))
 
 
 def test_fused_ssim_refuses_what_it_cannot_take():

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
+from pointgs_stages.fit import losses
 from pointgs_stages.fit.losses import SSIM_C1, SSIM_C2, SSIM_SIGMA, SSIM_WINDOW, _gaussian_window_1d
 
 
@@ -174,3 +175,10 @@ def fused_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = SSI
     if image.device.type != "cpu" or image.dtype not in (torch.float32, torch.float64):
         raise ValueError(f"fused_ssim takes float32/float64 CPU images, got {image.dtype} on {image.device}")
     return _FusedSSIM.apply(image, target.to(image.dtype), window_size)
+
+
+def ssim_for(image: torch.Tensor):
+    """The SSIM function for images like ``image``: :func:`fused_ssim` for one float CPU image [H, W, C], else the
+    torch form :func:`pointgs_stages.fit.losses.ssim` (batches, CUDA tensors from gsplat, other dtypes)."""
+    fused = image.dim() == 3 and image.device.type == "cpu" and image.dtype in (torch.float32, torch.float64)
+    return fused_ssim if fused else losses.ssim

@@ -1,5 +1,5 @@
 """Photometric losses of 3D Gaussian Splatting in torch: L1, SSIM / D-SSIM and PSNR (the reference of the fused
-CPU SSIM in :mod:`pointgs_stages.fit.fused_ssim`, which :func:`photometric_loss` uses on the CPU).
+CPU SSIM in :mod:`pointgs_stages.fit.fused_ssim`, which fit's training loss uses on the CPU).
 
 Images are float tensors in [0, 1], channels last as the rasterizer returns them (``[H, W, C]``) or batched
 (``[B, H, W, C]``). SSIM follows the 3D-GS trainer (and Wang et al. 2004): an 11x11 Gaussian window of sigma 1.5,
@@ -87,32 +87,24 @@ def l1(image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (image - target).abs().mean()
 
 
-def photometric_loss(
-    image: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.2, fused: bool | None = None
-) -> torch.Tensor:
+def photometric_loss(image: torch.Tensor, target: torch.Tensor, ssim_weight: float = 0.2, ssim_fn=None) -> torch.Tensor:
     """The 3D-GS training loss ``(1 - lambda) * L1 + lambda * D-SSIM`` with ``lambda = ssim_weight``.
 
     Args:
         image: Rendered image in [0, 1]. [H, W, C] or [B, H, W, C].
-        target: Reference image, same shape (a constant: the SSIM's gradient flows to ``image`` only).
+        target: Reference image, same shape.
         ssim_weight: lambda.
-        fused: SSIM from :func:`pointgs_stages.fit.fused_ssim.fused_ssim` (numba, ~4x faster than these torch
-            ops with their autograd); None picks it for single float CPU images, else the torch form above.
+        ssim_fn: The mean-SSIM function, :func:`ssim` (the torch form) by default; fit's training passes
+            :func:`pointgs_stages.fit.fused_ssim.ssim_for`'s choice (the fused numba SSIM on the CPU, ~4x faster
+            with its gradient; it treats the target as a constant).
 
     Returns:
         The loss (a scalar tensor).
     """
     loss = l1(image, target)
     if ssim_weight > 0:
-        if fused is None:
-            fused = image.dim() == 3 and image.device.type == "cpu" and image.dtype in (torch.float32, torch.float64)
-        if fused:
-            from pointgs_stages.fit.fused_ssim import fused_ssim
-
-            dissimilarity = 1.0 - fused_ssim(image, target.detach())
-        else:
-            dissimilarity = d_ssim(image, target)
-        loss = (1.0 - ssim_weight) * loss + ssim_weight * dissimilarity
+        mean_ssim = (ssim_fn or ssim)(image, target)
+        loss = (1.0 - ssim_weight) * loss + ssim_weight * (1.0 - mean_ssim)
     return loss
 
 

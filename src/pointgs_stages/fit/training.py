@@ -17,6 +17,7 @@ from pointgs_stages.fit import losses
 from pointgs_stages.fit.config import FitConfig
 from pointgs_stages.fit.consistency import consistency_keep
 from pointgs_stages.fit.densify import densify_and_prune
+from pointgs_stages.fit.fused_ssim import ssim_for
 from pointgs_stages.fit.model import GaussianModel, expon_lr, scene_extent, voxel_downsample
 from pointgs_stages.fit.views import ViewSet, check_in_front, fit_masks, holdout_split, make_camera
 
@@ -168,7 +169,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
         mask = torch.from_numpy(masks[v])[..., None]
         # holes: the target is the render itself, so they neither pull colour nor push Gaussians away
         target = torch.where(mask, target, image.detach())
-        loss = losses.photometric_loss(image, target, config.ssim_weight)
+        loss = losses.photometric_loss(image, target, config.ssim_weight, ssim_for(image))
         loss.backward()
         loss_history.append(loss.item())
 
