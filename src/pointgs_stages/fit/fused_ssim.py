@@ -7,7 +7,8 @@ third of a CPU training iteration (256x256, 3 channels: 32 ms of ~96). Here the 
 backward blurs the three partials scaled by the incoming gradient (the zero-padded symmetric blur is its own
 adjoint) and combines them:
 
-    S = A B / (C D),  A = 2 mu_x mu_y + C1,  B = 2 sigma_xy + C2,  C = mu_x^2 + mu_y^2 + C1,  D = sigma_xx + sigma_yy + C2
+    S = A B / (C D),  A = 2 mu_x mu_y + C1,  B = 2 sigma_xy + C2,
+                      C = mu_x^2 + mu_y^2 + C1,  D = sigma_xx + sigma_yy + C2
     dS/dmu_x = (2 mu_y (B - A) - 2 mu_x S (D - C)) / (C D),  dS/dE[x^2] = -S / D,  dS/dE[xy] = 2 A / (C D)
     dL/dx = blur(g dS/dmu_x) + 2 x blur(g dS/dE[x^2]) + y blur(g dS/dE[xy])
 
@@ -159,6 +160,11 @@ class _FusedSSIM(torch.autograd.Function):
         return torch.from_numpy(grad).reshape(shape), None, None
 
 
+def _takes(image: torch.Tensor) -> bool:
+    """Whether the kernels take this image's device and dtype (float32 or float64 on the CPU)."""
+    return image.device.type == "cpu" and image.dtype in (torch.float32, torch.float64)
+
+
 def fused_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = SSIM_WINDOW) -> torch.Tensor:
     """Mean SSIM of two CPU images, differentiable in ``image``; equals :func:`pointgs_stages.fit.losses.ssim`.
 
@@ -171,8 +177,9 @@ def fused_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = SSI
         The mean SSIM over pixels and channels (a scalar tensor).
     """
     if image.shape != target.shape or image.dim() != 3:
-        raise ValueError(f"expected two images [H, W, C] of one shape, got {tuple(image.shape)} and {tuple(target.shape)}")
-    if image.device.type != "cpu" or image.dtype not in (torch.float32, torch.float64):
+        shapes = f"{tuple(image.shape)} and {tuple(target.shape)}"
+        raise ValueError(f"expected two images [H, W, C] of one shape, got {shapes}")
+    if not _takes(image):
         raise ValueError(f"fused_ssim takes float32/float64 CPU images, got {image.dtype} on {image.device}")
     return _FusedSSIM.apply(image, target.to(image.dtype), window_size)
 
@@ -180,5 +187,4 @@ def fused_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = SSI
 def ssim_for(image: torch.Tensor):
     """The SSIM function for images like ``image``: :func:`fused_ssim` for one float CPU image [H, W, C], else the
     torch form :func:`pointgs_stages.fit.losses.ssim` (batches, CUDA tensors from gsplat, other dtypes)."""
-    fused = image.dim() == 3 and image.device.type == "cpu" and image.dtype in (torch.float32, torch.float64)
-    return fused_ssim if fused else losses.ssim
+    return fused_ssim if image.dim() == 3 and _takes(image) else losses.ssim
