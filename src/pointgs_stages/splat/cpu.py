@@ -200,12 +200,17 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
             acc_depth = np.zeros(TILE_SIZE * TILE_SIZE)
             done = np.zeros(TILE_SIZE * TILE_SIZE, dtype=np.bool_)
             n_done = 0
+            # masked: bit c of open_bits[r] is set while tile pixel (r, c) is active and not saturated, so a
+            # footprint row (or a whole footprint) over no open pixel is passed over before its span is solved
+            open_bits = np.zeros(TILE_SIZE if masked else 0, dtype=np.uint32)
             if masked:
                 for row in range(ty0, ty1 + 1):
                     for col in range(tx0, tx1 + 1):
                         if not active[row * width + col]:
                             done[(row - ty0) * TILE_SIZE + (col - tx0)] = True
                             n_done += 1
+                        else:
+                            open_bits[row - ty0] |= np.uint32(1) << np.uint32(col - tx0)
             n_visited = 0
             cursor = record_offsets[tile] if record else 0
             for k in range(offsets[tile], offsets[tile + 1]):
@@ -218,6 +223,15 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
                 r1 = min(boxes[g, 3], ty1)
                 if c0 > c1 or r0 > r1:
                     continue
+                if masked:
+                    box_bits = ((np.uint32(1) << np.uint32(c1 - c0 + 1)) - np.uint32(1)) << np.uint32(c0 - tx0)
+                    any_open = False
+                    for row in range(r0, r1 + 1):
+                        if open_bits[row - ty0] & box_bits:
+                            any_open = True
+                            break
+                    if not any_open:
+                        continue
                 mx, my, ca, cb, cc, opacity, z = _gaussian_row(params, g)
                 level = params[g, _LEVEL]
                 is_elliptic = params[g, _ELLIPTIC] > 0.0
@@ -227,6 +241,8 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
                 if record:
                     record_start[k] = cursor
                 for row in range(r0, r1 + 1):
+                    if masked and not (open_bits[row - ty0] & box_bits):
+                        continue
                     dy = row + 0.5 - my
                     col0, col1 = _row_span(dy, mx, ca, cb, cc, level, is_elliptic, c0, c1)
                     for col in range(col0, col1 + 1):
@@ -248,6 +264,8 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
                         if next_t < TRANSMITTANCE_MIN:
                             done[li] = True
                             n_done += 1
+                            if masked:
+                                open_bits[row - ty0] &= ~(np.uint32(1) << np.uint32(col - tx0))
                             continue
                         w = alpha * t
                         if rgb:
@@ -514,8 +532,10 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
     """Cpu-backend compositing weights; same arguments and returns as ``reference.composite_weights``.
 
     Triplets are grouped by tile and, within a pixel, ordered front to back. With ``pixels``, the forward composites
-    only those pixels (the others start saturated and leave no record); the binning and each footprint's row walk
-    remain, so a demo part's 256x256 view takes 31 ms for a quarter of the pixels and 22 ms for 1/16, against 47.
+    only those pixels (the others start saturated and leave no record), and passes over footprint rows and whole
+    footprints that cover no open pixel (a bit per tile pixel) without solving their spans; the binning remains.
+    A demo part's 256x256 view once took 31 ms for a quarter of the pixels and 22 ms for 1/16, against 47; on a
+    ScanNet part with distill's pool of 8,192 pixels the row bits take the forward from 23.8 to 20.7 ms a view.
     """
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
     n_tiles = len(p.offsets) - 1
