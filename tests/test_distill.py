@@ -220,6 +220,16 @@ def test_pixel_blocks_partition_the_pixels_evenly():
     assert np.array_equal(whole, np.arange(40)) and rng.bit_generator.state == state
 
 
+@pytest.mark.parametrize("p", [1, 31, 32, 33, 250])
+def test_mirror_upper_makes_the_symmetric_gradient_over_stale_entries(p):
+    # PairLoss reuses one buffer: whatever an earlier block left below the diagonal must be overwritten
+    rng = np.random.default_rng(p)
+    upper = np.triu(rng.normal(size=(3, p, p)).astype(np.float32), 1)
+    buffer = upper + np.tril(rng.normal(size=(3, p, p)).astype(np.float32), -1)
+    pair_loss._mirror_upper(buffer)
+    assert np.array_equal(buffer, upper + upper.transpose(0, 2, 1))
+
+
 @pytest.mark.slow  # compiles the fused kernels on a first run
 def test_blocked_pair_loss_is_the_mean_of_the_blocks_reference_losses():
     # the blocks share one Corr_f buffer: each block's feature gradient must be taken before the next overwrites it

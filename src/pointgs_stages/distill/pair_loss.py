@@ -337,7 +337,7 @@ def _loss_grad_row(i, bits, selected, corr_f, area, max_weight, pos_scale, neg_s
 
 @njit(parallel=True, cache=True)
 def _loss_grad_kernel(bits, selected, corr_f, area, max_weight, pos_scale, neg_scale, clamp_positive, grad):  # pragma: no cover
-    # writes every upper-triangle entry of grad (its other entries must be and stay 0)
+    # writes every upper-triangle entry of grad and nothing else (the diagonal must be 0; below it is the caller's)
     p = corr_f.shape[1]
     rows = np.zeros(p)
     for task in prange((p + 1) // 2):
@@ -368,12 +368,14 @@ def fused_pair_loss(
         corr_f: Feature similarity per scale (detached values). [S, P, P] float32.
         draw: Uniform [0, 1) numbers per pair for the random share of consistent pairs. [P, P].
         config: Hard-pair thresholds, maximum pair weight and the positive clamp.
-        grad_out: Optional reusable [S, P, P] float32 buffer for the gradient, zero outside the upper triangle
-            (saves allocating and page-faulting 40 MB per iteration).
+        grad_out: Optional reusable [S, P, P] float32 buffer for the gradient with a zero diagonal: its upper
+            triangle is overwritten, the entries below the diagonal are left as they are (zero them for the plain
+            gradient; :class:`PairLoss` mirrors the upper triangle there). Saves allocating and page-faulting
+            40 MB per iteration.
 
     Returns:
-        ``(loss, grad, counts)``: the correspondence loss, d loss / d corr_f (non-zero for i < j only)
-        [S, P, P] float32, and pair counts.
+        ``(loss, grad, counts)``: the correspondence loss, d loss / d corr_f (non-zero for i < j only; below
+        the diagonal ``grad_out``'s own entries) [S, P, P] float32, and pair counts.
     """
     member = np.ascontiguousarray(member, dtype=np.bool_)
     thresholds = np.asarray(thresholds, dtype=np.int64)
@@ -401,6 +403,22 @@ def fused_pair_loss(
     )  # fmt: skip
     counts = {"positive_pairs": int(chosen[0]), "negative_pairs": int(chosen[1]), "inconsistent": n_incons}
     return float(loss), grad, counts
+
+
+@njit(parallel=True, cache=True)
+def _mirror_upper(grad):  # pragma: no cover - compiled
+    # grad[s] = U + U^T for an upper-triangular U with a zero diagonal: copies each upper entry below the diagonal,
+    # in 32 x 32 blocks so that the transposed side is read and written a cache line at a time
+    s_count, p, _ = grad.shape
+    n_blocks = (p + 31) // 32
+    for task in prange(s_count * n_blocks):
+        s, ib = task // n_blocks, task % n_blocks
+        i0, i1 = ib * 32, min(ib * 32 + 32, p)
+        for j0 in range(i0, p, 32):
+            j1 = min(j0 + 32, p)
+            for i in range(i0, i1):
+                for j in range(max(j0, i + 1), j1):
+                    grad[s, j, i] = grad[s, i, j]
 
 
 class _Buffers:
@@ -440,8 +458,9 @@ class PairLoss(torch.autograd.Function):
     """The correspondence loss as a function of the gated, normalised rendered features G [S, P, D].
 
     Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`, then already
-    the gradient: with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G`` while C is in cache
-    (a block's [S, P, D] gradient is kept, not its [S, P, P] C). Backward scales it by the incoming gradient.
+    the gradient: with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G = (C + C^T) G``, one
+    matmul after C is mirrored below the diagonal in place, while C is in cache (a block's [S, P, D] gradient is
+    kept, not its [S, P, P] C). Backward scales it by the incoming gradient.
     """
 
     @staticmethod
@@ -450,7 +469,9 @@ class PairLoss(torch.autograd.Function):
         features = gated.detach()
         torch.bmm(features, features.transpose(1, 2), out=corr)
         loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
-        ctx.grad_gated = torch.bmm(grad, features) + torch.bmm(grad.transpose(1, 2), features)
+        # C G + C^T G = (C + C^T) G: one matmul instead of two (mirroring costs a quarter of one)
+        _mirror_upper(grad.numpy())
+        ctx.grad_gated = torch.bmm(grad, features)
         return gated.new_tensor(loss)
 
     @staticmethod
