@@ -333,7 +333,7 @@ def test_pool_weights_equals_reference_on_random_triplets(seed):
         # even trials: few distinct weights, so ties decide which entries are kept and in which order
         weight = (rng.choice([0.1, 0.2, 0.5], n_entries) if trial % 2 == 0 else rng.random(n_entries)).astype(np.float32)
         pool = np.sort(rng.choice(n_pixels + 10, size=int(rng.integers(0, n_pixels + 10)), replace=False))
-        max_entries = int(rng.integers(1, 100))  # long rows (> 64 entries) take the merge-sort path
+        max_entries = int(rng.integers(1, 100))  # rows keeping > 64 entries take the merge-sort path
         fast = view_weights.pool_weights(pixel, gauss, weight, pool, max_entries)
         reference = view_weights.pool_weights_reference(pixel, gauss, weight, pool, max_entries)
         for field in ("pixels", "row_ptr", "gaussians", "weights"):

@@ -111,13 +111,22 @@ def _heaviest_per_row_kernel(starts, entries, gaussian_index, weight, max_entrie
         n = hi - lo
         if n == 0:
             continue
-        # stable sort of the row by descending weight (ties keep their input order, as the reference's lexsort):
-        # insertion sort for the usual short rows, merge sort for long ones
-        if n <= 64:
-            order = np.empty(n, np.int64)
+        # the first m of a stable sort by descending weight (ties keep their input order, as the reference's
+        # lexsort): an insertion sort into m slots for the usual few kept entries (an entry no heavier than the
+        # m-th kept so far can never enter), a merge sort when many are kept
+        m = row_ptr[r + 1] - row_ptr[r]
+        if m <= 64:
+            order = np.empty(m, np.int64)
+            kept = 0
             for a in range(n):
                 e = entries[lo + a]
-                b = a
+                if kept < m:
+                    b = kept
+                    kept += 1
+                elif weight[order[m - 1]] < weight[e]:
+                    b = m - 1
+                else:
+                    continue
                 while b > 0 and weight[order[b - 1]] < weight[e]:
                     order[b] = order[b - 1]
                     b -= 1
