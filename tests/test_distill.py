@@ -354,6 +354,39 @@ def test_covered_pixels_equals_union_of_decoded_masks():
         np.testing.assert_array_equal(mask_bounds.covered_pixels(view, height * width), expected)
 
 
+@pytest.mark.parametrize("order", ["sorted", "shuffled", "repeated"])
+def test_membership_equals_decoded_masks(order):
+    # the merge walk needs ascending pixels (distill's pool rows); any other order falls back to searchsorted
+    rng = np.random.default_rng(11)
+    height, width = 9, 13
+    masks = [rng.random((height, width)) < q for q in (0.05, 0.3, 0.6)]
+    masks += [np.ones((height, width), bool), np.zeros((height, width), bool)]
+    runs, offsets = pack_masks(masks)
+    scales = np.array([3.0, 1.0, 2.0, 5.0, 4.0])  # view_masks orders them finest first
+    view = mask_bounds.view_masks(runs, offsets, np.arange(len(masks)), scales, np.ones(len(masks)))
+    pixels = np.sort(rng.choice(height * width, size=60, replace=False))
+    if order == "shuffled":
+        pixels = rng.permutation(pixels)
+    elif order == "repeated":
+        pixels = np.sort(np.concatenate([pixels, pixels[:7], [0, height * width - 1]]))
+    decoded = np.array([unpack_mask(runs, offsets, int(i), height, width).ravel() for i in np.argsort(scales)])
+    member = mask_bounds.membership(view, pixels)
+    assert member.dtype == bool and member.shape == (len(masks), len(pixels))
+    np.testing.assert_array_equal(member, decoded[:, pixels])
+    np.testing.assert_array_equal(member, mask_bounds.membership_reference(view, pixels))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_tightest_masks_equals_reference(seed):
+    rng = np.random.default_rng(seed)
+    m, p = int(rng.integers(0, 12)), int(rng.integers(1, 200))
+    member = rng.random((m, p)) < rng.uniform(0.05, 0.6)
+    thresholds = rng.integers(0, m + 1, 10)  # m: above every mask
+    fast = pair_loss.tightest_masks(member, thresholds)
+    assert fast.dtype == np.int32
+    np.testing.assert_array_equal(fast, pair_loss.tightest_masks_reference(member, thresholds))
+
+
 def test_bad_rle_mask_is_named(tmp_path, capsys):
     paths, _ = make_two_boxes(tmp_path, n_per_box=10, size=16, n_views=2)
     with h5py.File(paths["masks"], "r+") as f:

@@ -49,8 +49,34 @@ def sample_scales(
     return thresholds, scales
 
 
+@njit(cache=True)
+def _tightest_masks_kernel(member, thresholds, out):  # pragma: no cover - compiled
+    m, p = member.shape
+    first_from = np.empty(m + 1, np.int32)  # first_from[a]: the finest mask a' >= a holding the pixel, m if none
+    for u in range(p):
+        first_from[m] = m
+        for a in range(m - 1, -1, -1):
+            first_from[a] = a if member[a, u] else first_from[a + 1]
+        for s in range(len(thresholds)):
+            out[s, u] = first_from[thresholds[s]]
+
+
 def tightest_masks(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """Per threshold t and pixel, the finest mask ``a >= t`` holding the pixel, or m (none). [S, P] int32."""
+    """Per threshold t and pixel, the finest mask ``a >= t`` holding the pixel, or m (none). [S, P] int32.
+
+    A suffix scan per pixel (numba); equals :func:`tightest_masks_reference`.
+    """
+    member = np.ascontiguousarray(member, dtype=np.bool_)
+    thresholds = np.asarray(thresholds, dtype=np.int64)
+    if len(thresholds) and (thresholds.min() < 0 or thresholds.max() > member.shape[0]):
+        raise ValueError(f"thresholds must lie in 0..{member.shape[0]}, got {thresholds.min()}..{thresholds.max()}")
+    out = np.empty((len(thresholds), member.shape[1]), np.int32)
+    _tightest_masks_kernel(member, thresholds, out)
+    return out
+
+
+def tightest_masks_reference(member: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """:func:`tightest_masks` as a suffix minimum over numpy arrays. [S, P] int32."""
     m, p = member.shape
     # first_from[a, u] = smallest a' >= a with member[a', u]; suffix minimum over a
     index = np.where(member, np.arange(m)[:, None], m)
