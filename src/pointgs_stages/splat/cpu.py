@@ -63,6 +63,20 @@ _BACKWARD_FASTMATH = {"contract", "arcp", "reassoc"}
 # the forward's ``active`` argument when it composites every pixel
 _NO_MASK = np.zeros(0, dtype=np.uint8)
 
+
+def _variant(kernel, **flags):
+    """Names a kernel specialisation after its compile-time flags, before it is compiled.
+
+    The specialisations of one factory share their argument types; under one name numba would give them the same
+    cache files and the same symbol names, and a process that loads two of them from the cache, each compiled by
+    another process, could bind the second to the first's code (seen: "NRT_adapt_ndarray_to_python: 'descr' is
+    NULL" after the masked forward). A name of their own keeps them apart.
+    """
+    tag = "_".join(f"{name}{int(value)}" for name, value in flags.items())
+    kernel.__name__ = f"{kernel.__name__}_{tag}"
+    kernel.__qualname__ = f"{kernel.__qualname__}_{tag}"
+    return kernel
+
 # exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
 _EXP_STEPS = 8
 _EXP_STEP = math.log(2.0) / _EXP_STEPS
@@ -172,7 +186,6 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
     # rgb and record are compile-time constants of the kernel (closure variables; numba keys its cache on them):
     # each specialisation carries neither the other cases' code nor their registers (~4% of a training step)
 
-    @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
     def forward_kernel(
         tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x,
         record_offsets, active,
@@ -297,7 +310,9 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
                     out_depth[pi] = acc_depth[li]
         return out_color, out_transmittance, out_depth, slot_weight, visited, record_pixel, record_alpha, record_start, record_stop
 
-    return forward_kernel
+    return njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)(
+        _variant(forward_kernel, rgb=rgb, record=record, masked=masked)
+    )
 
 
 @functools.cache
@@ -311,7 +326,6 @@ def _backward_kernel(rgb: bool):
     # entry_slots, params, colors, background, width, height, tiles_x, final_transmittance, *records, grad_color,
     # grad_alpha, grad_depth) -> per-entry gradients at their slots [E, 7 + D]
 
-    @njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)
     def backward_kernel(
         tile_order, offsets, entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance,
         record_pixel, record_alpha, record_start, record_stop, grad_color, grad_alpha, grad_depth,
@@ -417,7 +431,7 @@ def _backward_kernel(rgb: bool):
                     slot_grad[slot, 9] = g_blue
         return slot_grad
 
-    return backward_kernel
+    return njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)(_variant(backward_kernel, rgb=rgb))
 
 
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
