@@ -68,14 +68,15 @@ def _variant(kernel, **flags):
     """Names a kernel specialisation after its compile-time flags, before it is compiled.
 
     The specialisations of one factory share their argument types; under one name numba would give them the same
-    cache files and the same symbol names, and a process that loads two of them from the cache, each compiled by
-    another process, could bind the second to the first's code (seen: "NRT_adapt_ndarray_to_python: 'descr' is
-    NULL" after the masked forward). A name of their own keeps them apart.
+    cache index and the same symbol names. With such a cache a process that loaded the masked forward and then the
+    full one crashed ("NRT_adapt_ndarray_to_python: 'descr' is NULL"; not reproduced from a cold cache, so the exact
+    mechanism inside numba is not pinned down). A name of their own gives each its own cache files and symbols.
     """
     tag = "_".join(f"{name}{int(value)}" for name, value in flags.items())
     kernel.__name__ = f"{kernel.__name__}_{tag}"
     kernel.__qualname__ = f"{kernel.__qualname__}_{tag}"
     return kernel
+
 
 # exp(x) = 2^(-n/8) exp(g): a table of 2^(-n/8) and |g| <= ln(2)/16, where a degree-5 polynomial is exact to 1e-11.
 _EXP_STEPS = 8
@@ -183,8 +184,9 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
     tiles_x, record_offsets, active) -> (color, transmittance, depth, slot_weight, visited, record_pixel,
     record_alpha, record_start, record_stop)``, compiled for these flags.
     """
-    # rgb and record are compile-time constants of the kernel (closure variables; numba keys its cache on them):
-    # each specialisation carries neither the other cases' code nor their registers (~4% of a training step)
+    # rgb, record and masked are compile-time constants of the kernel (closure variables), and each specialisation
+    # is compiled under a name of its own (_variant): it carries neither the other cases' code nor their registers
+    # (~4% of a training step)
 
     def forward_kernel(
         tile_order, offsets, entries, entry_slots, boxes, params, colors, background, width, height, tiles_x,
