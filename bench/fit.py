@@ -140,7 +140,7 @@ def main() -> int:
             ("PSNR train (dB)", f"{m['psnr_train']:.2f}"),
             ("Gaussians initial", f"{m['n_initial']:,}"),
             ("densified (cloned + split)", f"{m['n_densified']:,} ({m['n_cloned']:,} + {m['n_split']:,})"),
-            ("pruned: opacity / consistency", f"{m['n_pruned_opacity']:,} / {m['n_pruned_consistency']:,}"),
+            ("pruned by opacity", f"{m['n_pruned_opacity']:,}"),
             ("Gaussians final", f"{m['n_final']:,}"),
             ("backend, threads", f"{m['backend']}, {args.threads}"),
         ]

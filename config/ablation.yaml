@@ -12,12 +12,12 @@ description: PointGS Table 6 (ablation of the components)
 rows:
   - label: projection only (no 3D-GS)
     path: projection
-    overrides: {fit.consistency_check: false}
+    overrides: {render.consistency_check: false}
   - label: 3D-GS w/o alignment
-    overrides: {cluster.method: vote, align.enabled: false, fit.consistency_check: false}
+    overrides: {cluster.method: vote, align.enabled: false, render.consistency_check: false}
   - label: + two-step ICP
-    overrides: {cluster.method: vote, fit.consistency_check: false}
+    overrides: {cluster.method: vote, render.consistency_check: false}
   - label: + affinity features
-    overrides: {fit.consistency_check: false}
+    overrides: {render.consistency_check: false}
   - label: + multi-view consistency (PointGS)
     overrides: {}

@@ -20,8 +20,8 @@ project:
   azimuth_step_deg: 7.5     # Δazim per view
   width: 256                # paper: 770 x 770; 256 keeps fit and distill affordable on a CPU
   height: 256
-fit:
-  consistency_check: true   # multi-view consistency pruning (an ablation row of the paper)
+render:
+  consistency_check: true   # multi-view consistency pruning (an ablation row of the paper), on render's pass
 segment:
   masker: graph             # weight-free default; sam with segment.sam_checkpoint for the paper's masks
 cluster:

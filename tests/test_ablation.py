@@ -29,7 +29,8 @@ def test_vote_rows_run_no_distill(tmp_path):
     counts = planned_rules(run_snakemake(tmp_path, "-n", "results/tiny/ablation.tsv"))
     assert counts["distill"] == 2 * n_parts  # PointGS and "+ affinity features"; the vote rows need none
     assert counts["cluster"] == 3 * n_parts  # ... and the two vote rows share one cluster (vote) job per part
-    assert counts["fit"] == 2 * n_parts  # consistency check on / off
-    # align reads the Gaussians only: "+ two-step ICP" and "+ affinity features" share the fit and so the alignment;
-    # "w/o alignment" has its own (disabled) and PointGS its own fit
+    # the consistency check runs in render: its rows on and off share one fit per part and differ from render on
+    assert counts["fit"] == n_parts and counts["render"] == 2 * n_parts
+    # align reads the Gaussians only: "+ two-step ICP" and "+ affinity features" share the render's Gaussians and so
+    # the alignment; "w/o alignment" has its own (disabled) and PointGS its own (the check on)
     assert counts["segment_views"] == n_parts and counts["align"] == 3 * n_parts

@@ -233,10 +233,10 @@ def test_fit_tiny_scene_raises_psnr(tiny_inputs, tmp_path):
     # each clone and each split (two children replace the parent) adds one Gaussian
     assert out["n_densified"] == out["n_cloned"] + out["n_split"]
     assert len(cloud) == out["n_final"] == (
-        out["n_initial"] + out["n_densified"] - out["n_pruned_opacity"] - out["n_pruned_consistency"]
+        out["n_initial"] + out["n_densified"] - out["n_pruned_opacity"]
     )
     saved = json.loads(metrics.read_text())
-    for key in ("psnr_heldout", "psnr_train", "n_initial", "n_final", "n_pruned_consistency", "n_densified",
+    for key in ("psnr_heldout", "psnr_train", "n_initial", "n_final", "n_densified",
                 "iterations", "seconds", "peak_rss_mb", "backend"):  # fmt: skip
         assert key in saved
     assert saved["backend"] == "cpu" and saved["iterations"] == 100

@@ -116,6 +116,19 @@ def test_bad_dataset_override_names_the_key(tmp_path):
     assert "min_cluster_size" in proc.stdout + proc.stderr
 
 
+@pytest.mark.parametrize("where", ["config", "variant"])
+def test_moved_key_names_where_it_went(tmp_path, where):
+    """fit.consistency_check moved to the render stage: an older config or variant is told where."""
+    if where == "config":
+        old = tmp_path / "old.yaml"
+        old.write_text("fit:\n  consistency_check: false\n")
+        proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "--configfile", str(old), check=False)
+    else:
+        proc = snakemake(tmp_path, "-n", "results/tiny~fit.consistency_check=false/miou.json", check=False)
+    assert proc.returncode != 0
+    assert "config key fit.consistency_check moved to render.consistency_check" in proc.stdout + proc.stderr
+
+
 def test_unknown_variant_key_is_refused(tmp_path):
     proc = snakemake(tmp_path, "-n", "results/tiny~cluster.no_such_key=1/miou.json", check=False)
     assert proc.returncode != 0

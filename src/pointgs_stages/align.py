@@ -629,8 +629,9 @@ def run(config: AlignConfig, threads: int, gaussians: Path, points: Path, parts:
         aligned: Path) -> None:  # fmt: skip
     """Aligns one part's Gaussian centres to its raw points; writes alignment.json and aligned.h5.
 
-    The alignment depends on the Gaussians' centres only, not on their segment labels, so it reads the fit's
-    ``gaussians.ply``: a variant of distill or cluster (or their seeds) reuses the alignment of the fit it shares.
+    The alignment depends on the Gaussians' centres only, not on their segment labels, so it reads the render
+    stage's ``gaussians.ply`` (those left by the consistency check): a variant of distill or cluster (or their
+    seeds) reuses the alignment of the Gaussians it shares.
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     centres = np.asarray(read_gaussians_ply(gaussians).means, np.float64)

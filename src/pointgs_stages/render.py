@@ -1,7 +1,8 @@
-"""Stage render: dense re-renders of every view from fitted (or externally trained) 3D Gaussians.
+"""Stage render: dense re-renders of every view from fitted (or externally trained) 3D Gaussians, and the
+multi-view consistency check.
 
-``python -m pointgs_stages.render --gaussians p0/gaussians.ply [--views p0/views.h5] --renders p0/renders.h5
---contact-sheet p0/renders.png --config '{...}'``
+``python -m pointgs_stages.render --gaussians p0/gaussians_fit.ply [--views p0/views.h5] --renders p0/renders.h5
+--contact-sheet p0/renders.png --rendered-gaussians p0/gaussians.ply --config '{...}'``
 
 With ``--views`` the cameras (K, world_to_camera, image size) are those of the project stage, so the dense renders
 line up pixel for pixel with the sparse projections they replace downstream. Without it (Gaussians trained
@@ -9,10 +10,18 @@ elsewhere, e.g. a user's 3D-GS ``point_cloud.ply`` that comes with no cameras), 
 Gaussian centres with :func:`pointgs_stages.geometry.cameras.make_trajectory` and the project configuration nested here as
 ``trajectory`` (a dict with the keys of the project stage's config).
 
+Multi-view consistency (paper Sec. 3.3, ``consistency_check``): the pass over the views records which Gaussians take
+part in each view, the Gaussians seen in fewer than ``consistency_window`` consecutive views are deleted
+(:mod:`pointgs_stages.fit.consistency`), and the views they took part in are rendered again without them; a view
+where none of them was composited renders the same bits without them (the tile lists are sorted stably, so the
+other Gaussians keep their order), so those renders stand. The check sits here rather than at the end of the fit
+because it needs this very pass: run in the fit it rendered every view a second time (~5 s of a ~46 CPU-s ScanNet
+part), and a variant without the check (the paper's ablation) now shares the fit. ``--rendered-gaussians`` receives
+the Gaussians the renders show, the set every later stage reads.
+
 Colour: SH coefficients are evaluated per view (view-dependent colour, as the trainer renders) up to the file's
 degree; ``sh_degree: 0`` renders the degree-0 colour only. renders.h5 holds per view the colour (uint8), the expected
-depth ``sum w z / alpha`` where alpha >= ``depth_alpha_threshold`` (else 0), alpha, and the per-Gaussian
-contribution (sum over pixels of the compositing weight) used by later stages.
+depth ``sum w z / alpha`` where alpha >= ``depth_alpha_threshold`` (else 0) and alpha.
 """
 
 from __future__ import annotations
@@ -31,7 +40,8 @@ from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, run_s
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.fit.model import GaussianModel
 from pointgs_stages.fit.views import check_cameras, check_in_front, make_camera
-from pointgs_stages.io import GaussianCloud, atomic_path, open_h5, read_gaussians_ply, read_h5, write_h5
+from pointgs_stages.io import (GaussianCloud, atomic_path, open_h5, read_gaussians_ply, read_h5, write_gaussians_ply,
+                               write_h5)
 
 log = logging.getLogger("pointgs.render")
 
@@ -46,6 +56,11 @@ class RenderConfig:
         sh_degree: SH degree to evaluate; None = the file's degree (view-dependent colour), 0 = base colour only.
         depth_alpha_threshold: pixels with accumulated alpha below this get depth 0 (no surface).
         contact_sheet_views: number of views (evenly spread over the trajectory) on the contact sheet.
+        consistency_check: run the multi-view consistency pruning (an ablation row of the paper).
+        consistency_window: number of consecutive views of the trajectory a Gaussian must contribute to (3 in the
+            paper).
+        consistency_min_contrib: a Gaussian takes part in a view when its summed compositing weight there exceeds
+            this (in pixels).
         trajectory: the project stage's config, used to place cameras when no views.h5 is given.
     """
 
@@ -54,6 +69,9 @@ class RenderConfig:
     sh_degree: int | None = None
     depth_alpha_threshold: float = 0.5
     contact_sheet_views: int = 8
+    consistency_check: bool = True
+    consistency_window: int = 3
+    consistency_min_contrib: float = 0.0
     trajectory: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -66,6 +84,11 @@ class RenderConfig:
                               f"{self.depth_alpha_threshold}")  # fmt: skip
         if self.contact_sheet_views < 1:
             raise ConfigError(f"config key render.contact_sheet_views must be >= 1, got {self.contact_sheet_views}")
+        if self.consistency_window < 1:
+            raise ConfigError(f"config key render.consistency_window must be >= 1, got {self.consistency_window}")
+        if self.consistency_min_contrib < 0:
+            raise ConfigError(f"config key render.consistency_min_contrib must be >= 0, got "
+                              f"{self.consistency_min_contrib}")  # fmt: skip
 
 
 @dataclass
@@ -138,34 +161,40 @@ def cameras_from_trajectory(means: np.ndarray, project_section: dict) -> Cameras
 
 @dataclass
 class Renders:
-    """Dense renders of every view.
+    """Dense renders of every view, and the Gaussians they show.
 
     Attributes:
         rgb: colours. [V, H, W, 3] uint8.
         depth: expected depth where alpha >= threshold, else 0. [V, H, W] float32.
         alpha: accumulated opacity. [V, H, W] float32.
-        contrib: per-view per-Gaussian summed compositing weight. [V, G] float32.
+        keep: which of the input Gaussians the renders show (all of them without the consistency check). [G] bool.
+        n_rerendered: views rendered again after the consistency check deleted Gaussians they showed.
     """
 
     rgb: np.ndarray
     depth: np.ndarray
     alpha: np.ndarray
-    contrib: np.ndarray
+    keep: np.ndarray
+    n_rerendered: int = 0
 
 
 def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, source: str = "gaussians") -> Renders:
-    """Renders every camera of ``cams`` from ``cloud``.
+    """Renders every camera of ``cams`` from ``cloud``, after the multi-view consistency check when it is on.
 
     Args:
         cloud: the Gaussians.
-        cams: the cameras.
+        cams: the cameras, in trajectory order (the check counts consecutive views).
         config: render parameters.
         source: name of the Gaussians for error messages.
 
     Returns:
         The renders.
+
+    Raises:
+        InputError: naming ``source`` when the check would delete every Gaussian.
     """
-    from pointgs_stages.splat import resolve_backend
+    from pointgs_stages.fit.consistency import keep_seen_in_runs
+    from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
 
     backend = resolve_backend(config.backend)
     check_in_front(cloud.means.astype(np.float64), cams.world_to_camera, f"{source} seen from the given cameras")
@@ -174,35 +203,61 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
         log.warning("render: sh_degree %d asked, %s holds degree %d; rendering degree %d", config.sh_degree, source,
                     cloud.sh_degree, degree)  # fmt: skip
     rest = (degree + 1) ** 2 - 1
-    trimmed = GaussianCloud(cloud.means, cloud.sh_dc, cloud.sh_rest[:, :rest], cloud.opacity_logits,
-                            cloud.log_scales, cloud.quats)  # fmt: skip
-    model = GaussianModel.from_cloud(trimmed)
+    model = GaussianModel.from_cloud(GaussianCloud(cloud.means, cloud.sh_dc, cloud.sh_rest[:, :rest],
+                                                   cloud.opacity_logits, cloud.log_scales, cloud.quats))  # fmt: skip
     background = torch.tensor(config.background, dtype=torch.float32)
     n_views, height, width = len(cams.world_to_camera), cams.height, cams.width
     rgb = np.zeros((n_views, height, width, 3), np.uint8)
     depth = np.zeros((n_views, height, width), np.float32)
     alpha = np.zeros((n_views, height, width), np.float32)
-    contrib = np.zeros((n_views, len(cloud)), np.float32)
-    progress = Progress(n_views, "render: views")
-    from pointgs_stages.splat import project_gaussians, rasterize
+    check = config.consistency_check
+    # per view: which Gaussians were composited at all (weight > 0, what decides whether a view must be rendered
+    # again without the deleted ones) and which take part in the check's sense (weight > consistency_min_contrib)
+    composited = np.zeros((n_views, len(cloud)) if check else (0, 0), bool)
+    seen = composited if not check or config.consistency_min_contrib == 0 else np.zeros_like(composited)
 
-    with torch.no_grad():
-        p = model.params
-        opacities = torch.sigmoid(p["opacity_logits"])
-        quats = F.normalize(p["quats"], dim=-1)
-        for v in range(n_views):
-            camera = make_camera(cams.world_to_camera[v], cams.K, width, height)
-            projected = project_gaussians(p["means"], quats, p["log_scales"], camera, backend=backend)
-            raster = rasterize(projected, opacities, model.colors(camera.world_to_camera), camera, backend=backend,
-                               background=background, return_contrib=True)  # fmt: skip
-            a = raster.alpha.cpu().numpy()
-            rgb[v] = np.round(raster.color.clamp(0, 1).cpu().numpy() * 255.0).astype(np.uint8)
-            alpha[v] = a
-            surface = a >= config.depth_alpha_threshold
-            depth[v] = np.where(surface, raster.depth.cpu().numpy() / np.maximum(a, 1e-12), 0.0)
-            contrib[v] = raster.contrib.cpu().numpy()
-            progress.update(v + 1)
-    return Renders(rgb, depth, alpha, contrib)
+    def render_pass(view_ids, record: bool, what: str) -> None:
+        progress = Progress(len(view_ids), what)
+        with torch.no_grad():
+            p = model.params
+            opacities = torch.sigmoid(p["opacity_logits"])
+            quats = F.normalize(p["quats"], dim=-1)
+            for done, v in enumerate(view_ids, 1):
+                camera = make_camera(cams.world_to_camera[v], cams.K, width, height)
+                projected = project_gaussians(p["means"], quats, p["log_scales"], camera, backend=backend)
+                raster = rasterize(projected, opacities, model.colors(camera.world_to_camera), camera,
+                                   backend=backend, background=background, return_contrib=record)  # fmt: skip
+                a = raster.alpha.cpu().numpy()
+                rgb[v] = np.round(raster.color.clamp(0, 1).cpu().numpy() * 255.0).astype(np.uint8)
+                alpha[v] = a
+                surface = a >= config.depth_alpha_threshold
+                depth[v] = np.where(surface, raster.depth.cpu().numpy() / np.maximum(a, 1e-12), 0.0)
+                if record:
+                    contrib = raster.contrib.cpu().numpy()
+                    composited[v] = contrib > 0
+                    if seen is not composited:
+                        seen[v] = contrib > config.consistency_min_contrib
+                progress.update(done)
+
+    render_pass(range(n_views), check, "render: views")
+    if not check:
+        return Renders(rgb, depth, alpha, np.ones(len(cloud), bool))
+    keep = keep_seen_in_runs(seen, config.consistency_window)
+    if not keep.any():
+        raise InputError(
+            f"{source}: the multi-view consistency check would remove all {len(cloud)} Gaussians (none is seen in "
+            f"{config.consistency_window} consecutive views); check the trajectory or set render.consistency_check "
+            "to false"
+        )  # fmt: skip
+    deleted = ~keep
+    again = np.flatnonzero(composited[:, deleted].any(axis=1)) if deleted.any() else np.zeros(0, np.int64)
+    log.info("render: multi-view consistency check removed %d of %d Gaussians (window %d views); %d views showed "
+             "them and are rendered again", int(deleted.sum()), len(keep), config.consistency_window,
+             len(again))  # fmt: skip
+    if len(again):
+        model.keep(torch.from_numpy(keep))
+        render_pass(again, False, "render: views again")
+    return Renders(rgb, depth, alpha, keep, len(again))
 
 
 def make_contact_sheet(rgb: np.ndarray, count: int, columns: int = 4) -> np.ndarray:
@@ -235,8 +290,9 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 def run(config: RenderConfig, threads: int = 1, *, gaussians: Path, renders: Path, contact_sheet: Path,
-        views: Path | None = None) -> Renders:  # fmt: skip
-    """Re-renders every view densely from the Gaussians and writes renders.h5 and a contact sheet."""
+        rendered_gaussians: Path, views: Path | None = None) -> Renders:  # fmt: skip
+    """Re-renders every view densely from the Gaussians (after the consistency check) and writes renders.h5, a
+    contact sheet and the Gaussians the renders show."""
     start = time.perf_counter()
     cloud = read_gaussians_ply(gaussians)
     if views is not None:
@@ -253,13 +309,16 @@ def run(config: RenderConfig, threads: int = 1, *, gaussians: Path, renders: Pat
     write_h5(
         renders, "render",
         {"K": cams.K.astype(np.float32), "world_to_camera": cams.world_to_camera.astype(np.float32),
-         "rgb": result.rgb, "depth": result.depth, "alpha": result.alpha, "contrib": result.contrib},
+         "rgb": result.rgb, "depth": result.depth, "alpha": result.alpha},
         params=config_to_dict(config),
-        attrs={"width": cams.width, "height": cams.height, "n_gaussians": len(cloud), "trajectory": cams.trajectory,
+        attrs={"width": cams.width, "height": cams.height, "n_gaussians": int(result.keep.sum()),
+               "n_gaussians_in": len(cloud), "n_pruned_consistency": int((~result.keep).sum()),
+               "n_views_rendered_again": result.n_rerendered, "trajectory": cams.trajectory,
                "sh_degree": cloud.sh_degree if config.sh_degree is None else min(config.sh_degree, cloud.sh_degree),
                "cameras_from": "views" if views is not None else "make_trajectory"},
     )  # fmt: skip
     write_png(contact_sheet, sheet)
+    write_gaussians_ply(rendered_gaussians, cloud.subset(result.keep))
     covered = float((result.alpha >= config.depth_alpha_threshold).mean())
     log.info("render: wrote %s and %s in %.1f s; %.1f %% of pixels have a surface", renders, contact_sheet,
              time.perf_counter() - start, 100.0 * covered)  # fmt: skip
@@ -267,7 +326,8 @@ def run(config: RenderConfig, threads: int = 1, *, gaussians: Path, renders: Pat
 
 
 def main(argv=None) -> int:
-    return run_stage("render", run, RenderConfig, inputs=["gaussians"], outputs=["renders", "contact_sheet"],
+    return run_stage("render", run, RenderConfig, inputs=["gaussians"],
+                     outputs=["renders", "contact_sheet", "rendered_gaussians"],
                      optional_inputs=["views"], argv=argv)  # fmt: skip
 
 

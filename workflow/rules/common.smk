@@ -25,11 +25,12 @@ from pointgs_stages.provenance import module_hash
 # The stages in data-flow order, each with the stages its artifacts are computed from (direct inputs; the rest
 # follows transitively). The order is that of a variant's overrides in its directory name. An override
 # of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
-# fit's Gaussians, not the clusters, so a variant of segment, distill or cluster (or of their seeds) reuses the
-# alignment. `vote` (direct mask voting, cluster.method=vote) feeds cluster: its parameters change the labels.
+# Gaussians that render kept (after the consistency check), not the clusters, so a variant of segment, distill or
+# cluster (or of their seeds) reuses the alignment, and a variant of render (the check off) reuses the fit.
+# `vote` (direct mask voting, cluster.method=vote) feeds cluster: its parameters change the labels.
 STAGE_INPUTS = {
     "partition": [], "project": ["partition"], "fit": ["project"], "render": ["fit"], "segment": ["render"],
-    "distill": ["segment"], "vote": ["segment"], "cluster": ["distill", "vote"], "align": ["fit"],
+    "distill": ["segment"], "vote": ["segment"], "cluster": ["distill", "vote"], "align": ["render"],
     "transfer": ["align", "cluster"], "group": ["transfer"], "evaluate": ["group"],
 }  # fmt: skip
 STAGE_ORDER = list(STAGE_INPUTS)
@@ -90,6 +91,23 @@ def _load_dataset_files():
 
 
 _load_dataset_files()
+
+# Keys that moved to another section: named in the error, so an older config fails with where the key went.
+MOVED_KEYS = {
+    # the multi-view consistency check runs on the render stage's pass over every view (pointgs_stages.render)
+    ("fit", "consistency_check"): "render", ("fit", "consistency_window"): "render",
+    ("fit", "consistency_min_contrib"): "render",
+}  # fmt: skip
+
+
+def check_moved(section, key, where):
+    if (section, key) in MOVED_KEYS:
+        raise ValueError(f"{where}: config key {section}.{key} moved to {MOVED_KEYS[section, key]}.{key}")
+
+
+for _section, _values in config.items():
+    for _key in _values if isinstance(_values, dict) and _section != "datasets" else ():
+        check_moved(_section, _key, "config")
 # The stage keys the user's config really sets (config.yaml, --configfile, --config), taken before validation fills
 # in the schema's defaults: a key that a dataset decides (DATASET_DECIDED) must not be shadowed by a schema default.
 EXPLICIT_KEYS = {
@@ -121,6 +139,8 @@ for _name, _settings in config["datasets"].items():
     for _stage, _section in (_settings.get("overrides") or {}).items():
         if _stage not in _SECTION_SCHEMAS or _stage in ("datasets",):
             raise ValueError(f"dataset {_name}: overrides name unknown stage {_stage!r}")
+        for _key in _section or {}:
+            check_moved(_stage, _key, f"dataset {_name} overrides")
         check_section(_stage, {**config[_stage], **_section}, f"dataset {_name} overrides")
 
 
@@ -136,6 +156,7 @@ def parse_variant(ds):
         if not sep or not name or (section not in STAGE_ORDER and section not in SIDE_STAGES):
             raise ValueError(f"variant {ds!r}: {item!r} is not <stage>.<key>=<value> with a known stage")
         if name not in _SECTION_SCHEMAS[section]["properties"]:
+            check_moved(section, name, f"variant {ds!r}")
             raise ValueError(f"variant {ds!r}: unknown config key {section}.{name}")
         overrides[(section, name)] = yaml.safe_load(value)
         check_section(section, {**config[section], name: overrides[(section, name)]}, f"variant {ds!r}")
@@ -296,9 +317,15 @@ def parts(ds, sc):
         return [p["name"] for p in json.loads(fh.attrs["parts"])]
 
 
-def gaussians_ply(ds, sc, p):
+def fitted_gaussians_ply(ds, sc, p):
+    """The Gaussians the render stage reads: the fit's, or those trained elsewhere for the scene."""
     external = external_gaussians(ds, sc)
-    return external if external else part_path(ds, "fit", sc, p, "gaussians.ply")
+    return external if external else part_path(ds, "fit", sc, p, "gaussians_fit.ply")
+
+
+def gaussians_ply(ds, sc, p):
+    """The Gaussians every stage after render reads: those its renders show (after the consistency check)."""
+    return part_path(ds, "render", sc, p, "gaussians.ply")
 
 
 def log_path(rule, per_part=False):

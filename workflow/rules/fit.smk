@@ -1,4 +1,5 @@
-# views.h5 -> gaussians.ply (3D-GS fit + multi-view consistency check) -> renders.h5 (dense, occlusion-aware).
+# views.h5 -> gaussians_fit.ply (3D-GS fit) -> renders.h5 (dense, occlusion-aware) + gaussians.ply (those the renders
+# show: the multi-view consistency check runs on render's pass over every view, so a variant without it reuses the fit).
 
 
 rule fit:
@@ -6,7 +7,7 @@ rule fit:
         points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
         views=lambda w: part_path(w.ds, "project", w.sc, w.p, "views.h5"),
     output:
-        gaussians="results/{ds}/{sc}/{p}/gaussians.ply",
+        gaussians="results/{ds}/{sc}/{p}/gaussians_fit.ply",
         metrics="results/{ds}/{sc}/{p}/fit.json",
     params:
         cfg=lambda w: stage_json(w.ds, "fit"),
@@ -29,7 +30,7 @@ rule fit:
 
 
 def render_inputs(w):
-    inputs = {"gaussians": gaussians_ply(w.ds, w.sc, w.p)}
+    inputs = {"gaussians": fitted_gaussians_ply(w.ds, w.sc, w.p)}
     if not external_gaussians(w.ds, w.sc):
         inputs["views"] = part_path(w.ds, "project", w.sc, w.p, "views.h5")
     return inputs
@@ -44,6 +45,7 @@ rule render:
         unpack(render_inputs),
     output:
         renders="results/{ds}/{sc}/{p}/renders.h5",
+        rendered_gaussians="results/{ds}/{sc}/{p}/gaussians.ply",
         sheet=report(
             "results/{ds}/{sc}/{p}/renders.png",
             category="Renders",
@@ -68,4 +70,5 @@ rule render:
         gpu=lambda w: gpu_resource(w.ds, "render"),
     shell:
         "{PY}.render --gaussians {input.gaussians} {params.views} --renders {output.renders}"
-        " --contact-sheet {output.sheet} --config {params.cfg:q} --threads {threads} --log {log}"
+        " --contact-sheet {output.sheet} --rendered-gaussians {output.rendered_gaussians}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"

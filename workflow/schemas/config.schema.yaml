@@ -306,19 +306,6 @@ properties:
         type: integer
         default: 2
         description: radius in pixels of the closing that tells holes (ignored) from background (fitted).
-      consistency_check:
-        type: boolean
-        default: true
-        description: run the multi-view consistency pruning (an ablation of the paper).
-      consistency_window:
-        type: integer
-        default: 3
-        description: number of consecutive views of the trajectory a Gaussian must contribute to.
-        minimum: 1
-      consistency_min_contrib:
-        type: number
-        default: 0.0
-        description: a Gaussian takes part in a view when its summed compositing weight there exceeds this (in pixels).
       backend:
         type: string
         default: auto
@@ -373,6 +360,20 @@ properties:
         type: integer
         default: 8
         description: number of views (evenly spread over the trajectory) on the contact sheet.
+      consistency_check:
+        type: boolean
+        default: true
+        description: run the multi-view consistency pruning (an ablation row of the paper).
+      consistency_window:
+        type: integer
+        default: 3
+        description: number of consecutive views of the trajectory a Gaussian must contribute to (3 in the paper).
+        minimum: 1
+      consistency_min_contrib:
+        type: number
+        default: 0.0
+        description: a Gaussian takes part in a view when its summed compositing weight there exceeds this (in pixels).
+        minimum: 0
       trajectory:
         type: object
         default: {}

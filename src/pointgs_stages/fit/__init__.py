@@ -1,6 +1,6 @@
 """Stage fit: 3D Gaussian Splatting fitted to the projected views of a point-cloud part, on the CPU or a GPU.
 
-``python -m pointgs_stages.fit --points points.h5 --views p0/views.h5 --gaussians p0/gaussians.ply
+``python -m pointgs_stages.fit --points points.h5 --views p0/views.h5 --gaussians p0/gaussians_fit.ply
 --metrics p0/fit.json --config '{...}'``
 
 What it does (paper Sec. 3.2-3.3, following the 3D-GS trainer of Kerbl et al. 2023):
@@ -14,10 +14,9 @@ What it does (paper Sec. 3.2-3.3, following the 3D-GS trainer of Kerbl et al. 20
    decaying position rate scaled by the scene extent (3D-GS's: 1.1 x the largest camera-centre distance from the
    cameras' mean), densification (clone small / split large Gaussians whose mean view-space positional gradient
    exceeds ``densify_grad_threshold`` in 3D-GS's NDC units), opacity pruning and opacity resets on a schedule.
-3. Multi-view consistency check (paper Sec. 3.3, after SuGaR): every view of the trajectory is rendered in
-   trajectory order with per-Gaussian contributions; Gaussians that do not take part in rendering (contribution
-   ``> consistency_min_contrib``) in at least ``consistency_window`` consecutive views are deleted.
-4. Write ``gaussians.ply`` (INRIA layout) and ``fit.json``.
+3. Write ``gaussians_fit.ply`` (INRIA layout) and ``fit.json``. The paper's multi-view consistency check (Sec. 3.3)
+   follows in the render stage (:mod:`pointgs_stages.render`), on the pass over every view that stage makes
+   anyway; the rule itself is :mod:`pointgs_stages.fit.consistency`.
 
 Background and holes. The projected views are sparse: pixels where no point landed have depth 0. Two kinds exist:
 genuine background (nothing of the part behind the pixel) and holes between projected points on a surface.
@@ -34,7 +33,8 @@ settles on half-transparent near walls (visible in renders.png). Culling Gaussia
 render, as the project stage culls points, would remove the conflict; it needs normals stored in the PLY.
 
 Held-out views: every ``holdout_every``-th view of the trajectory (indices 0, 8, 16, ... as 3D-GS's ``llffhold``)
-is never trained on; its PSNR is reported as ``psnr_heldout``.
+is never trained on; its PSNR is reported as ``psnr_heldout``, and ``psnr_train`` over 16 training views spread
+over the trajectory.
 
 Modules:
 
@@ -44,7 +44,7 @@ Modules:
 - ``model``: initialisation (voxel downsampling, neighbour scales, scene extent), :class:`GaussianModel` with its
   Adam state and the position learning-rate schedule (:func:`expon_lr`).
 - ``densify``: 3D-GS's clone / split / prune step (:func:`densify_and_prune`).
-- ``consistency``: the multi-view consistency rule (:func:`consistency_keep`).
+- ``consistency``: the multi-view consistency rule (:func:`consistency_keep`), which the render stage runs.
 - ``losses``: the photometric losses (L1, SSIM / D-SSIM, PSNR) in torch.
 - ``fused_ssim``: SSIM and its analytic gradient in fused numba passes (the training loss's D-SSIM on the CPU),
   tested against ``losses.ssim``.

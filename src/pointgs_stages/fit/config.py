@@ -63,10 +63,6 @@ class FitConfig:
         stop_min_gain_db: the fit stops when the validation PSNR gained less than this (dB) since the previous
             measurement; 0 stops only when it fell.
         hole_close_px: radius in pixels of the closing that tells holes (ignored) from background (fitted).
-        consistency_check: run the multi-view consistency pruning (an ablation of the paper).
-        consistency_window: number of consecutive views of the trajectory a Gaussian must contribute to.
-        consistency_min_contrib: a Gaussian takes part in a view when its summed compositing weight there exceeds
-            this (in pixels).
         backend: rasterizer backend ("auto", "cpu", "reference", "gsplat").
         seed: random seed (view order, split sampling).
         background: background colour RGB in [0, 1].
@@ -97,16 +93,13 @@ class FitConfig:
     validate_every: int = 50
     stop_min_gain_db: float = 0.05
     hole_close_px: int = 2
-    consistency_check: bool = True
-    consistency_window: int = 3
-    consistency_min_contrib: float = 0.0
     backend: str = "auto"
     seed: int = 0
     background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     log_every: int = 100
 
     def __post_init__(self) -> None:
-        positive = ("iterations", "max_init_gaussians", "densify_every", "max_gaussians", "consistency_window")
+        positive = ("iterations", "max_init_gaussians", "densify_every", "max_gaussians")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"config key fit.{name} must be >= 1, got {getattr(self, name)}")

@@ -1,4 +1,8 @@
-"""The multi-view consistency check (paper Sec. 3.3, after SuGaR): which Gaussians to keep."""
+"""The multi-view consistency check (paper Sec. 3.3, after SuGaR): which Gaussians to keep.
+
+The render stage runs it (:mod:`pointgs_stages.render`): the check needs every view rendered from the fitted
+Gaussians, which is the render stage's pass over the views, so the views are rendered once for both.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +25,20 @@ def consistency_keep(contrib: np.ndarray, window: int, min_contrib: float = 0.0)
     Returns:
         Keep mask. [N] bool. With fewer than ``window`` views, the Gaussians seen in every view are kept.
     """
-    seen = np.asarray(contrib) > min_contrib
+    return keep_seen_in_runs(np.asarray(contrib) > min_contrib, window)
+
+
+def keep_seen_in_runs(seen: np.ndarray, window: int) -> np.ndarray:
+    """:func:`consistency_keep` on the participation itself: which Gaussians are seen in ``window`` consecutive views.
+
+    Args:
+        seen: whether each Gaussian takes part in each view, views in trajectory order. [V, N] bool.
+        window: required number of consecutive views.
+
+    Returns:
+        Keep mask. [N] bool.
+    """
+    seen = np.asarray(seen, bool)
     n_views = len(seen)
     window = min(window, n_views)
     if window <= 1:

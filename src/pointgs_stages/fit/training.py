@@ -12,10 +12,8 @@ import torch
 import torch.nn.functional as F
 
 from pointgs_stages.cli import peak_rss_mb
-from pointgs_stages.errors import InputError
 from pointgs_stages.fit import losses
 from pointgs_stages.fit.config import FitConfig
-from pointgs_stages.fit.consistency import consistency_keep
 from pointgs_stages.fit.densify import densify_and_prune
 from pointgs_stages.fit.fused_ssim import ssim_for
 from pointgs_stages.fit.model import GaussianModel, expon_lr, scene_extent, voxel_downsample
@@ -23,12 +21,16 @@ from pointgs_stages.fit.views import ViewSet, check_in_front, fit_masks, holdout
 
 log = logging.getLogger("pointgs.fit")
 
+# psnr_train is measured on this many training views spread over the trajectory (all of them cost a render each:
+# ~3 s of a ScanNet part's fit for a number that only says how well the fit fits what it saw)
+TRAIN_PSNR_VIEWS = 16
+
 
 # ---------------------------------------------------------------------------------------------------------------
 # Rendering helpers
 
 
-def render_model(model: GaussianModel, camera, backend: str, background: torch.Tensor, return_contrib: bool = False):
+def render_model(model: GaussianModel, camera, backend: str, background: torch.Tensor):
     """Renders the model (no gradient) from one camera; returns the splat Raster."""
     from pointgs_stages.splat import project_gaussians, rasterize
 
@@ -36,7 +38,7 @@ def render_model(model: GaussianModel, camera, backend: str, background: torch.T
         p = model.params
         projected = project_gaussians(p["means"], F.normalize(p["quats"], dim=-1), p["log_scales"], camera, backend=backend)
         return rasterize(projected, torch.sigmoid(p["opacity_logits"]), model.colors(camera.world_to_camera), camera,
-                         backend=backend, background=background, return_contrib=return_contrib)  # fmt: skip
+                         backend=backend, background=background)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -63,21 +65,19 @@ def _psnr_from(sse: np.ndarray, count: np.ndarray) -> float | None:
 
 @dataclass
 class Evaluation:
-    """Per-view squared errors of a render pass, and optionally contributions.
+    """Per-view squared errors of a render pass.
 
     Attributes:
         sse_fit: summed squared error over the fitted pixels (holes excluded) per view. [V].
         count_fit: number of fitted values per view. [V].
         sse_all: summed squared error over all pixels per view. [V].
         count_all: number of values per view. [V].
-        contrib: per-view per-Gaussian contribution, or None. [V, N].
     """
 
     sse_fit: np.ndarray
     count_fit: np.ndarray
     sse_all: np.ndarray
     count_all: np.ndarray
-    contrib: np.ndarray | None
 
     def psnr(self, view_ids: np.ndarray, all_pixels: bool = False) -> float | None:
         if all_pixels:
@@ -86,29 +86,26 @@ class Evaluation:
 
 
 def evaluate(model: GaussianModel, views: ViewSet, masks: np.ndarray, backend: str, background: torch.Tensor,
-             cameras: list, with_contrib: bool = False, view_ids: np.ndarray | None = None) -> Evaluation:
+             cameras: list, view_ids: np.ndarray | None = None) -> Evaluation:
     """Renders every view (in trajectory order), or only ``view_ids``, and measures it against the targets.
 
     Views outside ``view_ids`` keep zero errors and counts (their PSNR is None).
     """
     n_views = len(views)
     sse_fit, count_fit, sse_all, count_all = (np.zeros(n_views) for _ in range(4))
-    contrib = np.zeros((n_views, len(model)), np.float32) if with_contrib else None
     for v in range(n_views) if view_ids is None else (int(v) for v in view_ids):
-        raster = render_model(model, cameras[v], backend, background, return_contrib=with_contrib)
+        raster = render_model(model, cameras[v], backend, background)
         image = raster.color.clamp(0, 1)
         target = torch.from_numpy(views.rgb[v]).float() / 255.0
         squared = ((image - target) ** 2).sum(dim=-1)
         mask = torch.from_numpy(masks[v])
         sse_fit[v], count_fit[v] = float(squared[mask].sum()), float(mask.sum()) * 3
         sse_all[v], count_all[v] = float(squared.sum()), float(image.numel())
-        if with_contrib:
-            contrib[v] = raster.contrib.detach().cpu().numpy()
-    return Evaluation(sse_fit, count_fit, sse_all, count_all, contrib)
+    return Evaluation(sse_fit, count_fit, sse_all, count_all)
 
 
 def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.ndarray, source: str = "views") -> FitResult:
-    """Initialises, optimises and consistency-prunes Gaussians for one part.
+    """Initialises and optimises the Gaussians of one part (the render stage runs the consistency check).
 
     Args:
         config: the fit parameters.
@@ -219,39 +216,30 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
     train_seconds = time.perf_counter() - start
     iterations_run = iteration  # the last iteration trained: config.iterations, or where the stop rule broke off
 
-    before = evaluate(model, views, masks, backend, background, cameras, with_contrib=config.consistency_check)
-    after = before
-    n_pruned_consistency = 0
-    if config.consistency_check:
-        keep = consistency_keep(before.contrib, config.consistency_window, config.consistency_min_contrib)
-        if not keep.any():
-            raise InputError(
-                f"{source}: the multi-view consistency check would remove all {len(model)} Gaussians (no Gaussian is "
-                f"seen in {config.consistency_window} consecutive views); check the trajectory or disable "
-                "fit.consistency_check"
-            )
-        n_pruned_consistency = int((~keep).sum())
-        model.keep(torch.from_numpy(keep))
-        log.info("fit: multi-view consistency check removed %d of %d Gaussians (window %d views)",
-                 n_pruned_consistency, len(keep), config.consistency_window)  # fmt: skip
-        if n_pruned_consistency:
-            after = evaluate(model, views, masks, backend, background, cameras)
+    # The fit renders only the views its metrics read: the test views, a sample of the training views and the
+    # validation views unless the stop rule has just rendered them from these very Gaussians. Every view is
+    # rendered once, by the render stage, which also runs the multi-view consistency check.
+    spread = np.linspace(0, len(train_ids) - 1, min(TRAIN_PSNR_VIEWS, len(train_ids)))
+    train_sample = train_ids[np.unique(spread.round().astype(int))]
+    validated_last = bool(validation_curve) and validation_curve[-1][0] == iterations_run
+    rendered = [test_ids, train_sample] + ([] if validated_last else [validation_ids])
+    after = evaluate(model, views, masks, backend, background, cameras, view_ids=np.concatenate(rendered))
     seconds = time.perf_counter() - start
     metrics = {
         "psnr_heldout": after.psnr(test_ids),
-        "psnr_validation": after.psnr(validation_ids) if len(validation_ids) else None,
+        "psnr_validation": (validation_curve[-1][1] if validated_last else after.psnr(validation_ids))
+        if len(validation_ids) else None,
         "validation_curve": [list(point) for point in validation_curve],
         "iterations_run": iterations_run,
-        "psnr_train": after.psnr(train_ids),
+        "psnr_train": after.psnr(train_sample),
         "psnr_heldout_all_pixels": after.psnr(test_ids, all_pixels=True),
-        "psnr_heldout_before_consistency": before.psnr(test_ids) if config.consistency_check else None,
         "n_views": len(views),
         "n_heldout_views": len(test_ids),
         "n_validation_views": len(validation_ids),
+        "n_train_psnr_views": len(train_sample),
         "n_input_points": len(xyz),
         "n_initial": n_initial,
         "n_final": len(model),
-        "n_pruned_consistency": n_pruned_consistency,
         "n_pruned_opacity": n_pruned_opacity,
         "n_densified": n_cloned + n_split,
         "n_cloned": n_cloned,

@@ -27,7 +27,7 @@ log = logging.getLogger("pointgs.metrics_table")
 
 SUMMARY_KEYS = (("miou", "mIoU"), ("oacc", "oAcc"), ("macc", "mAcc"))
 FIT_KEYS = (
-    ("psnr_heldout", "PSNR held-out (dB)"), ("psnr_train", "PSNR train (dB)"), ("n_views", "views"),
+    ("psnr_heldout", "PSNR held-out (dB)"), ("psnr_train", "PSNR train, 16 views (dB)"), ("n_views", "views"),
     ("n_initial", "Gaussians (initial)"), ("n_final", "Gaussians (final)"), ("iterations", "iterations"),
     ("seconds", "fit time (s)"), ("backend", "backend"),
 )  # fmt: skip
