@@ -134,16 +134,20 @@ def cameras_from_views(path: Path) -> Cameras:
     Raises:
         InputError / ArtifactError: naming the file (mismatched view counts, bad matrices, missing datasets).
     """
-    data, attrs = read_h5(path, "project", ["K", "world_to_camera", "rgb"])
-    K, world_to_camera, rgb = data["K"].astype(np.float64), data["world_to_camera"].astype(np.float64), data["rgb"]
-    if rgb.ndim != 4:
-        raise InputError(f"{path}: rgb has shape {rgb.shape}, expected (V, H, W, 3)")
-    width, height = int(attrs.get("width", rgb.shape[2])), int(attrs.get("height", rgb.shape[1]))
+    data, attrs = read_h5(path, "project", ["K", "world_to_camera"])
+    K, world_to_camera = data["K"].astype(np.float64), data["world_to_camera"].astype(np.float64)
+    with open_h5(path, "project") as f:  # the images' shape only: decompressing them is ~0.2 s of nothing
+        if "rgb" not in f:
+            raise InputError(f"{path}: dataset 'rgb' missing (written by an incompatible version?)")
+        rgb_shape = f["rgb"].shape
+    if len(rgb_shape) != 4:
+        raise InputError(f"{path}: rgb has shape {rgb_shape}, expected (V, H, W, 3)")
+    width, height = int(attrs.get("width", rgb_shape[2])), int(attrs.get("height", rgb_shape[1]))
     check_cameras(path, K, world_to_camera, width, height)
-    if len(rgb) != len(world_to_camera):
-        raise InputError(f"{path}: view counts disagree: world_to_camera has {len(world_to_camera)}, rgb {len(rgb)}")
-    if rgb.shape[1:3] != (height, width):
-        raise InputError(f"{path}: rgb images are {rgb.shape[2]}x{rgb.shape[1]}, attrs say {width}x{height}")
+    if rgb_shape[0] != len(world_to_camera):
+        raise InputError(f"{path}: view counts disagree: world_to_camera has {len(world_to_camera)}, rgb {rgb_shape[0]}")
+    if rgb_shape[1:3] != (height, width):
+        raise InputError(f"{path}: rgb images are {rgb_shape[2]}x{rgb_shape[1]}, attrs say {width}x{height}")
     trajectory = attrs.get("trajectory")
     return Cameras(K, world_to_camera, width, height, trajectory if isinstance(trajectory, dict) else {})
 
