@@ -223,16 +223,16 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
     train_sample = train_ids[np.unique(spread.round().astype(int))]
     validated_last = bool(validation_curve) and validation_curve[-1][0] == iterations_run
     rendered = [test_ids, train_sample] + ([] if validated_last else [validation_ids])
-    after = evaluate(model, views, masks, backend, background, cameras, view_ids=np.concatenate(rendered))
+    final = evaluate(model, views, masks, backend, background, cameras, view_ids=np.concatenate(rendered))
     seconds = time.perf_counter() - start
     metrics = {
-        "psnr_heldout": after.psnr(test_ids),
-        "psnr_validation": (validation_curve[-1][1] if validated_last else after.psnr(validation_ids))
+        "psnr_heldout": final.psnr(test_ids),
+        "psnr_validation": (validation_curve[-1][1] if validated_last else final.psnr(validation_ids))
         if len(validation_ids) else None,
         "validation_curve": [list(point) for point in validation_curve],
         "iterations_run": iterations_run,
-        "psnr_train": after.psnr(train_sample),
-        "psnr_heldout_all_pixels": after.psnr(test_ids, all_pixels=True),
+        "psnr_train": final.psnr(train_sample),
+        "psnr_heldout_all_pixels": final.psnr(test_ids, all_pixels=True),
         "n_views": len(views),
         "n_heldout_views": len(test_ids),
         "n_validation_views": len(validation_ids),
