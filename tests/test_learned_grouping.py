@@ -119,11 +119,19 @@ def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     assert checkpoint["centroids"].shape[0] == 3 and any(k.startswith("model/") for k in checkpoint)
 
 
+def test_worker_count_one_per_scene_of_a_step_from_two_threads_on():
+    assert learned_grouping.worker_count(1, 3, 8) == 1  # one core: extra threads would only time-slice it
+    assert learned_grouping.worker_count(2, 3, 8) == 3  # a 3-scene step on 2 cores: 1.5 scene-times, not 2
+    assert learned_grouping.worker_count(2, 312, 8) == 8  # a step holds at most scenes_per_step scenes
+    assert learned_grouping.worker_count(4, 2, 8) == 4
+    assert learned_grouping.worker_count(2, 1, 8) == 2
+
+
 def test_learned_grouping_same_bits_on_one_and_on_two_threads():
     rng = np.random.default_rng(1)
     config = LearnedConfig(**FAST)
     scenes = []
-    for shift in (0.0, 10.0, 20.0):  # three scenes: two workers take them unevenly
+    for shift in (0.0, 10.0, 20.0):  # three scenes: one worker, or (two threads) one worker per scene
         xyz, rgb, segments = _box_room(rng, n=700)
         scenes.append(_voxels(xyz + np.float32(shift), rgb, segments, config))
     results = []

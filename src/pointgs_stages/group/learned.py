@@ -44,8 +44,9 @@ and leaves the small classes, which count as much in mIoU, to share clusters; un
 counts as much as a wall. The square root sits between.
 
 Deterministic for a fixed seed, whatever the stage's thread count: every torch op runs on one thread, and the
-stage's threads take the scenes of a step instead (each scene's forward and backward on one worker, torch ops
-release the GIL; the gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own
+stage's threads take the scenes of a step instead (each scene's forward and backward on one worker, one worker per
+scene of a step when the stage has two or more threads, :func:`worker_count`; torch ops release the GIL; the
+gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own
 two-thread matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2
 loss 2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
 On the demo's three rooms the grouping took 81 s on two threads and 113 s on one with 30000 training voxels
@@ -425,6 +426,20 @@ def _column_mean_std(blocks: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarr
     return mean, np.where(std > 1e-9, std, 1.0)
 
 
+def worker_count(threads: int, n_scenes: int, scenes_per_step: int) -> int:
+    """Worker threads for the scenes of a step: one per scene of a step when the stage has two or more threads.
+
+    With as many workers as cores, a step of 3 scenes on 2 cores runs 2 of them, then 1 alone (a core idle for a
+    third of the step); with a worker per scene the OS shares the cores and the step takes 1.5 scene-times, not 2
+    (ScanNet sample's 3 scenes: the stage 30.2 / 33.0 -> 26.9 / 28.4 s wall, the same CPU-s and byte-identical
+    classes.h5 and group_model.h5, since the gradients are summed in batch order whatever the workers). One thread
+    stays one worker: time-sliced on one core they gain nothing.
+    """
+    if threads <= 1:
+        return 1
+    return max(threads, min(n_scenes, scenes_per_step))
+
+
 def learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig,
     descriptors: np.ndarray | None = None,
@@ -448,7 +463,7 @@ def learned_grouping(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # bit-reproducible whatever else loads the cores (module docstring)
     try:
-        with ThreadPoolExecutor(max_workers=threads) as pool:
+        with ThreadPoolExecutor(max_workers=worker_count(threads, len(scenes), config.scenes_per_step)) as pool:
             return _learned_grouping(scenes, num_classes, seed, config, descriptors, pool)
     finally:
         torch.set_num_threads(threads)
