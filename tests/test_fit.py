@@ -99,9 +99,9 @@ def test_consistency_rule_window_of_three():
     contrib[[0, 2, 4, 6, 8], 2] = 1.0  # five views, never adjacent: removed
     contrib[:, 3] = 1e-4  # every view, but below the threshold of the last assertion
     contrib[7:10, 4] = 2.0  # the last three views: kept (runs end at the sequence end)
-    assert consistency.consistency_keep(contrib, 3).tolist() == [False, True, False, True, True]
-    assert consistency.consistency_keep(contrib, 3, min_contrib=1e-3).tolist() == [False, True, False, False, True]
-    assert consistency.consistency_keep(contrib, 2).tolist() == [True, True, False, True, True]
+    assert consistency.consistency_keep(contrib > 0, 3).tolist() == [False, True, False, True, True]
+    assert consistency.consistency_keep(contrib > 1e-3, 3).tolist() == [False, True, False, False, True]
+    assert consistency.consistency_keep(contrib > 0, 2).tolist() == [True, True, False, True, True]
 
 
 def test_initial_scale_is_neighbour_spacing():

@@ -197,7 +197,7 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
     Raises:
         InputError: naming ``source`` when the check would delete every Gaussian.
     """
-    from pointgs_stages.fit.consistency import keep_seen_in_runs
+    from pointgs_stages.fit.consistency import consistency_keep
     from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
 
     backend = resolve_backend(config.backend)
@@ -246,17 +246,16 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
     render_pass(range(n_views), check, "render: views")
     if not check:
         return Renders(rgb, depth, alpha, np.ones(len(cloud), bool))
-    keep = keep_seen_in_runs(seen, config.consistency_window)
+    keep = consistency_keep(seen, config.consistency_window)
     if not keep.any():
         raise InputError(
             f"{source}: the multi-view consistency check would remove all {len(cloud)} Gaussians (none is seen in "
             f"{config.consistency_window} consecutive views); check the trajectory or set render.consistency_check "
             "to false"
         )  # fmt: skip
-    deleted = ~keep
-    again = np.flatnonzero(composited[:, deleted].any(axis=1)) if deleted.any() else np.zeros(0, np.int64)
+    again = np.flatnonzero(composited[:, ~keep].any(axis=1))  # the views that showed a deleted Gaussian
     log.info("render: multi-view consistency check removed %d of %d Gaussians (window %d views); %d views showed "
-             "them and are rendered again", int(deleted.sum()), len(keep), config.consistency_window,
+             "them and are rendered again", int((~keep).sum()), len(keep), config.consistency_window,
              len(again))  # fmt: skip
     if len(again):
         model.keep(torch.from_numpy(keep))

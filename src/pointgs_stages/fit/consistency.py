@@ -9,34 +9,22 @@ from __future__ import annotations
 import numpy as np
 
 
-def consistency_keep(contrib: np.ndarray, window: int, min_contrib: float = 0.0) -> np.ndarray:
+def consistency_keep(seen: np.ndarray, window: int) -> np.ndarray:
     """The multi-view consistency rule: which Gaussians take part in at least ``window`` consecutive views.
 
     A Gaussian takes part in view ``v`` when its contribution there (sum of its compositing weights over the pixels)
-    exceeds ``min_contrib``. Views are in trajectory order and the order is not wrapped around (the trajectory is an
-    open sequence of rings). A Gaussian is kept when some run of ``window`` consecutive views all see it; the rest
-    took part in rendering in at most ``window - 1`` adjacent views and are deleted.
-
-    Args:
-        contrib: per-view per-Gaussian contribution. [V, N].
-        window: required number of consecutive views (3 in the paper).
-        min_contrib: participation threshold.
-
-    Returns:
-        Keep mask. [N] bool. With fewer than ``window`` views, the Gaussians seen in every view are kept.
-    """
-    return keep_seen_in_runs(np.asarray(contrib) > min_contrib, window)
-
-
-def keep_seen_in_runs(seen: np.ndarray, window: int) -> np.ndarray:
-    """:func:`consistency_keep` on the participation itself: which Gaussians are seen in ``window`` consecutive views.
+    exceeds the participation threshold (``render.consistency_min_contrib``; the caller applies it, so the render
+    stage holds one bool per view and Gaussian, not a float). Views are in trajectory order and the order is not
+    wrapped around (the trajectory is an open sequence of rings). A Gaussian is kept when some run of ``window``
+    consecutive views all see it; the rest took part in rendering in at most ``window - 1`` adjacent views and are
+    deleted.
 
     Args:
         seen: whether each Gaussian takes part in each view, views in trajectory order. [V, N] bool.
-        window: required number of consecutive views.
+        window: required number of consecutive views (3 in the paper).
 
     Returns:
-        Keep mask. [N] bool.
+        Keep mask. [N] bool. With fewer than ``window`` views, the Gaussians seen in every view are kept.
     """
     seen = np.asarray(seen, bool)
     n_views = len(seen)
