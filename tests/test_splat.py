@@ -37,9 +37,9 @@ def random_scene(n: int, channels: int, seed: int, dtype=torch.float32, spread: 
     return [means, quats, log_scales, opacity_logits, colors]
 
 
-def render_and_grad(params, camera, backend, background=None, seed=0):
+def render_and_grad(params, camera, backend, background=None, seed=0, outputs=("color", "alpha", "depth")):
     """Renders with ``backend`` (its projection and its rasteriser) and returns the raster and the gradients of a
-    fixed random loss."""
+    fixed random loss over ``outputs``."""
     leaves = [p.detach().clone().requires_grad_() for p in params]
     means, quats, log_scales, opacity_logits, colors = leaves
     projected = project_gaussians(means, quats, log_scales, camera, backend=backend)
@@ -51,9 +51,10 @@ def render_and_grad(params, camera, backend, background=None, seed=0):
     weights_color = torch.randn(raster.color.shape, generator=g, dtype=raster.color.dtype)
     weights_alpha = torch.randn(raster.alpha.shape, generator=g, dtype=raster.color.dtype)
     weights_depth = torch.randn(raster.depth.shape, generator=g, dtype=raster.color.dtype)
-    loss = (raster.color * weights_color).sum() + (raster.alpha * weights_alpha).sum()
-    loss = loss + (raster.depth * weights_depth).sum()
-    grads = torch.autograd.grad(loss, leaves)
+    weights = {"color": weights_color, "alpha": weights_alpha, "depth": weights_depth}
+    loss = sum((getattr(raster, name) * weights[name]).sum() for name in outputs)
+    grads = torch.autograd.grad(loss, leaves, allow_unused=True)
+    grads = [torch.zeros_like(leaf) if grad is None else grad for leaf, grad in zip(leaves, grads)]
     return raster, grads
 
 
@@ -69,15 +70,18 @@ def relative_error(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).norm() / b.norm().clamp_min(1e-12))
 
 
-def assert_backends_agree(params, camera, background=None, isotropic=False):
-    ref, ref_grads = render_and_grad(params, camera, "reference", background)
-    cpu, cpu_grads = render_and_grad(params, camera, "cpu", background)
+def assert_backends_agree(params, camera, background=None, isotropic=False, outputs=("color", "alpha", "depth")):
+    ref, ref_grads = render_and_grad(params, camera, "reference", background, outputs=outputs)
+    cpu, cpu_grads = render_and_grad(params, camera, "cpu", background, outputs=outputs)
     for name in ("color", "alpha", "depth", "contrib"):
         np.testing.assert_allclose(
             getattr(cpu, name).detach().numpy(), getattr(ref, name).detach().numpy(), rtol=1e-4, atol=1e-5, err_msg=name
         )
     names = ("means", "quats", "log_scales", "opacity_logits", "colors")
     for name, got, want in zip(names, cpu_grads, ref_grads):
+        if name == "colors" and "color" not in outputs:  # alpha and depth do not depend on the colours
+            assert got.abs().max() == 0 and want.abs().max() == 0
+            continue
         if isotropic and name == "quats":  # rotating an isotropic Gaussian changes nothing: both are rounding noise
             assert got.abs().max() < 1e-5 and want.abs().max() < 1e-5
             continue
@@ -97,6 +101,18 @@ def test_cpu_matches_reference_values_and_gradients(channels, size):
     ref, _ = assert_backends_agree(params, camera, background)
     # the scene exercises the interesting branches: coverage, saturation and empty pixels
     assert ref.alpha.max() > 0.95 and ref.alpha.min() < 0.5
+
+
+@pytest.mark.parametrize("channels", [1, 3, 32])
+@pytest.mark.parametrize("outputs", [("color",), ("color", "depth"), ("alpha",)])
+@pytest.mark.parametrize("background", [None, "zero", "grey"])
+def test_cpu_gradients_of_losses_over_some_outputs_match_reference(channels, outputs, background):
+    # a loss over the colour alone on a zero background (fit's) takes the backward without the depth and
+    # final-transmittance terms; every other combination the general one
+    camera = make_camera(40, 32)
+    params = random_scene(120, channels, seed=7 * channels + len(outputs))
+    fill = {None: None, "zero": torch.zeros(channels), "grey": torch.full((channels,), 0.4)}[background]
+    assert_backends_agree(params, camera, fill, outputs=outputs)
 
 
 def test_early_stop_on_opaque_stack_matches_reference():

@@ -318,15 +318,19 @@ def _forward_kernel(rgb: bool, record: bool, masked: bool = False):
 
 
 @functools.cache
-def _backward_kernel(rgb: bool):
+def _backward_kernel(rgb: bool, color_only: bool = False):
     """Back-to-front over the forward's records, recovering each contribution's transmittance by division.
 
     Only the recorded pairs (those that contributed) are visited, so the skip and stop decisions are the
     forward's by construction; no exponential or footprint is evaluated again.
+
+    With ``color_only`` the loss reads only the colour and the background is zero (fit's photometric loss on a black
+    background): the depth and final-transmittance terms are zero, so the kernel leaves them out, a division and
+    five per-pixel loads and stores per record fewer; ``grad_alpha`` and ``grad_depth`` are not read.
     """
-    # rgb is a compile-time constant, as in _forward_kernel; returns the kernel (tile_order, offsets, entries,
-    # entry_slots, params, colors, background, width, height, tiles_x, final_transmittance, *records, grad_color,
-    # grad_alpha, grad_depth) -> per-entry gradients at their slots [E, 7 + D]
+    # rgb and color_only are compile-time constants, as in _forward_kernel; returns the kernel (tile_order, offsets,
+    # entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance, *records,
+    # grad_color, grad_alpha, grad_depth) -> per-entry gradients at their slots [E, 7 + D]
 
     def backward_kernel(
         tile_order, offsets, entries, entry_slots, params, colors, background, width, height, tiles_x, final_transmittance,
@@ -341,27 +345,30 @@ def _backward_kernel(rgb: bool):
         for tile_rank in prange(n_tiles):
             tile = tile_order[tile_rank]
             tx0, ty0, tx1, ty1 = _tile_bounds(tile, tiles_x, width, height)
+            # the depth and final-transmittance terms' per-pixel state (none with color_only)
+            depth_pixels = 0 if color_only else TILE_SIZE * TILE_SIZE
             transmittance = np.ones(TILE_SIZE * TILE_SIZE)
-            t_final = np.ones(TILE_SIZE * TILE_SIZE)
+            t_final = np.ones(depth_pixels)
             g_color = np.zeros((TILE_SIZE * TILE_SIZE, channels))
-            g_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+            g_depth = np.zeros(depth_pixels)
             # dL/dT_final summed over outputs: -dL/dalpha_out + background . dL/dcolor
-            g_final = np.zeros(TILE_SIZE * TILE_SIZE)
+            g_final = np.zeros(depth_pixels)
             behind = np.zeros((TILE_SIZE * TILE_SIZE, channels))
-            behind_depth = np.zeros(TILE_SIZE * TILE_SIZE)
+            behind_depth = np.zeros(depth_pixels)
             for row in range(ty0, ty1 + 1):
                 for col in range(tx0, tx1 + 1):
                     li = (row - ty0) * TILE_SIZE + (col - tx0)
                     pi = row * width + col
                     t = final_transmittance[pi]
                     transmittance[li] = t
-                    t_final[li] = t
                     bg_dot = 0.0
                     for ch in range(channels):
                         g_color[li, ch] = grad_color[pi, ch]
                         bg_dot += background[ch] * grad_color[pi, ch]
-                    g_depth[li] = grad_depth[pi]
-                    g_final[li] = bg_dot - grad_alpha[pi]
+                    if not color_only:
+                        t_final[li] = t
+                        g_depth[li] = grad_depth[pi]
+                        g_final[li] = bg_dot - grad_alpha[pi]
             for k in range(offsets[tile + 1] - 1, offsets[tile] - 1, -1):
                 if record_stop[k] == record_start[k]:
                     continue
@@ -407,10 +414,11 @@ def _backward_kernel(rgb: bool):
                             g_alpha += (color - behind[pixel, ch]) * gc_pix
                             behind[pixel, ch] = alpha * color + one_minus * behind[pixel, ch]
                     g_alpha *= t
-                    g_alpha += g_depth[pixel] * t * (z - behind_depth[pixel])
-                    behind_depth[pixel] = alpha * z + one_minus * behind_depth[pixel]
-                    g_alpha -= t_final[pixel] / one_minus * g_final[pixel]
-                    g_z += w * g_depth[pixel]
+                    if not color_only:
+                        g_alpha += g_depth[pixel] * t * (z - behind_depth[pixel])
+                        behind_depth[pixel] = alpha * z + one_minus * behind_depth[pixel]
+                        g_alpha -= t_final[pixel] / one_minus * g_final[pixel]
+                        g_z += w * g_depth[pixel]
                     transmittance[pixel] = t
                     if raw_alpha <= ALPHA_MAX:
                         g_opacity += raw_alpha / opacity * g_alpha
@@ -433,7 +441,9 @@ def _backward_kernel(rgb: bool):
                     slot_grad[slot, 9] = g_blue
         return slot_grad
 
-    return njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)(_variant(backward_kernel, rgb=rgb))
+    return njit(parallel=True, cache=True, fastmath=_BACKWARD_FASTMATH)(
+        _variant(backward_kernel, rgb=rgb, color_only=color_only)
+    )
 
 
 @njit(parallel=True, cache=True, fastmath=_PIXEL_FASTMATH)
@@ -507,6 +517,8 @@ class _RasterizeFunction(torch.autograd.Function):
         depth_t = torch.from_numpy(depth).to(**out).reshape(height, width)
         visited_t = torch.tensor(int(visited.sum()), dtype=torch.int64)
         ctx.mark_non_differentiable(contrib_t, visited_t)
+        # an output the loss does not read gets None, not zeros: the backward then leaves its terms out
+        ctx.set_materialize_grads(False)
         return color_t, alpha_t, depth_t, contrib_t, visited_t
 
     @staticmethod
@@ -516,10 +528,11 @@ class _RasterizeFunction(torch.autograd.Function):
         n_pixels = p.width * p.height
         as64 = lambda t, shape: np.zeros(shape) if t is None else _as_float64(t).reshape(shape)  # noqa: E731
         g_color = as64(grad_color, (n_pixels, channels))
-        g_alpha = as64(grad_alpha, (n_pixels,))
-        g_depth = as64(grad_depth, (n_pixels,))
+        color_only = grad_alpha is None and grad_depth is None and not ctx.background64.any()
+        g_alpha = as64(grad_alpha, (0 if color_only else n_pixels,))
+        g_depth = as64(grad_depth, (0 if color_only else n_pixels,))
         with _threads_for(len(p.entries)):
-            slot_grad = _backward_kernel(channels == 3)(
+            slot_grad = _backward_kernel(channels == 3, color_only)(
                 p.tile_order, p.offsets, p.entries, p.entry_slots, p.params, ctx.colors64, ctx.background64, p.width,
                 p.height, p.tiles_x, ctx.transmittance, *ctx.records, g_color, g_alpha, g_depth,
             )  # fmt: skip
