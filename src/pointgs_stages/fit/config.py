@@ -6,6 +6,11 @@ from dataclasses import dataclass, field
 
 from pointgs_stages.errors import ConfigError
 
+# psnr_train is measured on this many training views spread over the trajectory (all of them cost a render each:
+# ~3 s of a ScanNet part's fit for a number that only says how well the fit fits what it saw); here, not in
+# training, so that the report's column label reads it without importing torch
+TRAIN_PSNR_VIEWS = 16
+
 
 @dataclass
 class FitConfig:

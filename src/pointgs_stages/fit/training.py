@@ -13,17 +13,13 @@ import torch.nn.functional as F
 
 from pointgs_stages.cli import peak_rss_mb
 from pointgs_stages.fit import losses
-from pointgs_stages.fit.config import FitConfig
+from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS, FitConfig
 from pointgs_stages.fit.densify import densify_and_prune
 from pointgs_stages.fit.fused_ssim import ssim_for
 from pointgs_stages.fit.model import GaussianModel, expon_lr, scene_extent, voxel_downsample
 from pointgs_stages.fit.views import ViewSet, check_in_front, fit_masks, holdout_split, make_camera
 
 log = logging.getLogger("pointgs.fit")
-
-# psnr_train is measured on this many training views spread over the trajectory (all of them cost a render each:
-# ~3 s of a ScanNet part's fit for a number that only says how well the fit fits what it saw)
-TRAIN_PSNR_VIEWS = 16
 
 
 # ---------------------------------------------------------------------------------------------------------------

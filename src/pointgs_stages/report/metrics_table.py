@@ -21,13 +21,15 @@ from typing import Any
 
 from pointgs_stages.cli import run_stage
 from pointgs_stages.errors import InputError
+from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS
 from pointgs_stages.io import atomic_path
 
 log = logging.getLogger("pointgs.metrics_table")
 
 SUMMARY_KEYS = (("miou", "mIoU"), ("oacc", "oAcc"), ("macc", "mAcc"))
 FIT_KEYS = (
-    ("psnr_heldout", "PSNR held-out (dB)"), ("psnr_train", "PSNR train, 16 views (dB)"), ("n_views", "views"),
+    ("psnr_heldout", "PSNR held-out (dB)"), ("psnr_train", f"PSNR train, {TRAIN_PSNR_VIEWS} views (dB)"),
+    ("n_views", "views"),
     ("n_initial", "Gaussians (initial)"), ("n_final", "Gaussians (final)"), ("iterations", "iterations"),
     ("seconds", "fit time (s)"), ("backend", "backend"),
 )  # fmt: skip
