@@ -151,7 +151,7 @@ def superpoint_features(
 
 
 def cluster_superpoints(
-    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig, threads: int = 1
+    features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: BaselineConfig
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Dataset-level k-means of the pooled superpoints into ``num_classes`` classes.
 
@@ -160,7 +160,6 @@ def cluster_superpoints(
         sizes: point count of each superpoint (k-means sample weight). [S].
         groups: the feature group of each column. [F].
         config: the baseline parameters.
-        threads: k-means threads (used beyond 50,000 superpoints).
 
     Returns:
         ``(class per superpoint in 0..num_classes-1 [S] int64, model)``
@@ -168,7 +167,7 @@ def cluster_superpoints(
     """
     return features3d.kmeans_of_feature_groups(
         features, sizes, groups, {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}, config.num_classes,
-        config.kmeans_init, config.seed, threads,
+        config.kmeans_init, config.seed,
     )  # fmt: skip
 
 
@@ -211,7 +210,7 @@ def segment_dataset(
             matrix = features3d.feature_group_matrix(np.concatenate(features), np.concatenate(sizes), groups, weights)[0]
         per_scene, model = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
     else:
-        classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config, threads)
+        classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config)
         per_scene = np.split(classes, np.cumsum([g.num_superpoints for g in geometries])[:-1])
     out = []
     for geometry, scene_classes in zip(geometries, per_scene):

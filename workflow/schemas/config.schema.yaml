@@ -970,7 +970,7 @@ properties:
             type: integer
             minimum: 1
             description: restarts of each round's k-means into primitives (pseudo-labels need not be the best
-              optimum; a restart costs about 0.7 s on the ScanNet sample's superpoints).
+              optimum; the 10 restarts take 0.1-0.3 s on the ScanNet sample's superpoints).
           train_on:
             type: string
             enum: [superpoints, segments]

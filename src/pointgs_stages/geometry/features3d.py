@@ -86,7 +86,7 @@ def feature_group_matrix(
 
 def kmeans_of_feature_groups(
     features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], group_weights: dict[str, float],
-    num_clusters: int, restarts: int, seed: int, threads: int = 1,
+    num_clusters: int, restarts: int, seed: int,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:  # fmt: skip
     """k-means of segments described by feature groups, each segment weighted by its point count.
 
@@ -102,25 +102,20 @@ def kmeans_of_feature_groups(
         num_clusters: clusters (at most S are made).
         restarts: k-means restarts (the lowest inertia wins).
         seed: k-means random state.
-        threads: OpenMP / BLAS threads; used only beyond 50,000 segments (below that, threads only add
-            synchronisation: 4.6 s instead of 0.2 s for 800 segments on a busy 2-core machine).
 
     Returns:
         ``(cluster per segment [S] int64, model)``: what classifies a new segment, ``descriptor_mean`` and
         ``descriptor_std`` [F], ``column_weight`` [F] (0 for dropped columns) and ``centroids`` over the kept
         columns [clusters, F_kept].
     """
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
+    from pointgs_stages.geometry.kmeans import kmeans
 
     sizes = np.asarray(sizes, np.float64)
     data, mean, std, column_weight = feature_group_matrix(features, sizes, groups, group_weights)
-    kmeans = KMeans(min(num_clusters, len(data)), n_init=restarts, random_state=seed)
-    with threadpool_limits(limits=max(1, threads) if len(data) > 50_000 else 1):
-        kmeans.fit(data, sample_weight=sizes)
+    result = kmeans(data, sizes, num_clusters, restarts, seed)  # restarts on numba's threads (the stage's)
     model = {"descriptor_mean": mean, "descriptor_std": std, "column_weight": column_weight,
-             "centroids": kmeans.cluster_centers_}  # fmt: skip
-    return kmeans.labels_.astype(np.int64), model
+             "centroids": result.centers}  # fmt: skip
+    return result.labels, model
 
 
 def voxel_normals(xyz: np.ndarray, voxel_size: float, normal_k: int, up_axis: int = 2) -> np.ndarray:

@@ -71,6 +71,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.kmeans import kmeans
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.optim import Adam
 
@@ -107,8 +108,8 @@ class LearnedConfig:
             and colour enters the grouping only through the segments' input statistics (``input_weight``).
         kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
         round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
-            the best optimum (the network only learns which superpoints are alike), and its k-means over
-            thousands of superpoints into P primitives costs about 0.7 s per restart on the ScanNet sample.
+            the best optimum (the network only learns which superpoints are alike); on the ScanNet sample a
+            round's 10 restarts over its 1,594 superpoints into 60 primitives take 0.1-0.3 s.
         train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
             :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
             ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
@@ -404,10 +405,9 @@ def segment_features(features: Tensor, voxels: SceneVoxels, train: bool = False)
 
 
 def _kmeans(data: np.ndarray, weights: np.ndarray, clusters: int, restarts: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    from sklearn.cluster import KMeans
-
-    kmeans = KMeans(min(clusters, len(data)), n_init=restarts, random_state=seed).fit(data, sample_weight=weights)
-    return kmeans.labels_.astype(np.int64), kmeans.cluster_centers_
+    # restarts side by side on numba's threads (the stage's), whatever torch's are set to
+    result = kmeans(data, weights, clusters, restarts, seed)
+    return result.labels, result.centers
 
 
 def _side_by_side(blocks: Sequence[np.ndarray]) -> np.ndarray:
