@@ -8,8 +8,8 @@ real room. Tiles run in parallel (``prange`` over tiles dealt to the threads by 
 ``cpu_binning._balanced_tile_order``).
 
 Per view, ``_Prepared`` (:mod:`pointgs_stages.splat.cpu_binning`, with the tile binning and depth sort) renumbers
-the Gaussians that touch a tile in depth order and packs their parameters into one float64 row each, so a tile's
-front-to-back walk reads memory in increasing order.
+the Gaussians that touch a tile grouped by the tile their footprint is centred on and packs their parameters into
+one float64 row each, so a tile's walk reads most of its rows from one contiguous block.
 
 When a gradient is needed, the forward records every contributing (pixel, Gaussian) pair: the pixel within its
 tile and the unclamped alpha. The backward walks those records back to front and recovers each contribution's
