@@ -99,7 +99,8 @@ def kmeans_reference(
             cumulative = np.cumsum(weights * closest)
             choices = []
             for t in range(trials):
-                candidate = min(int(np.searchsorted(cumulative, u[1 + (c - 1) * trials + t] * potential)), len(data) - 1)
+                target = u[1 + (c - 1) * trials + t] * potential
+                candidate = min(int(np.searchsorted(cumulative, target)), len(data) - 1)
                 candidate_closest = np.minimum(closest, ((data - data[candidate]) ** 2).sum(axis=1))
                 choices.append((float(weights @ candidate_closest), t, candidate, candidate_closest))
             _, _, candidate, closest = min(choices, key=lambda choice: (choice[0], choice[1]))
@@ -182,11 +183,11 @@ def _seed_centers(data, weights, clusters, trials, u, centers, closest, candidat
     for i in range(n):
         closest[i] = _squared_distance(data, i, centers, 0)
     for c in range(1, clusters):
-        potential, running = 0.0, 0.0
+        running = 0.0
         for i in range(n):
-            potential += weights[i] * closest[i]
             running += weights[i] * closest[i]
             cumulative[i] = running
+        potential = running
         best_potential, best_row = np.inf, -1
         for t in range(trials):
             row = _search(cumulative, u[1 + (c - 1) * trials + t] * potential)
@@ -267,7 +268,7 @@ def _one_restart(data, weights, clusters, trials, u, max_iter, tolerance, labels
     strict = False
     for it in range(max_iter):
         changed = _assign(data, centers, labels, own)
-        shift = _update(data, weights, labels, own, centers, new_centers, mass[:clusters])
+        shift = _update(data, weights, labels, own, centers, new_centers, mass)
         centers[:, :] = new_centers
         if it > 0 and not changed:
             strict = True
@@ -286,10 +287,9 @@ def _one_restart(data, weights, clusters, trials, u, max_iter, tolerance, labels
 
 
 @njit(parallel=True, cache=True)
-def _restarts_kernel(data, weights, clusters, draws, max_iter, tolerance, slots):  # pragma: no cover - numba
+def _restarts_kernel(data, weights, clusters, trials, draws, max_iter, tolerance, slots):  # pragma: no cover - numba
     n, dim = data.shape
     restarts = draws.shape[0]
-    trials = 2 + int(math.log(clusters))
     best_labels = np.zeros((slots, n), np.int64)
     best_centers = np.zeros((slots, clusters, dim))
     best_inertia = np.full(slots, np.inf)
@@ -299,9 +299,11 @@ def _restarts_kernel(data, weights, clusters, draws, max_iter, tolerance, slots)
     for s in prange(slots):
         labels = np.empty(n, np.int64)
         centers = np.empty((clusters, dim))
-        work = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(max(clusters, 1)))
+        work = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(clusters))
         for r in range(s, restarts, slots):
-            inertia = _one_restart(data, weights, clusters, trials, draws[r], max_iter, tolerance, labels, centers, work)
+            inertia = _one_restart(
+                data, weights, clusters, trials, draws[r], max_iter, tolerance, labels, centers, work
+            )
             if inertia < best_inertia[s]:
                 best_inertia[s] = inertia
                 best_restart[s] = r
@@ -341,6 +343,6 @@ def kmeans(
     draws = _draws(seed, restarts, clusters)
     slots = max(1, min(restarts, get_num_threads()))
     labels, centers, inertia, restart = _restarts_kernel(
-        data, weights, clusters, draws, int(max_iter), _tolerance(data, tol), slots
+        data, weights, clusters, local_trials(clusters), draws, int(max_iter), _tolerance(data, tol), slots
     )
     return KMeansResult(labels, centers, float(inertia), int(restart))

@@ -295,7 +295,7 @@ def _as_numpy(t: torch.Tensor) -> np.ndarray:
 
 
 class _Prepared:
-    """The tile lists and compact, depth-ordered float64 parameter rows that every kernel of one view reads.
+    """The tile lists and compact float64 parameter rows (grouped by home tile) that every kernel of one view reads.
 
     Compact indices number the Gaussians that touch a tile, grouped by home tile and in depth order within one
     (``order[i]`` is compact Gaussian i's id); per-Gaussian results go back to ids through ``order`` (see
