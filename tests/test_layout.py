@@ -154,3 +154,53 @@ def test_package_stage_hash_covers_modules_its_init_does_not_import(tmp_path):
                                                  check=True).stdout.split()  # fmt: skip
     assert after_group != provenance.module_hash("group")
     assert after_evaluate == provenance.module_hash("evaluate")
+
+
+def _imports_by_full_walk(path: Path, module: str) -> set[str]:
+    """The obviously complete scan :func:`provenance._imports` replaces: every node of the tree, ``ast.walk``."""
+    import ast
+
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = module.split(".")
+                base = parts if is_package else parts[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                prefix = ".".join(base + ([node.module] if node.module else []))
+            else:
+                prefix = node.module or ""
+            found.add(prefix)
+            found.update(f"{prefix}.{alias.name}" for alias in node.names)
+    return {name for name in found if provenance._module_file(name) is not None}
+
+
+def test_import_scan_finds_what_a_full_walk_finds():
+    """The statement-only scan misses no import of the package's modules (checked against ``ast.walk``)."""
+    for module in all_modules():
+        path = provenance._module_file(module)
+        assert provenance._imports(path, module) == _imports_by_full_walk(path, module), module
+
+
+def test_import_scan_sees_nested_and_relative_imports(tmp_path):
+    source = tmp_path / "probe.py"
+    source.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    import pointgs_stages.errors\n"
+        "def f():\n    try:\n        from pointgs_stages import cli\n    except ImportError:\n"
+        "        from . import optim\n    finally:\n        pass\n"
+        "class C:\n    def g(self):\n        with open('x'):\n            for _ in ():\n"
+        "                from .io import h5\n"
+        "def h(x):\n    match x:\n        case 1:\n            from pointgs_stages.splat import cpu\n"
+    )
+    found = provenance._imports(source, "pointgs_stages.probe")
+    assert found == {
+        "pointgs_stages", "pointgs_stages.errors", "pointgs_stages.cli", "pointgs_stages.optim", "pointgs_stages.io",
+        "pointgs_stages.io.h5", "pointgs_stages.splat", "pointgs_stages.splat.cpu",
+    }  # fmt: skip
+    # an edit of the file is seen (the parse is memoised per content stamp)
+    source.write_text("import pointgs_stages.errors\n# longer than before, so the size stamp changes too\n")
+    assert provenance._imports(source, "pointgs_stages.probe") == {"pointgs_stages.errors"}

@@ -31,26 +31,56 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
+def _import_nodes(body: list[ast.stmt]):
+    """The import statements in ``body`` and in every statement block nested in it (functions, classes, if, try,
+    with, loops, match). Imports are statements, so expressions are not walked: ``ast.walk`` over every node made
+    hashing the stages ~2.7 s of each Snakemake start."""
+    todo = list(body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+            continue
+        for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+            block = getattr(node, field, None)
+            if isinstance(block, list):
+                todo.extend(block)
+
+
+@lru_cache(maxsize=None)
+def _parsed_imports(path: Path, stamp: tuple[int, int]) -> tuple[tuple[int, str | None, tuple[str, ...]], ...]:
+    """``(level, module, names)`` of every import in the file; parsed once per file and content stamp (every stage
+    hash of a Snakemake start follows the same shared modules)."""
+    tree = ast.parse(path.read_text(), str(path))
+    found = []
+    for node in _import_nodes(tree.body):
+        if isinstance(node, ast.Import):
+            found.extend((0, alias.name, ()) for alias in node.names)
+        else:
+            found.append((node.level, node.module, tuple(alias.name for alias in node.names)))
+    return tuple(found)
+
+
 def _imports(path: Path, module: str) -> set[str]:
     """The ``pointgs_stages`` modules that ``module`` (source ``path``) imports anywhere: at the top, inside
     functions or under ``TYPE_CHECKING``."""
-    tree = ast.parse(path.read_text(), str(path))
+    stat = path.stat()
     is_package = path.name == "__init__.py"
     found: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            found.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = module.split(".")
-                base = parts if is_package else parts[:-1]
-                base = base[: len(base) - (node.level - 1)]
-                prefix = ".".join(base + ([node.module] if node.module else []))
-            else:
-                prefix = node.module or ""
-            found.add(prefix)
-            # `from pkg import submodule` imports a module too
-            found.update(f"{prefix}.{alias.name}" for alias in node.names)
+    for level, name, names in _parsed_imports(path, (stat.st_mtime_ns, stat.st_size)):
+        if not names:  # import a.b
+            found.add(name)
+            continue
+        if level:
+            parts = module.split(".")
+            base = parts if is_package else parts[:-1]
+            base = base[: len(base) - (level - 1)]
+            prefix = ".".join(base + ([name] if name else []))
+        else:
+            prefix = name or ""
+        found.add(prefix)
+        # `from pkg import submodule` imports a module too
+        found.update(f"{prefix}.{alias}" for alias in names)
     return {name for name in found if _module_file(name) is not None}
 
 

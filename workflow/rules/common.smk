@@ -22,6 +22,9 @@ from snakemake.utils import validate
 
 from pointgs_stages.provenance import module_hash
 
+# libyaml's loader where PyYAML has it: the same documents, ~5x faster to read than the pure-Python one
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 # The stages in data-flow order, each with the stages its artifacts are computed from (direct inputs; the rest
 # follows transitively). The order is that of a variant's overrides in its directory name. An override
 # of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
@@ -81,7 +84,7 @@ def _load_dataset_files():
         folder = WORKFLOW_ROOT.parent / folder  # relative to the repository when run with -d elsewhere
     for path in sorted(glob.glob(str(folder / "*.yaml"))):
         with open(path) as fh:
-            content = yaml.safe_load(fh) or {}
+            content = yaml.load(fh, Loader=_YAML_LOADER) or {}
         if not isinstance(content, dict):
             raise ValueError(f"{path}: expected a mapping of dataset name -> settings")
         declared.update(content)
@@ -118,7 +121,7 @@ EXPLICIT_KEYS = {
 }
 validate(config, str(WORKFLOW_ROOT / "schemas" / "config.schema.yaml"))
 with open(WORKFLOW_ROOT / "schemas" / "config.schema.yaml") as _fh:
-    _SECTION_SCHEMAS = yaml.safe_load(_fh)["properties"]
+    _SECTION_SCHEMAS = yaml.load(_fh, Loader=_YAML_LOADER)["properties"]
 
 
 def check_section(stage, section, where):
