@@ -41,6 +41,10 @@ def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> tupl
            *targets]  # fmt: skip
     if config:
         cmd += ["--config", *config]
+    # the package's byte code up to date, as workflow/scripts/env.sh leaves it before the README's command (outside
+    # the timing: with PYTHONDONTWRITEBYTECODE set every job would otherwise compile the sources it imports)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(REPO / "src" / "pointgs_stages")], check=True,
+                   capture_output=True)  # fmt: skip
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -129,3 +129,22 @@ def test_cli_bad_input(tmp_path, capsys):
     assert partition.main(["--points", str(good), "--parts", str(parts), "--config", '{"max_piece": 3}']) == 2
     assert "partition.max_piece" in capsys.readouterr().err and not parts.exists()
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_module_run_as_a_process_exits_with_the_stage_status(tmp_path):
+    """``python -m`` ends through ``cli.exit_process`` (no interpreter teardown): the status, the whole log and the
+    output are still there, and a user error still exits 2 with its one line on stderr."""
+    import subprocess
+    import sys
+
+    points, parts, log = tmp_path / "points.h5", tmp_path / "parts.h5", tmp_path / "partition.log"
+    _write_points(points, box_room((12.0, 4.0, 3.0), count=5000))
+    command = [sys.executable, "-m", "pointgs_stages.partition", "--points", str(points), "--parts", str(parts),
+               "--log", str(log)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "stage partition done" in log.read_text().splitlines()[-1]
+    assert read_h5(parts, "partition")[0]["part_of_point"].shape == (5000,)
+    missing = subprocess.run([*command[:4], str(tmp_path / "absent.h5"), *command[5:]], capture_output=True, text=True)
+    assert missing.returncode == 2
+    assert "absent.h5" in missing.stderr and "stage partition failed" in log.read_text()

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +45,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import atomic_path, read_gaussians_ply, read_h5, write_h5
 
@@ -696,4 +695,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -32,14 +32,13 @@ CLI::
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Sequence
 
 import numpy as np
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.superpoints import SceneGeometry, SuperpointParams, scene_superpoints
@@ -263,4 +262,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

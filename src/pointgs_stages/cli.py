@@ -23,7 +23,7 @@ import sys
 import time
 import typing
 from pathlib import Path
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Any, Callable, NoReturn, Sequence, TypeVar
 
 from pointgs_stages.errors import ConfigError, PointGSError
 
@@ -237,6 +237,21 @@ def run_stage(
         return 2
     log.info("stage %s done in %.1f s, peak RSS %.0f MiB", stage, time.perf_counter() - start, peak_rss_mb())
     return 0
+
+
+def exit_process(status: int) -> NoReturn:
+    """Ends a stage's process with ``status`` once its outputs are in place, skipping the interpreter's teardown.
+
+    Tearing down a process that loaded torch and numba (freeing every module, running their finalisers) takes
+    0.5-0.7 s of CPU after the work is done: ``import pointgs_stages.fit.stage`` alone takes 2.8 s to run and exit
+    and 2.1 s when it ends this way, and a dataset's DAG runs ~8 such jobs per part. Every output was written to a
+    temporary name and renamed and every file closed before ``main`` returned; what is left is flushing the log
+    handlers and the standard streams. For the stages' ``__main__`` only: in-process callers (tests) use ``main``.
+    """
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 class Progress:

@@ -28,14 +28,13 @@ CLI::
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.distill.scale_gate import gated_features
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, read_h5, write_h5
@@ -219,4 +218,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -45,7 +45,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +53,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ArtifactError, ConfigError, InputError
 from pointgs_stages.io import atomic_path, open_h5, read_h5
 
@@ -578,4 +577,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -11,7 +11,6 @@ attribute ``has_labels = False``.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.datasets import DEFAULT_CLASSES, read_scene
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.io import write_h5
@@ -85,4 +84,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +35,7 @@ from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from pointgs_stages.geometry.cameras import camera_centers, check_points, make_trajectory
-from pointgs_stages.cli import Progress, config_to_dict, run_stage
+from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import atomic_path, read_h5, write_h5
 
@@ -597,4 +596,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -27,7 +27,6 @@ depth ``sum w z / alpha`` where alpha >= ``depth_alpha_threshold`` (else 0) and 
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, run_stage
+from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.fit.model import GaussianModel
 from pointgs_stages.fit.views import check_cameras, check_in_front, make_camera
@@ -335,4 +334,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -20,13 +20,12 @@ CLI::
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages.cli import config_to_dict, run_stage
+from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import open_h5, read_h5, write_h5
 from pointgs_stages.ablation.vote import VoteConfig, collect_votes, fill_nearest, point_contributions, views_with_masks, vote_labels
@@ -108,4 +107,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -34,7 +34,6 @@ CLI::
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,7 +44,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from pointgs_stages.cli import Progress, config_to_dict, run_stage
+from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, write_h5
 from pointgs_stages.render import cameras_of_renders
@@ -439,4 +438,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pointgs_stages.geometry.cameras import check_points, intrinsics, look_at, resolve_up
-from pointgs_stages.cli import run_stage
+from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.evaluate import read_classes, read_gt
 from pointgs_stages.io import atomic_path, read_h5
@@ -496,4 +495,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

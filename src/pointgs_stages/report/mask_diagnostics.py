@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from pointgs_stages.cli import Progress, config_to_dict, run_stage
+from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.h5 import atomic_path, open_h5, read_h5
 from pointgs_stages.segment.masks_file import MaskFile
@@ -200,4 +199,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -14,12 +14,11 @@ import html
 import json
 import logging
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pointgs_stages.cli import run_stage
+from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS
 from pointgs_stages.io import atomic_path
@@ -174,4 +173,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

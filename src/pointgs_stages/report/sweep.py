@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from pointgs_stages.cli import run_stage
+from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.h5 import atomic_path
 
@@ -313,4 +313,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())
