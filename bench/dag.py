@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import re
 import resource
 import subprocess
 import sys
@@ -68,9 +69,30 @@ def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[st
             rows = list(csv.DictReader(fh, delimiter="\t"))
         if rows:  # the last row is the last run's measurement
             row = rows[-1]
-            found.append((rule, path, {key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
-                                       for key in ("s", "cpu_time", "max_rss")}))  # fmt: skip
+            values = {key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
+                      for key in ("s", "cpu_time", "max_rss")}  # fmt: skip
+            # the stage's own count (the whole process) where its log has one; else snakemake's sampled cpu_time
+            logged = logged_cpu(workdir / "logs" / dataset / path.relative_to(root).with_suffix(".log"))
+            values["cpu"] = values["cpu_time"] if logged is None else logged
+            values["sampled"] = float(logged is None)
+            found.append((rule, path, values))
     return found
+
+
+_DONE = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) s")
+
+
+def logged_cpu(log: Path) -> float | None:
+    """The process CPU seconds a stage's log ends with (``cli.run_stage``'s last line), or None."""
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines[-5:]):
+        match = _DONE.search(line)
+        if match:
+            return float(match.group(1))
+    return None
 
 
 def jobs_by_rule(benchmarks: list[tuple[str, Path, dict[str, float]]]) -> dict[str, list[dict[str, float]]]:
@@ -92,16 +114,22 @@ def input_points(workdir: Path, dataset: str) -> int:
 
 def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
           run_cpu: float | None = None) -> str:
-    lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'peak MB':>8}"]
+    lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'max/job':>8} {'peak MB':>8}"]
     total_cpu = total_wall = 0.0
-    for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu_time"] for r in kv[1])):
-        cpu = sum(r["cpu_time"] for r in rows)
+    any_sampled = False
+    for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu"] for r in kv[1])):
+        cpu = sum(r["cpu"] for r in rows)
         seconds = sum(r["s"] for r in rows)
         total_cpu += cpu
         total_wall += seconds
-        lines.append(f"{rule:<20} {len(rows):>5} {seconds:>9.1f} {cpu:>9.1f} {cpu / len(rows):>10.1f} "
+        sampled = any(r["sampled"] for r in rows)
+        any_sampled |= sampled
+        lines.append(f"{rule:<20} {len(rows):>5} {seconds:>9.1f} {cpu:>9.1f}{'*' if sampled else ' '}"
+                     f"{cpu / len(rows):>9.1f} {max(r['cpu'] for r in rows):>8.1f} "
                      f"{max(r['max_rss'] for r in rows):>8.0f}")  # fmt: skip
     lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
+    lines.append("CPU-s: user + system of each job's process as its log's last line states (start-up and imports"
+                 " included)" + ("; * snakemake's sampled cpu_time, for jobs whose log has none" if any_sampled else ""))
     lines.append(f"wall {wall:.1f} s ({wall / 60:.1f} min) on {cores} cores; busy {total_cpu / (cores * wall):.2f} "
                  f"(sum of CPU-s / (cores x wall)); ideal wall at full use {total_cpu / cores / 60:.1f} min")
     if run_cpu is not None:

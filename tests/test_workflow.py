@@ -271,6 +271,16 @@ def test_end_to_end_tiny(tiny_run):
     # every rule wrote its benchmark and log
     assert list((tiny_run / "benchmarks/tiny").rglob("*.tsv"))
     assert list((tiny_run / "logs/tiny").rglob("*.log"))
+    # and bench/dag.py reads each job's process CPU off its log's last line (not snakemake's sampled cpu_time)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_dag", REPO / "bench" / "dag.py")
+    bench_dag = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_dag)
+    jobs = bench_dag.jobs_by_rule(bench_dag.job_benchmarks(tiny_run, "tiny"))
+    assert {"fit", "distill", "group", "evaluate"} <= set(jobs)
+    for rule, rows in jobs.items():
+        assert all(not row["sampled"] and row["cpu"] > 0 for row in rows), rule
     # nothing half-written is left behind
     assert not list((tiny_run / "results").rglob("*.tmp"))
     # and a second run has nothing to do

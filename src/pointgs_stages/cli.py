@@ -136,6 +136,14 @@ def setup_logging(log_path: str | os.PathLike | None) -> None:
         root.addHandler(fileh)
 
 
+def process_cpu_s() -> float:
+    """User + system CPU seconds of this process so far, all its threads, start-up and imports included (what a
+    stage job costs the machine; Snakemake's benchmark ``cpu_time`` samples the job now and then and misses most of
+    a multi-threaded job's phases)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, in MiB."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -235,7 +243,10 @@ def run_stage(
         log.error("stage %s failed: %s", stage, exc)
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    log.info("stage %s done in %.1f s, peak RSS %.0f MiB", stage, time.perf_counter() - start, peak_rss_mb())
+    log.info(
+        "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB", stage, time.perf_counter() - start, process_cpu_s(),
+        peak_rss_mb(),
+    )  # fmt: skip
     return 0
 
 
