@@ -258,7 +258,11 @@ def exit_process(status: int) -> NoReturn:
     and 2.1 s when it ends this way, and a dataset's DAG runs ~8 such jobs per part. Every output was written to a
     temporary name and renamed and every file closed before ``main`` returned; what is left is flushing the log
     handlers and the standard streams. For the stages' ``__main__`` only: in-process callers (tests) use ``main``.
+    Under a profiler or tracer (``python -m cProfile -m pointgs_stages.fit``, coverage) the process exits the
+    ordinary way, so that they can write their results at exit.
     """
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(status)
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()
