@@ -277,10 +277,13 @@ def test_end_to_end_tiny(tiny_run):
     spec = importlib.util.spec_from_file_location("bench_dag", REPO / "bench" / "dag.py")
     bench_dag = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench_dag)
-    jobs = bench_dag.jobs_by_rule(bench_dag.job_benchmarks(tiny_run, "tiny"))
-    assert {"fit", "distill", "group", "evaluate"} <= set(jobs)
-    for rule, rows in jobs.items():
-        assert all(not row["sampled"] and row["cpu"] > 0 for row in rows), rule
+    measured = bench_dag.job_benchmarks(tiny_run, "tiny")
+    assert {"fit", "distill", "group", "evaluate"} <= {rule for rule, _, _ in measured}
+    for rule, path, row in measured:
+        if path.name == "figures.tsv":  # the figures.done collector is a shell echo, no stage process
+            assert row["sampled"]
+            continue
+        assert not row["sampled"] and row["cpu"] > 0, path
     # nothing half-written is left behind
     assert not list((tiny_run / "results").rglob("*.tmp"))
     # and a second run has nothing to do
