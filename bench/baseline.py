@@ -24,6 +24,7 @@ from sklearn.cluster import KMeans
 
 from pointgs_stages import baseline
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.superpoints import felzenszwalb_segments
 from pointgs_stages.datasets import S3DIS_CLASSES, read_scene
 from pointgs_stages.evaluate import evaluate_dataset
 
@@ -82,7 +83,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     # Compile the numba kernel outside the timed runs.
-    baseline.felzenszwalb_segments(3, np.array([[0, 1], [1, 2]]), np.array([0.1, 0.2]), 1.0, 1)
+    felzenszwalb_segments(3, np.array([[0, 1], [1, 2]]), np.array([0.1, 0.2]), 1.0, 1)
     if SHARED.is_dir():
         room = read_scene("s3dis", SHARED, ROOM, S3DIS_CLASSES)
         bench(f"real S3DIS {ROOM} (partial)", [(room.xyz.astype(np.float64), room.rgb, room.labels)], args.seeds,

@@ -140,7 +140,7 @@ def make_inputs(directory: Path, n_gaussians: int, n_views: int, size: int, seed
     grp_of = table["group"][part_of]
     for v in range(n_views):
         camera = splat.Camera(torch.from_numpy(w2cs[v]), torch.from_numpy(K), size, size)
-        pixel, gauss, weight = composite_view_weights(tensors, camera, backend, 1.0 / 255)
+        pixel, gauss, weight = composite_view_weights(tensors, camera, backend, 1.0 / 255, np.arange(size * size))
         top = np.full(size * size, -1, np.int64)
         best = np.zeros(size * size, np.float32)
         order = np.argsort(weight, kind="stable")  # heaviest written last

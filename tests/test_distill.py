@@ -546,3 +546,19 @@ def test_bad_config_key_is_refused(tmp_path, capsys):
         DistillConfig(pixels_per_iter=0)
     with pytest.raises(Exception, match="backend"):
         DistillConfig(backend="opengl")
+
+
+def test_bench_distill_runs_at_a_small_size():
+    """``bench/distill.py`` drives the stage through its public functions; a signature change there must not leave
+    the bench broken (it was, once: ``composite_view_weights`` gained its ``pixels`` argument)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "bench" / "distill.py"
+    done = subprocess.run(
+        [sys.executable, str(bench), "--gaussians", "3000", "--views", "8", "--iterations", "20", "--size", "64"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "seconds per iteration" in done.stdout
