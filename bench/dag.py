@@ -128,8 +128,9 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
                      f"{cpu / len(rows):>9.1f} {max(r['cpu'] for r in rows):>8.1f} "
                      f"{max(r['max_rss'] for r in rows):>8.0f}")  # fmt: skip
     lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
+    note = "; * snakemake's sampled cpu_time, for jobs whose log has none" if any_sampled else ""
     lines.append("CPU-s: user + system of each job's process as its log's last line states (start-up and imports"
-                 " included)" + ("; * snakemake's sampled cpu_time, for jobs whose log has none" if any_sampled else ""))
+                 " included)" + note)
     lines.append(f"wall {wall:.1f} s ({wall / 60:.1f} min) on {cores} cores; busy {total_cpu / (cores * wall):.2f} "
                  f"(sum of CPU-s / (cores x wall)); ideal wall at full use {total_cpu / cores / 60:.1f} min")
     if run_cpu is not None:

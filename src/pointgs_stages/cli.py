@@ -244,8 +244,8 @@ def run_stage(
         print(f"error: {exc}", file=sys.stderr)
         return 2
     log.info(
-        "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB", stage, time.perf_counter() - start, process_cpu_s(),
-        peak_rss_mb(),
+        "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB",
+        stage, time.perf_counter() - start, process_cpu_s(), peak_rss_mb(),
     )  # fmt: skip
     return 0
 

@@ -30,6 +30,7 @@ fi
 # installs, but not an editable install, and where PYTHONDONTWRITEBYTECODE is set (our CI image sets it) Python
 # never writes the .pyc itself: each job would compile those sources again (~0.2 s of a fit job's start). compileall
 # rewrites only stale files, ~0.1 s when none is.
-"$venv/bin/python" -m compileall -q src/pointgs_stages >/dev/null || echo "env.sh: could not byte-compile src/pointgs_stages" >&2
+"$venv/bin/python" -m compileall -q src/pointgs_stages >/dev/null \
+    || echo "env.sh: could not byte-compile src/pointgs_stages" >&2
 export PATH="$venv/bin:$PATH" VIRTUAL_ENV="$venv"
 exec "$@"
