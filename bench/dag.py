@@ -2,8 +2,10 @@
 
 Runs ``snakemake -j CORES`` on a dataset's PointGS, baseline and figures targets in a fresh working directory (cold: nothing
 cached but numba's on-disk kernel cache) and then reads the rules' benchmark TSVs (Snakemake's ``benchmark:``
-files: wall seconds, ``cpu_time``, ``max_rss`` per job). Prints one row per rule (jobs, wall-s summed over its jobs,
-CPU-s, CPU-s per job, peak RSS of one job) and the totals:
+files: wall seconds and ``max_rss`` per job) and each job's process CPU-s from its log's last line
+(``cli.logged_process_cpu``; Snakemake's sampled ``cpu_time``, marked ``*``, where a job's log has none). Prints one
+row per rule (jobs, wall-s summed over its jobs, CPU-s, CPU-s per job, the most of one job, peak RSS of one job)
+and the totals:
 
 - ``busy``: sum of the jobs' CPU-s / (cores x wall time of the run). 1.0 means both cores were working all the
   time; what is missing is idle time (serial phases inside two-thread jobs, one job at a time, start-up, scheduling).
@@ -21,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import re
 import resource
 import subprocess
 import sys
@@ -29,6 +30,8 @@ import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
+
+from pointgs_stages.cli import logged_process_cpu
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,27 +75,11 @@ def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[st
             values = {key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
                       for key in ("s", "cpu_time", "max_rss")}  # fmt: skip
             # the stage's own count (the whole process) where its log has one; else snakemake's sampled cpu_time
-            logged = logged_cpu(workdir / "logs" / dataset / path.relative_to(root).with_suffix(".log"))
+            logged = logged_process_cpu(workdir / "logs" / dataset / path.relative_to(root).with_suffix(".log"))
             values["cpu"] = values["cpu_time"] if logged is None else logged
             values["sampled"] = float(logged is None)
             found.append((rule, path, values))
     return found
-
-
-_DONE = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) s")
-
-
-def logged_cpu(log: Path) -> float | None:
-    """The process CPU seconds a stage's log ends with (``cli.run_stage``'s last line), or None."""
-    try:
-        lines = log.read_text().splitlines()
-    except OSError:
-        return None
-    for line in reversed(lines[-5:]):
-        match = _DONE.search(line)
-        if match:
-            return float(match.group(1))
-    return None
 
 
 def jobs_by_rule(benchmarks: list[tuple[str, Path, dict[str, float]]]) -> dict[str, list[dict[str, float]]]:

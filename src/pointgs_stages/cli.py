@@ -18,6 +18,7 @@ import dataclasses
 import json
 import logging
 import os
+import re
 import resource
 import sys
 import time
@@ -243,11 +244,27 @@ def run_stage(
         log.error("stage %s failed: %s", stage, exc)
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    log.info(
-        "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB",
-        stage, time.perf_counter() - start, process_cpu_s(), peak_rss_mb(),
-    )  # fmt: skip
+    log.info(DONE_LINE, stage, time.perf_counter() - start, process_cpu_s(), peak_rss_mb())
     return 0
+
+
+#: The last line of a stage's log when it succeeded; :func:`logged_process_cpu` reads it back.
+DONE_LINE = "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB"
+_DONE_PATTERN = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) s")
+
+
+def logged_process_cpu(log_path: str | os.PathLike) -> float | None:
+    """The process CPU-s a finished stage's log states on its last lines (``DONE_LINE``), or None (no such log or
+    line). ``bench/dag.py`` sums these per rule: Snakemake's benchmark ``cpu_time`` only samples a job."""
+    try:
+        lines = Path(log_path).read_text().splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines[-5:]):
+        match = _DONE_PATTERN.search(line)
+        if match:
+            return float(match.group(1))
+    return None
 
 
 def exit_process(status: int) -> NoReturn:
