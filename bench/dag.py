@@ -2,8 +2,8 @@
 
 Runs ``snakemake -j CORES`` on a dataset's PointGS, baseline and figures targets in a fresh working directory (cold: nothing
 cached but numba's on-disk kernel cache) and then reads the rules' benchmark TSVs (Snakemake's ``benchmark:``
-files: wall seconds and ``max_rss`` per job) and each job's process CPU-s from its log's last line
-(``cli.logged_process_cpu``; Snakemake's sampled ``cpu_time``, marked ``*``, where a job's log has none). Prints one
+files: wall seconds per job) and each job's process CPU-s and peak RSS from its log's last line (``cli.logged_usage``;
+Snakemake's sampled ``cpu_time`` and ``max_rss``, marked ``*``, where a job's log has none). Prints one
 row per rule (jobs, wall-s summed over its jobs, CPU-s, CPU-s per job, the most of one job, peak RSS of one job)
 and the totals:
 
@@ -31,7 +31,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from pointgs_stages.cli import logged_process_cpu
+from pointgs_stages.cli import logged_usage
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,7 +60,9 @@ def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> tupl
 
 
 def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[str, float]]]:
-    """``(rule, file, {s, cpu_time, max_rss})`` per job from ``benchmarks/<dataset>/<rule>/**.tsv``."""
+    """``(rule, file, {s, cpu_time, max_rss, cpu, peak, sampled})`` per job from ``benchmarks/<dataset>/<rule>/**.tsv``
+    and the job's log (``cpu`` and ``peak``: the log's own counts, or the sampled ``cpu_time`` and ``max_rss`` with
+    ``sampled`` 1 where it has none)."""
     root = workdir / "benchmarks" / dataset
     if not root.is_dir():
         sys.exit(f"{root}: no benchmarks (did the run write any?)")
@@ -74,9 +76,9 @@ def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[st
             row = rows[-1]
             values = {key: float(row[key]) if row.get(key) not in (None, "", "NA") else 0.0
                       for key in ("s", "cpu_time", "max_rss")}  # fmt: skip
-            # the stage's own count (the whole process) where its log has one; else snakemake's sampled cpu_time
-            logged = logged_process_cpu(workdir / "logs" / dataset / path.relative_to(root).with_suffix(".log"))
-            values["cpu"] = values["cpu_time"] if logged is None else logged
+            # the stage's own counts (the whole process) where its log has them; else snakemake's samples
+            logged = logged_usage(workdir / "logs" / dataset / path.relative_to(root).with_suffix(".log"))
+            values["cpu"], values["peak"] = (values["cpu_time"], values["max_rss"]) if logged is None else logged
             values["sampled"] = float(logged is None)
             found.append((rule, path, values))
     return found
@@ -113,11 +115,11 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
         any_sampled |= sampled
         lines.append(f"{rule:<20} {len(rows):>5} {seconds:>9.1f} {cpu:>9.1f}{'*' if sampled else ' '}"
                      f"{cpu / len(rows):>9.1f} {max(r['cpu'] for r in rows):>8.1f} "
-                     f"{max(r['max_rss'] for r in rows):>8.0f}")  # fmt: skip
+                     f"{max(r['peak'] for r in rows):>8.0f}")  # fmt: skip
     lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
-    note = "; * snakemake's sampled cpu_time, for jobs whose log has none" if any_sampled else ""
-    lines.append("CPU-s: user + system of each job's process as its log's last line states (start-up and imports"
-                 " included)" + note)
+    note = "; * snakemake's sampled cpu_time and max_rss, for jobs whose log has none" if any_sampled else ""
+    lines.append("CPU-s and peak MB: user + system CPU and peak RSS of each job's process as its log's last line states"
+                 " (start-up and imports included)" + note)
     lines.append(f"wall {wall:.1f} s ({wall / 60:.1f} min) on {cores} cores; busy {total_cpu / (cores * wall):.2f} "
                  f"(sum of CPU-s / (cores x wall)); ideal wall at full use {total_cpu / cores / 60:.1f} min")
     if run_cpu is not None:

@@ -144,10 +144,11 @@ def test_module_run_as_a_process_exits_with_the_stage_status(tmp_path):
     done = subprocess.run(command, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "stage partition done" in log.read_text().splitlines()[-1]
-    from pointgs_stages.cli import logged_process_cpu
+    from pointgs_stages.cli import logged_usage
 
-    assert logged_process_cpu(log) > 0  # the done line reads back (bench/dag.py sums these)
-    assert logged_process_cpu(tmp_path / "no.log") is None
+    cpu, peak = logged_usage(log)  # the done line reads back (bench/dag.py sums and takes the most of these)
+    assert cpu > 0 and peak > 10
+    assert logged_usage(tmp_path / "no.log") is None
     assert read_h5(parts, "partition")[0]["part_of_point"].shape == (5000,)
     missing = subprocess.run([*command[:4], str(tmp_path / "absent.h5"), *command[5:]], capture_output=True, text=True)
     assert missing.returncode == 2

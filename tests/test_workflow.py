@@ -138,6 +138,30 @@ def test_unknown_variant_key_is_refused(tmp_path):
 # ------------------------------------------------------------------ DAG
 
 
+def test_benchmark_sampling_interval_takes_effect(monkeypatch):
+    """common.smk samples benchmarked jobs every BENCHMARK_SAMPLE_S seconds by raising Snakemake's module constant
+    BENCHMARK_INTERVAL_SHORT (no option sets it). This fails when a Snakemake release drops the constant or stops
+    reading it when it schedules a job's next sample, which would silently bring back the 0.5-s sampling."""
+    import snakemake.benchmark as smk_benchmark
+
+    text = (REPO / "workflow" / "rules" / "common.smk").read_text()
+    seconds = float(re.search(r"^BENCHMARK_SAMPLE_S = ([0-9.]+)$", text, re.M).group(1))
+    assert seconds >= 1.0 and "_sample_benchmarks_every(BENCHMARK_SAMPLE_S)" in text
+    assert hasattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT")
+    monkeypatch.setattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT", seconds)
+
+    class Idle(smk_benchmark.ScheduledPeriodicTimer):
+        def work(self):
+            pass
+
+    timer = Idle(smk_benchmark.BENCHMARK_INTERVAL)
+    timer.start()  # samples once now, then arms the next sample
+    try:
+        assert timer._timer.interval == seconds
+    finally:
+        timer.cancel()
+
+
 def test_dry_run_plans_the_whole_dag(tmp_path):
     proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "results/tiny/baseline/miou.json")
     rules = planned_rules(proc)
@@ -271,7 +295,7 @@ def test_end_to_end_tiny(tiny_run):
     # every rule wrote its benchmark and log
     assert list((tiny_run / "benchmarks/tiny").rglob("*.tsv"))
     assert list((tiny_run / "logs/tiny").rglob("*.log"))
-    # and bench/dag.py reads each job's process CPU off its log's last line (not snakemake's sampled cpu_time)
+    # and bench/dag.py reads each job's process CPU and peak RSS off its log's last line (not snakemake's samples)
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("bench_dag", REPO / "bench" / "dag.py")
@@ -283,7 +307,7 @@ def test_end_to_end_tiny(tiny_run):
         if path.name == "figures.tsv":  # the figures.done collector is a shell echo, no stage process
             assert row["sampled"]
             continue
-        assert not row["sampled"] and row["cpu"] > 0, path
+        assert not row["sampled"] and row["cpu"] > 0 and row["peak"] > 10, path
     # nothing half-written is left behind
     assert not list((tiny_run / "results").rglob("*.tmp"))
     # and a second run has nothing to do

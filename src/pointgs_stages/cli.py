@@ -248,14 +248,16 @@ def run_stage(
     return 0
 
 
-#: The last line of a stage's log when it succeeded; :func:`logged_process_cpu` reads it back.
+#: The last line of a stage's log when it succeeded; :func:`logged_usage` reads it back.
 DONE_LINE = "stage %s done in %.1f s, process CPU %.1f s, peak RSS %.0f MiB"
-_DONE_PATTERN = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) s")
+_DONE_PATTERN = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) s, peak RSS ([0-9.]+) MiB")
 
 
-def logged_process_cpu(log_path: str | os.PathLike) -> float | None:
-    """The process CPU-s a finished stage's log states on its last lines (``DONE_LINE``), or None (no such log or
-    line). ``bench/dag.py`` sums these per rule: Snakemake's benchmark ``cpu_time`` only samples a job."""
+def logged_usage(log_path: str | os.PathLike) -> tuple[float, float] | None:
+    """``(process CPU-s, peak RSS MiB)`` that a finished stage's log states on its last lines (``DONE_LINE``), or
+    None (no such log or line). ``bench/dag.py`` sums and takes the most of these per rule: Snakemake's benchmark
+    ``cpu_time`` and ``max_rss`` only sample a job (every ``BENCHMARK_SAMPLE_S`` seconds, workflow/rules/common.smk).
+    """
     try:
         lines = Path(log_path).read_text().splitlines()
     except OSError:
@@ -263,7 +265,7 @@ def logged_process_cpu(log_path: str | os.PathLike) -> float | None:
     for line in reversed(lines[-5:]):
         match = _DONE_PATTERN.search(line)
         if match:
-            return float(match.group(1))
+            return float(match.group(1)), float(match.group(2))
     return None
 
 

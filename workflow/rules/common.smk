@@ -25,6 +25,25 @@ from pointgs_stages.provenance import module_hash
 # libyaml's loader where PyYAML has it: the same documents, ~5x faster to read than the pure-Python one
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
+# How often Snakemake samples a benchmarked job. It samples every 0.5 s for a job's first 15 s, then every 30 s
+# (snakemake.benchmark's BENCHMARK_INTERVAL_SHORT and BENCHMARK_INTERVAL; no option sets them, snakemake issue
+# #851). Each sample reads /proc/<pid>/smaps_rollup of every process of the job. For a job that has loaded torch
+# that costs ~12 ms of CPU, paid in Snakemake's own process on the cores the jobs share. On the ScanNet sample it
+# came to ~15 of Snakemake's ~29 CPU-s, against ~710 CPU-s for all the jobs. Every stage's log ends with the
+# process's exact CPU-s and peak RSS (pointgs_stages.cli.DONE_LINE; bench/dag.py reads those). So the benchmark files
+# keep their exact wall time `s`, and their sampled columns are taken every BENCHMARK_SAMPLE_S seconds.
+BENCHMARK_SAMPLE_S = 5.0
+
+
+def _sample_benchmarks_every(seconds):
+    import snakemake.benchmark as smk_benchmark
+
+    if hasattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT"):
+        smk_benchmark.BENCHMARK_INTERVAL_SHORT = max(smk_benchmark.BENCHMARK_INTERVAL_SHORT, seconds)
+
+
+_sample_benchmarks_every(BENCHMARK_SAMPLE_S)
+
 # The stages in data-flow order, each with the stages its artifacts are computed from (direct inputs; the rest
 # follows transitively). The order is that of a variant's overrides in its directory name. An override
 # of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
