@@ -204,3 +204,27 @@ def test_import_scan_sees_nested_and_relative_imports(tmp_path):
     # an edit of the file is seen (the parse is memoised per content stamp)
     source.write_text("import pointgs_stages.errors\n# longer than before, so the size stamp changes too\n")
     assert provenance._imports(source, "pointgs_stages.probe") == {"pointgs_stages.errors"}
+
+
+# Stage modules whose jobs never use torch: importing them must not import it (1.4-2 CPU-s per job; the demo's DAG
+# runs ~50 such jobs). The geometric baseline imports the learned grouping, and with it torch, only when its
+# grouping is "learned".
+TORCH_FREE_STAGES = (
+    "ingest", "partition", "project", "segment", "cluster", "align", "transfer", "evaluate",
+    "baseline", "group.config", "report.figures", "report.metrics_table",
+)  # fmt: skip
+
+
+def test_stages_that_do_not_use_torch_do_not_import_it():
+    import subprocess
+    import sys
+
+    script = (
+        "import importlib, sys\n"
+        f"for name in {TORCH_FREE_STAGES!r}:\n"
+        "    importlib.import_module('pointgs_stages.' + name)\n"
+        "    if 'torch' in sys.modules:\n"
+        "        sys.exit('importing pointgs_stages.' + name + ' imported torch')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -44,7 +44,7 @@ from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.superpoints import SceneGeometry, SuperpointParams, scene_superpoints
 from pointgs_stages.io import write_h5
 from pointgs_stages.io.points import read_points
-from pointgs_stages.group.learned import LearnedConfig, learned_grouping, scene_voxels
+from pointgs_stages.group.config import LearnedConfig
 
 log = logging.getLogger("pointgs.baseline")
 
@@ -187,6 +187,8 @@ def segment_dataset(
     if not scenes:
         raise ValueError("no scene given")
     learned = config.grouping == "learned"
+    if learned:  # torch only for the learned grouping (the default descriptors grouping runs without it)
+        from pointgs_stages.group.learned import learned_grouping, scene_voxels
     with_features = not learned or config.learned.descriptor_weight > 0
     geometries, features, sizes, voxels = [], [], [], []
     groups: list[str] = []

@@ -62,8 +62,8 @@ from __future__ import annotations
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -72,104 +72,10 @@ from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.kmeans import kmeans
-from pointgs_stages.errors import ConfigError
+from pointgs_stages.group.config import LearnedConfig
 from pointgs_stages.optim import Adam
 
 log = logging.getLogger("pointgs.group")
-
-
-@dataclass
-class LearnedConfig:
-    """Parameters of the learned grouping (``group.learned``; the baseline's learned grouping uses the same).
-
-    Attributes:
-        rounds: pseudo-label rounds (k-means of the segment features, then training on the primitives).
-        steps_per_round: Adam steps per round.
-        primitives_per_class: pseudo-classes per dataset class in each round (P = this * K): more than K, so that
-            a round's k-means need not merge two classes yet (GrowSP clusters into 300 primitives for 20 classes).
-        hidden: width of the network's layers.
-        embedding_dim: size of the learned (unit-length) feature per voxel.
-        input_scales: grid cell edges (metres) of the input context statistics.
-        pool_scales: grid cell edges (metres) the network mean-pools its hidden features over.
-        learning_rate: Adam step size.
-        temperature: of the cosine classifier's logits.
-        max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
-            embedded for the clustering. 10000 (about a fifth of a 100k-point room's 5 cm voxels) trains in a third
-            of the time of 30000 and varied less from seed to seed: over group seeds 0-4 on the same segments,
-            demo 59.46 +- 0.74 mIoU against 58.74 +- 1.64 with 30000, ScanNet sample 28.51 +- 0.66 against
-            29.47 +- 1.69; over the whole pipeline's seeds 0-2, demo 57.23 +- 1.23 against 56.91 +- 3.73 and
-            ScanNet sample 29.20 +- 1.39 against 28.72 +- 3.97.
-        scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
-        input_weight: weight of the standardised input statistics beside the learned features in the final
-            k-means (0 clusters the learned features alone).
-        descriptor_weight: weight of the calling stage's handcrafted segment descriptors beside the learned
-            features in the final k-means (0: none; the descriptors are computed only when it is above 0).
-        network_colour: whether the network sees the colour inputs. Without them it learns from geometry alone,
-            and colour enters the grouping only through the segments' input statistics (``input_weight``).
-        kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
-        round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
-            the best optimum (the network only learns which superpoints are alike); on the ScanNet sample a
-            round's 10 restarts over its 1,594 superpoints into 60 primitives take 0.1-0.3 s.
-        train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
-            :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
-            ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
-            for it the two are the same.
-        ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
-            side (each round's network after its training, the blocks over the square root of the rounds, so
-            together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
-            False (the default) clusters the last round's alone. Measured on the same segments over group seeds
-            0-2, it helped on the demo (60.15 +- 0.14 mIoU against 58.31 +- 2.16) and hurt on the real ScanNet
-            sample (30.89 / 27.40 / 23.18 against 30.58 / 30.46 / 26.82 with the last round alone), so it stays
-            off: a change of the grouping must hold on real scans.
-        networks: independently trained networks (each its own initialisation, training samples and pseudo-label
-            k-means; the first seeded as a single network is) whose final features the last k-means clusters side
-            by side, each block over the square root of their count: an ensemble that averages out the training's
-            seed-to-seed variance. The cost grows linearly with it. Three networks of 10000 voxels came within 0.4
-            mIoU of one on the demo and the ScanNet sample, with about the same spread, at three times the time,
-            so the default is one.
-    """
-
-    rounds: int = 3
-    steps_per_round: int = 100
-    primitives_per_class: int = 3
-    hidden: int = 64
-    embedding_dim: int = 32
-    input_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
-    pool_scales: list = field(default_factory=lambda: [0.3, 1.0])
-    learning_rate: float = 3e-3
-    temperature: float = 1.0
-    max_train_voxels: int = 10000
-    scenes_per_step: int = 8
-    input_weight: float = 1.0
-    descriptor_weight: float = 0.0
-    network_colour: bool = False
-    kmeans_init: int = 1000
-    round_kmeans_init: int = 10
-    train_on: Literal["superpoints", "segments"] = "superpoints"
-    ensemble_rounds: bool = False
-    networks: int = 1
-
-    def __post_init__(self) -> None:
-        for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
-                     "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init", "networks"):  # fmt: skip
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
-        for name in ("input_scales", "pool_scales"):
-            value = getattr(self, name)
-            if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in value):
-                raise ConfigError(f"config key group.learned.{name} must be lengths > 0, got {value!r}")
-        if self.learning_rate <= 0 or self.temperature <= 0:
-            raise ConfigError("config keys group.learned.learning_rate and group.learned.temperature must be > 0")
-        for name in ("input_weight", "descriptor_weight"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
-        if not isinstance(self.ensemble_rounds, bool):
-            raise ConfigError(
-                f"config key group.learned.ensemble_rounds must be true or false, got {self.ensemble_rounds!r}"
-            )
-        if self.train_on not in ("superpoints", "segments"):
-            raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 
 
 @dataclass
