@@ -41,6 +41,17 @@ def run_snakemake(workdir: Path, *args: str, check: bool = True, timeout: int = 
 TINY_TARGETS = ("results/tiny/miou.json", "results/tiny/baseline/miou.json")
 
 
+def rule_memory_mb() -> dict[str, int]:
+    """MEM_MB of workflow/rules/common.smk: the MB each rule's jobs ask for on their first attempt."""
+    import ast
+
+    tree = ast.parse((REPO / "workflow" / "rules" / "common.smk").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["MEM_MB"]:
+            return ast.literal_eval(node.value)
+    raise AssertionError("workflow/rules/common.smk defines no MEM_MB")
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory) -> Path:
     """The whole tiny DAG (PointGS and the baseline), run locally once per session."""

@@ -158,6 +158,7 @@ def cluster_profile(root: Path) -> Path:
         profile = yaml.safe_load(fh)
     assert profile["executor"] == "slurm" and profile["slurm-status-command"] == "squeue"
     assert "slurm_account" in profile["default-resources"], "the profile should show where the account goes"
+    assert "cpus_per_task" not in profile["default-resources"], "cpus_per_task would override every rule's threads"
     # no accounting here, so no account either
     profile["default-resources"] = {"slurm_partition": "debug", "mem_mb": 3000, "runtime": 30}
     for rule, resources in profile["set-resources"].items():

@@ -10,13 +10,17 @@ passed without running.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from conftest import TINY_TARGETS
+import yaml
+from conftest import REPO, TINY_TARGETS, rule_memory_mb
+
+PROFILE = REPO / "workflow" / "profiles" / "slurm" / "config.yaml"
 
 pytestmark = [pytest.mark.slurm, pytest.mark.slow]
 
@@ -26,6 +30,13 @@ def _h5_arrays(path: Path) -> dict[str, np.ndarray]:
     with h5py.File(path, "r") as fh:
         fh.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
     return out
+
+
+def _field(job: str, name: str) -> str:
+    """A field of one `scontrol show job -o` line."""
+    match = re.search(rf"\b{name}=(\S+)", job)
+    assert match, (name, job)
+    return match.group(1)
 
 
 def test_tiny_dag_through_slurm_matches_local_run(slurm_run, tiny_run):
@@ -44,6 +55,18 @@ def test_tiny_dag_through_slurm_matches_local_run(slurm_run, tiny_run):
     assert all("gpu" in job.split("Comment=")[0] + job.split("Comment=")[-1].split(" ", 1)[-1] for job in fit_jobs), (
         fit_jobs
     )
+    # each job asked for its rule's threads as CPUs (the profile sets no cpus_per_task, which would override them) and
+    # for its rule's memory: MEM_MB, or the profile's set-resources for the GPU jobs
+    gpu_memory = {rule: res["mem_mb"] for rule, res in yaml.safe_load(PROFILE.read_text())["set-resources"].items()}
+    memory, seen = rule_memory_mb(), set()
+    for job in jobs:
+        rule = re.search(r"\brule_(\w+?)_wildcards", job) or re.search(r"\brule_(\w+)", job)
+        assert rule, job
+        rule = rule.group(1)
+        seen.add(rule)
+        assert _field(job, "NumCPUs") == ("2" if rule == "group" else "1"), job
+        assert _field(job, "MinMemoryNode") == f"{gpu_memory.get(rule, memory[rule])}M", job
+    assert {"fit", "distill", "cluster", "group"} <= seen, seen
     for target in TINY_TARGETS:
         local = json.loads((tiny_run / target).read_text())
         remote = json.loads((workdir / target).read_text())

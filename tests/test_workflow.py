@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import run_snakemake
+from conftest import rule_memory_mb, run_snakemake
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -308,6 +308,9 @@ def test_end_to_end_tiny(tiny_run):
             assert row["sampled"]
             continue
         assert not row["sampled"] and row["cpu"] > 0 and row["peak"] > 10, path
+        # what the rule asks for (MEM_MB: about twice the peaks measured) holds twice this job's peak
+        budget = rule_memory_mb()["figures_scene" if rule == "figures" else rule]
+        assert 2 * row["peak"] * 1.048576 <= budget, (path, row["peak"], budget)  # MiB against MB
     # nothing half-written is left behind
     assert not list((tiny_run / "results").rglob("*.tmp"))
     # and a second run has nothing to do

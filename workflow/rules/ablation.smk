@@ -77,7 +77,7 @@ rule ablation:
         "benchmarks/{ds}/ablation.tsv"
     threads: 1
     resources:
-        mem_mb=1000,
+        mem_mb=memory_mb("ablation"),
         runtime=5,
     shell:
         "{PY}.report.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
@@ -101,7 +101,7 @@ rule segment_views:
         bench_path("segment_views", per_part=True)
     threads: 2
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("segment_views"),
         runtime=30,
     shell:
         "{PY}.segment --renders {input.views} --masks {output.masks} --contact-sheet {output.sheet}"
@@ -134,7 +134,7 @@ rule project_labels:
         bench_path("project_labels")
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("project_labels"),
         runtime=20,
     # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
@@ -157,7 +157,7 @@ rule group_projection:
         "benchmarks/{ds}/group_projection.tsv"
     threads: 2
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("group_projection"),
         runtime=30,
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
@@ -188,7 +188,7 @@ rule evaluate_projection:
         "benchmarks/{ds}/evaluate_projection.tsv"
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("evaluate_projection"),
         runtime=10,
     shell:
         EVALUATE_SHELL

@@ -22,7 +22,7 @@ rule align:
     priority: PRIORITY["align"]
     threads: PART_THREADS
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("align"),
         runtime=20,
     shell:
         "{PY}.align --gaussians {input.gaussians} --points {input.points} --parts {input.parts} --part {wildcards.p}"
@@ -61,7 +61,7 @@ rule transfer:
     priority: PRIORITY["transfer"]
     threads: PART_THREADS
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("transfer"),
         runtime=20,
     # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
     shell:

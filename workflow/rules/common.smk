@@ -378,6 +378,30 @@ PRIORITY = {
     "transfer": 50, "group": 47, "baseline": 18, "evaluate": 3, "evaluate_baseline": 3,
 }  # fmt: skip
 
+# Memory a job asks for, in MB (the `mem_mb` resource: Slurm's --mem; locally only with `--resources mem_mb=N`),
+# times the attempt, so that a retry after running out asks for twice as much (the Slurm profile retries once).
+# About twice the largest peak RSS the stages' logs state in cold runs of the demo and the ScanNet sample: project
+# 447, fit 781, render 656, segment 321, distill 957, cluster 215, align 465, transfer 335, group 1002 MiB (three
+# scans), and at the sizes of the benches: distill 970 MiB at 100k Gaussians (bench/distill.py, fit's max_gaussians),
+# align and transfer 1,190 MiB for 1M points and 300k Gaussians in one process (bench/align.py). The Gaussian
+# stages (fit, render, segment, distill, cluster) are bounded by fit's caps on the Gaussians and by the views'
+# count and size; project, align and transfer grow with a part's or a scene's raw points, and ingest, partition
+# and the dataset-level rules with data sizes no run here measured, so they keep wider budgets. A CUDA process
+# holds more host memory: the Slurm profile's set-resources asks for more for the GPU jobs.
+MEM_MB = {
+    "synthesize": 2000, "ingest": 4000, "partition": 4000, "project": 2000, "fit": 2000, "render": 2000,
+    "segment": 1000, "mask_diagnostics": 4000, "distill": 2500, "cluster": 1000, "align": 2000, "transfer": 4000,
+    "group": 8000, "baseline": 8000, "evaluate": 4000, "evaluate_baseline": 4000, "figures_scene": 4000,
+    "metrics_table": 1000, "figures": 500, "sweep": 1000, "seed_spread": 500, "ablation": 1000,
+    "segment_views": 1000, "project_labels": 4000, "group_projection": 8000, "evaluate_projection": 4000,
+}  # fmt: skip
+
+
+def memory_mb(rule):
+    """The `mem_mb` resource of a rule's jobs: MEM_MB[rule] on the first attempt, twice that on a retry."""
+    base = MEM_MB[rule]
+    return lambda wildcards, attempt: base * attempt
+
 
 def cli_flags(files, names):
     """' --name PATH [PATH ...]' for each of `names` present in a job's input or output (a params function's value).

@@ -20,7 +20,7 @@ rule distill:
     priority: PRIORITY["distill"]
     threads: PART_THREADS
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("distill"),
         runtime=60,
         gpu=lambda w: gpu_resource(w.ds, "distill"),
     shell:
@@ -67,7 +67,7 @@ rule cluster:
     priority: PRIORITY["cluster"]
     threads: PART_THREADS
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("cluster"),
         runtime=30,
     shell:
         "{PY}.{params.module} {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
@@ -98,7 +98,7 @@ rule group:
     priority: PRIORITY["group"]
     threads: 2
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("group"),
         runtime=30,
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"

@@ -36,7 +36,7 @@ rule evaluate:
     priority: PRIORITY["evaluate"]
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("evaluate"),
         runtime=10,
     shell:
         EVALUATE_SHELL
@@ -59,7 +59,7 @@ rule baseline:
     priority: PRIORITY["baseline"]
     threads: 1
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("baseline"),
         runtime=30,
     shell:
         "{PY}.baseline --points {input.points} --classes {output.classes} --model {output.model}"
@@ -91,7 +91,7 @@ rule evaluate_baseline:
     priority: PRIORITY["evaluate_baseline"]
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("evaluate_baseline"),
         runtime=10,
     shell:
         EVALUATE_SHELL

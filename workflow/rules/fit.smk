@@ -21,7 +21,7 @@ rule fit:
     priority: PRIORITY["fit"]
     threads: PART_THREADS
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("fit"),
         runtime=120,
         gpu=lambda w: gpu_resource(w.ds, "fit"),
     shell:
@@ -65,7 +65,7 @@ rule render:
     priority: PRIORITY["render"]
     threads: PART_THREADS
     resources:
-        mem_mb=8000,
+        mem_mb=memory_mb("render"),
         runtime=30,
         gpu=lambda w: gpu_resource(w.ds, "render"),
     shell:

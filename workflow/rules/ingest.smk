@@ -13,7 +13,7 @@ rule synthesize:
         "benchmarks/{ds}/synthesize.tsv"
     threads: 1
     resources:
-        mem_mb=2000,
+        mem_mb=memory_mb("synthesize"),
         runtime=10,
     shell:
         "{PY}.datasets.synthetic --manifest {output.manifest} --config {params.cfg:q} --log {log}"
@@ -49,7 +49,7 @@ rule ingest:
         ds=r"[^/~]+",
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("ingest"),
         runtime=20,
     shell:
         "{PY}.ingest --points {output.points} --gt {output.gt} --scene {wildcards.sc} --config {params.cfg:q}"

@@ -23,7 +23,7 @@ checkpoint partition:
         bench_path("partition")
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("partition"),
         runtime=10,
     shell:
         "{PY}.partition --points {input.points} --parts {output.parts} --config {params.cfg:q} --log {log}"
@@ -55,7 +55,7 @@ rule project:
     # demo room when projections took both cores: p1's projection waited for p0's fit, then p1 fitted alone)
     priority: 1
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("project"),
         runtime=20,
     shell:
         "{PY}.project --points {input.points} --parts {input.parts} --part {wildcards.p} --views {output.views}"

@@ -44,7 +44,7 @@ rule figures_scene:
         "benchmarks/{ds}/figures/{method}/{sc}.tsv"
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("figures_scene"),
         runtime=10,
     shell:
         "{PY}.report.figures --points {input.points} --gt {input.gt} --classes {input.classes} --metrics {input.metrics}"
@@ -85,7 +85,7 @@ rule metrics_table:
         "benchmarks/{ds}/metrics_table.tsv"
     threads: 1
     resources:
-        mem_mb=1000,
+        mem_mb=memory_mb("metrics_table"),
         runtime=5,
     shell:
         "{PY}.report.metrics_table --metrics {input.metrics} --baseline {input.baseline} {params.fit_flags}"
@@ -120,7 +120,7 @@ rule figures:
         "benchmarks/{ds}/figures.tsv"
     threads: 1
     resources:
-        mem_mb=500,
+        mem_mb=memory_mb("figures"),
         runtime=1,
     shell:
         "echo 'report items of {wildcards.ds}: {input}' > {log}"

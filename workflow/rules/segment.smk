@@ -23,7 +23,7 @@ rule segment:
     priority: PRIORITY["segment"]
     threads: PART_THREADS
     resources:
-        mem_mb=6000,
+        mem_mb=memory_mb("segment"),
         runtime=30,
     shell:
         "{PY}.segment --renders {input.renders} --masks {output.masks} --contact-sheet {output.sheet}"
@@ -46,7 +46,7 @@ rule mask_diagnostics:
         bench_path("mask_diagnostics", per_part=True)
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=memory_mb("mask_diagnostics"),
         runtime=10,
     shell:
         "{PY}.report.mask_diagnostics --masks {input.masks} --views {input.views} --gt {input.gt}"

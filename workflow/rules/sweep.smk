@@ -128,7 +128,7 @@ rule sweep:
         "benchmarks/{ds}/sweep/{name}.tsv"
     threads: 1
     resources:
-        mem_mb=1000,
+        mem_mb=memory_mb("sweep"),
         runtime=5,
     shell:
         "{PY}.report.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
@@ -152,7 +152,7 @@ rule seed_spread:
         "benchmarks/{ds}/sweep/seed_spread.tsv"
     threads: 1
     resources:
-        mem_mb=500,
+        mem_mb=memory_mb("seed_spread"),
         runtime=5,
     shell:
         "{PY}.report.sweep spread --tables {input.tables} --spread {output.spread} --config {params.cfg:q} --log {log}"

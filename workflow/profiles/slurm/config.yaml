@@ -9,20 +9,27 @@ rerun-incomplete: true
 show-failed-logs: true
 # Clusters without Slurm accounting (no sacct) must poll squeue; keep MinJobAge well above the poll interval.
 slurm-status-command: squeue
+# Each job asks for its rule's threads as CPUs (1 for the per-part and per-scene jobs, 2 for the learned grouping)
+# and its rule's mem_mb (MEM_MB in workflow/rules/common.smk: about twice the measured peak, doubled on the retry),
+# so a node holds as many jobs as it has cores. No cpus_per_task here: it would override every rule's threads.
 default-resources:
   slurm_partition: "<partition>"
   slurm_account: "<account>"
-  mem_mb: 4000
+  mem_mb: 1000
   runtime: 30
-  cpus_per_task: 2
-# The Gaussian stages run their CUDA backend (gsplat) where a GPU is allocated: ask for one per job.
+# The Gaussian stages run their CUDA backend (gsplat) where a GPU is allocated: ask for one per job, and host memory
+# for the CUDA libraries on top of the CPU path's ~1 GB. On a cluster without GPUs delete this block: the stages then
+# run on the CPU within their rules' mem_mb.
 set-resources:
   fit:
     gpu: 1
+    mem_mb: 8000
     slurm_partition: "<gpu-partition>"
   render:
     gpu: 1
+    mem_mb: 8000
     slurm_partition: "<gpu-partition>"
   distill:
     gpu: 1
+    mem_mb: 8000
     slurm_partition: "<gpu-partition>"
