@@ -35,6 +35,8 @@ DAEMONS = ("munged", "slurmctld", "slurmd", "sbatch", "squeue", "setpriv")
 MUNGE_KEY = Path("/etc/munge/munge.key")
 SLURM_CONF = Path("/etc/slurm/slurm.conf")
 GRES_CONF = Path("/etc/slurm/gres.conf")
+# the Slurm profile the workflow ships
+SHIPPED_PROFILE = REPO / "workflow" / "profiles" / "slurm" / "config.yaml"
 # The executor plugin's first status check comes this many seconds after a submission (and after each check that
 # saw a job finish); each check that sees none finish waits 10 s longer than the last. The plugin's default, 40 s,
 # suits hour-long jobs; our jobs take ~12-20 s (mostly the jobstep's snakemake and the stage's imports), so with 5 s
@@ -154,7 +156,7 @@ PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP
 
 def cluster_profile(root: Path) -> Path:
     """The shipped slurm profile with its placeholders filled in for the test cluster."""
-    with open(REPO / "workflow" / "profiles" / "slurm" / "config.yaml") as fh:
+    with open(SHIPPED_PROFILE) as fh:
         profile = yaml.safe_load(fh)
     assert profile["executor"] == "slurm" and profile["slurm-status-command"] == "squeue"
     assert "slurm_account" in profile["default-resources"], "the profile should show where the account goes"

@@ -18,9 +18,8 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO, TINY_TARGETS, rule_memory_mb
-
-PROFILE = REPO / "workflow" / "profiles" / "slurm" / "config.yaml"
+from conftest import TINY_TARGETS, rule_memory_mb
+from slurm_cluster import SHIPPED_PROFILE
 
 pytestmark = [pytest.mark.slurm, pytest.mark.slow]
 
@@ -57,7 +56,8 @@ def test_tiny_dag_through_slurm_matches_local_run(slurm_run, tiny_run):
     )
     # each job asked for its rule's threads as CPUs (the profile sets no cpus_per_task, which would override them) and
     # for its rule's memory: MEM_MB, or the profile's set-resources for the GPU jobs
-    gpu_memory = {rule: res["mem_mb"] for rule, res in yaml.safe_load(PROFILE.read_text())["set-resources"].items()}
+    shipped = yaml.safe_load(SHIPPED_PROFILE.read_text())
+    gpu_memory = {rule: res["mem_mb"] for rule, res in shipped["set-resources"].items()}
     memory, seen = rule_memory_mb(), set()
     for job in jobs:
         rule = re.search(r"\brule_(\w+?)_wildcards", job) or re.search(r"\brule_(\w+)", job)
