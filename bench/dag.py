@@ -10,6 +10,10 @@ and the totals:
 - ``busy``: sum of the jobs' CPU-s / (cores x wall time of the run). 1.0 means both cores were working all the
   time; what is missing is idle time (serial phases inside two-thread jobs, one job at a time, start-up, scheduling).
 - ``CPU-s / 100k points``: the run's CPU-s per 100,000 input points, the unit a user can scale with.
+- ``machine speed``: ``bench/probe.py`` (the hot kernels on fixed inputs, one thread) just before and just after the
+  run, 1.00 being the reference VM; CPU-s x speed estimates the run's CPU-s at the reference speed. The 2-core VMs
+  change speed within minutes (the probe alone reads 0.9-1.16 over ten minutes), so the two readings bracket the
+  run rather than measure it: compare code by running both versions in turn, in both orders.
 
 With ``--summarise DIR`` it only reads a finished run's benchmarks (e.g. the repository's own ``results``), with the
 wall time taken from the earliest job start to the latest job end of its benchmark files when not given.
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import resource
 import subprocess
 import sys
@@ -101,8 +106,17 @@ def input_points(workdir: Path, dataset: str) -> int:
     return total
 
 
+def machine_speed() -> float:
+    """bench/probe.py's speed (1.00: the reference VM), in its own process as a stage job runs."""
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / "probe.py"), "--json"], capture_output=True,
+                          text=True, cwd=REPO)  # fmt: skip
+    if proc.returncode != 0:
+        sys.exit(f"bench/probe.py failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+    return float(json.loads(proc.stdout.strip().splitlines()[-1])["speed"])
+
+
 def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
-          run_cpu: float | None = None) -> str:
+          run_cpu: float | None = None, speeds: list[float] | None = None) -> str:
     lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'max/job':>8} {'peak MB':>8}"]
     total_cpu = total_wall = 0.0
     any_sampled = False
@@ -129,6 +143,12 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
     if points:
         lines.append(f"{points} input points: {total_cpu / points * 1e5:.0f} CPU-s and "
                      f"{wall / points * 1e5 / 60:.2f} min wall per 100k points")
+    if speeds:
+        speed = sum(speeds) / len(speeds)
+        readings = " before, ".join(f"{v:.2f}" for v in speeds) + (" after" if len(speeds) > 1 else "")
+        per_points = f" ({total_cpu * speed / points * 1e5:.0f} per 100k points)" if points else ""
+        lines.append(f"machine speed (bench/probe.py, 1.00 = the reference VM): {readings}; at the reference speed "
+                     f"~{total_cpu * speed:.0f} CPU-s{per_points}")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -148,17 +168,21 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, help="run here instead of a fresh temporary directory")
     parser.add_argument("--summarise", type=Path, help="only read the benchmarks of a finished run in this folder")
     parser.add_argument("--wall", type=float, help="with --summarise: the run's wall seconds")
+    parser.add_argument("--no-probe", action="store_true", help="skip bench/probe.py before and after the run")
     args = parser.parse_args()
+    speeds: list[float] = []
     if args.summarise:
         workdir = args.summarise
     else:
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
+        speeds += [] if args.no_probe else [machine_speed()]
         print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
         args.wall, run_cpu = run_cold(args.dataset, args.cores, workdir, args.config)
+        speeds += [] if args.no_probe else [machine_speed()]
     benchmarks = job_benchmarks(workdir, args.dataset)
     wall = args.wall or wall_from_benchmarks(benchmarks)
     print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset),
-                None if args.summarise else run_cpu))  # fmt: skip
+                None if args.summarise else run_cpu, speeds))  # fmt: skip
 
 
 if __name__ == "__main__":
