@@ -21,14 +21,25 @@ wall time taken from the earliest job start to the latest job end of its benchma
     .venv/bin/python bench/dag.py --dataset demo                      # cold run of the README's main job
     .venv/bin/python bench/dag.py --dataset scannet_sample --config scannet_sample_root=../shared/data/scannet_sample
     .venv/bin/python bench/dag.py --dataset demo --summarise . --wall 1540
+    .venv/bin/python bench/dag.py --dataset scannet_sample --config ... --against main --pairs 2
+
+With ``--against REV`` it compares the working tree's code with git revision REV side by side, the way a speed
+claim on this machine has to be made: REV is checked out in a temporary worktree, each code first runs the tiny
+dataset once (numba compiles a fresh checkout's kernels into its own cache), then the cold runs alternate, REV and
+the working tree, then the working tree and REV (``--pairs``), so neither code always runs first while the
+machine drifts. Every run's table is printed, then one row per rule with each code's CPU-s per run and the ratio
+of their sums, the walls and probe readings per run, and whether the results (PointGS and baseline mIoU) agree.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import csv
 import json
+import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -41,22 +52,30 @@ from pointgs_stages.cli import logged_usage
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_cold(dataset: str, cores: int, workdir: Path, config: list[str]) -> tuple[float, float]:
+def code_env(code: Path) -> dict[str, str]:
+    """The environment in which snakemake and its jobs import the package of the checkout ``code`` (PYTHONPATH comes
+    before the editable install's path entry)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code / "src"), os.environ.get("PYTHONPATH")]))}
+
+
+def run_cold(dataset: str, cores: int, workdir: Path, config: list[str], code: Path = REPO) -> tuple[float, float]:
     """Runs the dataset's PointGS, baseline and figures targets in ``workdir`` (what ``snakemake -j2`` runs for the
-    default dataset); returns the wall seconds and the CPU seconds of snakemake and all its jobs (rusage)."""
+    default dataset) with the Snakefile and package of the checkout ``code``; returns the wall seconds and the CPU
+    seconds of snakemake and all its jobs (rusage)."""
     targets = [f"results/{dataset}/miou.json", f"results/{dataset}/baseline/miou.json",
                f"results/{dataset}/figures.done"]  # fmt: skip
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(workdir), "-j", str(cores),
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(code / "Snakefile"), "-d", str(workdir), "-j", str(cores),
            *targets]  # fmt: skip
     if config:
         cmd += ["--config", *config]
     # the package's byte code up to date, as workflow/scripts/env.sh leaves it before the README's command (outside
     # the timing: with PYTHONDONTWRITEBYTECODE set every job would otherwise compile the sources it imports)
-    subprocess.run([sys.executable, "-m", "compileall", "-q", str(REPO / "src" / "pointgs_stages")], check=True,
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(code / "src" / "pointgs_stages")], check=True,
                    capture_output=True)  # fmt: skip
+    env = code_env(code)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -160,6 +179,101 @@ def wall_from_benchmarks(benchmarks: list[tuple[str, Path, dict[str, float]]]) -
     return max(ends) - min(end - row["s"] for end, (_, _, row) in zip(ends, benchmarks))
 
 
+def checkout(rev: str) -> Path:
+    """A detached git worktree of ``rev`` in a temporary directory, removed when the bench exits."""
+    path = Path(tempfile.mkdtemp(prefix="dag_code_")) / "code"
+    proc = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(path), rev],
+                          capture_output=True, text=True)  # fmt: skip
+    if proc.returncode != 0:
+        sys.exit(f"--against {rev}: git worktree add failed: {proc.stderr.strip()}")
+    def remove() -> None:
+        subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(path)], capture_output=True)
+        shutil.rmtree(path.parent, ignore_errors=True)
+
+    atexit.register(remove)
+    return path
+
+
+def run_order(pairs: int) -> list[int]:
+    """Which code runs when (0: the ``--against`` revision, 1: the working tree): 0 1, then 1 0, then 0 1, ..., so
+    that neither code always runs first while the machine's speed drifts."""
+    return [code for pair in range(pairs) for code in ((0, 1) if pair % 2 == 0 else (1, 0))]
+
+
+def results_of(workdir: Path, dataset: str) -> tuple[float, float]:
+    """PointGS and baseline mIoU of a finished run."""
+    found = []
+    for path in (workdir / "results" / dataset / "miou.json", workdir / "results" / dataset / "baseline" / "miou.json"):
+        with open(path) as fh:
+            found.append(float(json.load(fh)["miou"]))
+    return found[0], found[1]
+
+
+def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
+    """Side by side: per rule each code's CPU-s per run and the ratio of their sums, then walls, probes, results.
+
+    ``runs``: per run in the order they ran, ``code`` (0 or 1), ``jobs`` (``jobs_by_rule``), ``wall``, ``cpu``
+    (rusage), ``speeds`` (probe readings) and ``results`` (PointGS and baseline mIoU).
+    """
+    by_code = [[run for run in runs if run["code"] == code] for code in (0, 1)]
+    rules = sorted({rule for run in runs for rule in run["jobs"]},
+                   key=lambda rule: -sum(r["cpu"] for run in runs for r in run["jobs"].get(rule, [])))  # fmt: skip
+    lines = [f"{'rule':<20} {labels[0] + ' CPU-s per run':>28} {labels[1] + ' CPU-s per run':>28} {'ratio':>7}"]
+
+    def per_run(code: int, value) -> tuple[str, float]:
+        values = [value(run) for run in by_code[code]]
+        return " / ".join(f"{v:.1f}" for v in values), sum(values)
+
+    for rule in rules:
+        cells = [per_run(code, lambda run: sum(r["cpu"] for r in run["jobs"].get(rule, []))) for code in (0, 1)]
+        ratio = f"{cells[1][1] / cells[0][1]:.3f}" if cells[0][1] > 0 else "-"
+        lines.append(f"{rule:<20} {cells[0][0]:>28} {cells[1][0]:>28} {ratio:>7}")
+    for name, value in (("jobs' CPU-s", lambda run: sum(r["cpu"] for rows in run["jobs"].values() for r in rows)),
+                        ("rusage CPU-s", lambda run: run["cpu"]), ("wall s", lambda run: run["wall"])):  # fmt: skip
+        cells = [per_run(code, value) for code in (0, 1)]
+        lines.append(f"{name:<20} {cells[0][0]:>28} {cells[1][0]:>28} {cells[1][1] / cells[0][1]:>7.3f}")
+    order = ", ".join(labels[run["code"]] for run in runs)
+    lines.append(f"runs in the order {order}; ratio = {labels[1]} / {labels[0]} of the sums over their runs")
+    if any(run["speeds"] for run in runs):
+        lines.append("probe before / after each run: " + "; ".join(
+            f"{labels[run['code']]} " + " / ".join(f"{v:.2f}" for v in run["speeds"]) for run in runs))  # fmt: skip
+    results = {run["results"] for run in runs}
+    if len(results) == 1:
+        pointgs, baseline = results.pop()
+        lines.append(f"results: PointGS {pointgs:.2f}, baseline {baseline:.2f} mIoU in every run")
+    else:
+        lines.append("results DIFFER: " + "; ".join(
+            f"{labels[run['code']]} PointGS {run['results'][0]:.2f} / baseline {run['results'][1]:.2f}"
+            for run in runs))  # fmt: skip
+    return "\n".join(lines)
+
+
+def compare_codes(args: argparse.Namespace) -> None:
+    """``--against``: warm both checkouts' kernel caches on the tiny dataset, run the dataset cold in ABBA order and
+    print every run's table and the side-by-side comparison."""
+    codes = (checkout(args.against), REPO)
+    labels = (args.against, "working tree")
+    root = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_ab_"))
+    names = ("against", "tree")
+    for code, label, name in zip(codes, labels, names):
+        print(f"warming {label}'s kernel caches on the tiny dataset ...", flush=True)
+        run_cold("tiny", args.cores, root / f"warm_{name}", [], code)
+    runs = []
+    for number, code in enumerate(run_order(args.pairs)):
+        workdir = root / f"run{number}_{names[code]}"
+        speeds = [] if args.no_probe else [machine_speed()]
+        print(f"cold run {number + 1} ({labels[code]}) of {args.dataset} in {workdir} ...", flush=True)
+        wall, cpu = run_cold(args.dataset, args.cores, workdir, args.config, codes[code])
+        speeds += [] if args.no_probe else [machine_speed()]
+        benchmarks = job_benchmarks(workdir, args.dataset)
+        jobs = jobs_by_rule(benchmarks)
+        print(table(jobs, wall, args.cores, input_points(workdir, args.dataset), cpu, speeds), flush=True)
+        runs.append(dict(code=code, jobs=jobs, wall=wall, cpu=cpu, speeds=speeds,
+                         results=results_of(workdir, args.dataset)))  # fmt: skip
+    print()
+    print(comparison(labels, runs))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", default="demo")
@@ -169,7 +283,14 @@ def main() -> None:
     parser.add_argument("--summarise", type=Path, help="only read the benchmarks of a finished run in this folder")
     parser.add_argument("--wall", type=float, help="with --summarise: the run's wall seconds")
     parser.add_argument("--no-probe", action="store_true", help="skip bench/probe.py before and after the run")
+    parser.add_argument("--against", metavar="REV", help="compare the working tree with this git revision (ABBA)")
+    parser.add_argument("--pairs", type=int, default=2, help="with --against: pairs of runs (orders alternate)")
     args = parser.parse_args()
+    if args.against:
+        if args.pairs < 1:
+            sys.exit("--pairs must be >= 1")
+        compare_codes(args)
+        return
     speeds: list[float] = []
     if args.summarise:
         workdir = args.summarise

@@ -1,0 +1,81 @@
+"""The benchmark tools: ``bench/probe.py`` (the machine-speed probe) and ``bench/dag.py``'s side-by-side comparison of
+two revisions (``--against``)."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+@pytest.mark.slow
+def test_probe_times_every_kernel_and_reports_a_speed():
+    """The probe drives the rasterizer, PairLoss and LazyAdam through their public calls; a signature change there
+    must not leave bench/dag.py unable to start (it runs the probe first)."""
+    done = subprocess.run([sys.executable, str(BENCH / "probe.py"), "--json"], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    sys.path.insert(0, str(BENCH))
+    try:
+        import probe
+    finally:
+        sys.path.remove(str(BENCH))
+    assert set(result) == set(probe.PROBES) | {"speed"}
+    assert all(result[name] > 0 for name in probe.PROBES)
+    # the speed is the geometric mean of reference / measured over the kernels
+    ratios = [probe.REFERENCE_MS[name] / result[name] for name in probe.PROBES]
+    assert result["speed"] == pytest.approx(float(np.prod(ratios)) ** (1 / len(ratios)))
+
+
+def _bench_dag():
+    spec = importlib.util.spec_from_file_location("bench_dag", BENCH / "dag.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_ab_runs_alternate_which_code_goes_first():
+    dag = _bench_dag()
+    assert dag.run_order(1) == [0, 1]
+    assert dag.run_order(2) == [0, 1, 1, 0]
+    assert dag.run_order(3) == [0, 1, 1, 0, 0, 1]
+
+
+def _run(code, fit_cpu, wall, results=(50.0, 40.0)):
+    rows = {"fit": [{"cpu": fit_cpu / 2}, {"cpu": fit_cpu / 2}], "group": [{"cpu": 10.0}]}
+    return dict(code=code, jobs=rows, wall=wall, cpu=fit_cpu + 12.0, speeds=[1.0, 0.9], results=results)
+
+
+def test_ab_comparison_puts_each_codes_runs_side_by_side():
+    dag = _bench_dag()
+    runs = [_run(0, 100.0, 60.0), _run(1, 80.0, 50.0), _run(1, 90.0, 55.0), _run(0, 110.0, 65.0)]
+    printed = dag.comparison(("old", "new"), runs)
+    fit = next(line for line in printed.splitlines() if line.startswith("fit"))
+    assert "100.0 / 110.0" in fit and "80.0 / 90.0" in fit and fit.endswith(f"{170 / 210:.3f}")
+    group = next(line for line in printed.splitlines() if line.startswith("group"))
+    assert group.endswith("1.000")
+    assert "runs in the order old, new, new, old" in printed
+    assert "results: PointGS 50.00, baseline 40.00 mIoU in every run" in printed
+    runs[2]["results"] = (49.0, 40.0)
+    assert "results DIFFER" in dag.comparison(("old", "new"), runs)
+
+
+def test_ab_checkout_runs_its_own_package(tmp_path):
+    """The compared revision's jobs must import its own sources, not the editable install's (the working tree)."""
+    dag = _bench_dag()
+    if subprocess.run(["git", "-C", str(dag.REPO), "rev-parse", "HEAD"], capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout")
+    code = dag.checkout("HEAD")
+    try:
+        where = subprocess.run([sys.executable, "-c", "import pointgs_stages; print(pointgs_stages.__file__)"],
+                               capture_output=True, text=True, env=dag.code_env(code), check=True)  # fmt: skip
+        assert Path(where.stdout.strip()).resolve().is_relative_to(code.resolve())
+    finally:
+        subprocess.run(["git", "-C", str(dag.REPO), "worktree", "remove", "--force", str(code)], capture_output=True)
+    assert not code.exists()
