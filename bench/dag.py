@@ -10,10 +10,6 @@ and the totals:
 - ``busy``: sum of the jobs' CPU-s / (cores x wall time of the run). 1.0 means both cores were working all the
   time; what is missing is idle time (serial phases inside two-thread jobs, one job at a time, start-up, scheduling).
 - ``CPU-s / 100k points``: the run's CPU-s per 100,000 input points, the unit a user can scale with.
-- ``machine speed``: ``bench/probe.py`` (the hot kernels on fixed inputs, one thread) just before and just after the
-  run, 1.00 being the reference VM; CPU-s x speed estimates the run's CPU-s at the reference speed. The 2-core VMs
-  change speed within minutes (the probe alone reads 0.9-1.16 over ten minutes), so the two readings bracket the
-  run rather than measure it: compare code by running both versions in turn, in both orders.
 
 With ``--summarise DIR`` it only reads a finished run's benchmarks (e.g. the repository's own ``results``), with the
 wall time taken from the earliest job start to the latest job end of its benchmark files when not given.
@@ -28,7 +24,7 @@ claim on this machine has to be made: REV is checked out in a temporary worktree
 dataset once (numba compiles a fresh checkout's kernels into its own cache), then the cold runs alternate, REV and
 the working tree, then the working tree and REV (``--pairs``), so neither code always runs first while the
 machine drifts. Every run's table is printed, then one row per rule with each code's CPU-s per run and the ratio
-of their sums, the walls and probe readings per run, and whether the results (PointGS and baseline mIoU) agree.
+of their sums, the walls per run, and whether the results (PointGS and baseline mIoU) agree.
 """
 
 from __future__ import annotations
@@ -125,17 +121,8 @@ def input_points(workdir: Path, dataset: str) -> int:
     return total
 
 
-def machine_speed() -> float:
-    """bench/probe.py's speed (1.00: the reference VM), in its own process as a stage job runs."""
-    proc = subprocess.run([sys.executable, str(REPO / "bench" / "probe.py"), "--json"], capture_output=True,
-                          text=True, cwd=REPO)  # fmt: skip
-    if proc.returncode != 0:
-        sys.exit(f"bench/probe.py failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
-    return float(json.loads(proc.stdout.strip().splitlines()[-1])["speed"])
-
-
 def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
-          run_cpu: float | None = None, speeds: list[float] | None = None) -> str:
+          run_cpu: float | None = None) -> str:
     lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'max/job':>8} {'peak MB':>8}"]
     total_cpu = total_wall = 0.0
     any_sampled = False
@@ -162,12 +149,6 @@ def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, poin
     if points:
         lines.append(f"{points} input points: {total_cpu / points * 1e5:.0f} CPU-s and "
                      f"{wall / points * 1e5 / 60:.2f} min wall per 100k points")
-    if speeds:
-        speed = sum(speeds) / len(speeds)
-        readings = " before, ".join(f"{v:.2f}" for v in speeds) + (" after" if len(speeds) > 1 else "")
-        per_points = f" ({total_cpu * speed / points * 1e5:.0f} per 100k points)" if points else ""
-        lines.append(f"machine speed (bench/probe.py, 1.00 = the reference VM): {readings}; at the reference speed "
-                     f"~{total_cpu * speed:.0f} CPU-s{per_points}")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -210,10 +191,10 @@ def results_of(workdir: Path, dataset: str) -> tuple[float, float]:
 
 
 def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
-    """Side by side: per rule each code's CPU-s per run and the ratio of their sums, then walls, probes, results.
+    """Side by side: per rule each code's CPU-s per run and the ratio of their sums, then the walls and results.
 
     ``runs``: per run in the order they ran, ``code`` (0 or 1), ``jobs`` (``jobs_by_rule``), ``wall``, ``cpu``
-    (rusage), ``speeds`` (probe readings) and ``results`` (PointGS and baseline mIoU).
+    (rusage) and ``results`` (PointGS and baseline mIoU).
     """
     by_code = [[run for run in runs if run["code"] == code] for code in (0, 1)]
     rules = sorted({rule for run in runs for rule in run["jobs"]},
@@ -234,9 +215,6 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
         lines.append(f"{name:<20} {cells[0][0]:>28} {cells[1][0]:>28} {cells[1][1] / cells[0][1]:>7.3f}")
     order = ", ".join(labels[run["code"]] for run in runs)
     lines.append(f"runs in the order {order}; ratio = {labels[1]} / {labels[0]} of the sums over their runs")
-    if any(run["speeds"] for run in runs):
-        lines.append("probe before / after each run: " + "; ".join(
-            f"{labels[run['code']]} " + " / ".join(f"{v:.2f}" for v in run["speeds"]) for run in runs))  # fmt: skip
     results = {run["results"] for run in runs}
     if len(results) == 1:
         pointgs, baseline = results.pop()
@@ -261,15 +239,12 @@ def compare_codes(args: argparse.Namespace) -> None:
     runs = []
     for number, code in enumerate(run_order(args.pairs)):
         workdir = root / f"run{number}_{names[code]}"
-        speeds = [] if args.no_probe else [machine_speed()]
         print(f"cold run {number + 1} ({labels[code]}) of {args.dataset} in {workdir} ...", flush=True)
         wall, cpu = run_cold(args.dataset, args.cores, workdir, args.config, codes[code])
-        speeds += [] if args.no_probe else [machine_speed()]
         benchmarks = job_benchmarks(workdir, args.dataset)
         jobs = jobs_by_rule(benchmarks)
-        print(table(jobs, wall, args.cores, input_points(workdir, args.dataset), cpu, speeds), flush=True)
-        runs.append(dict(code=code, jobs=jobs, wall=wall, cpu=cpu, speeds=speeds,
-                         results=results_of(workdir, args.dataset)))  # fmt: skip
+        print(table(jobs, wall, args.cores, input_points(workdir, args.dataset), cpu), flush=True)
+        runs.append(dict(code=code, jobs=jobs, wall=wall, cpu=cpu, results=results_of(workdir, args.dataset)))
     print()
     print(comparison(labels, runs))
 
@@ -282,7 +257,6 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, help="run here instead of a fresh temporary directory")
     parser.add_argument("--summarise", type=Path, help="only read the benchmarks of a finished run in this folder")
     parser.add_argument("--wall", type=float, help="with --summarise: the run's wall seconds")
-    parser.add_argument("--no-probe", action="store_true", help="skip bench/probe.py before and after the run")
     parser.add_argument("--against", metavar="REV", help="compare the working tree with this git revision (ABBA)")
     parser.add_argument("--pairs", type=int, default=2, help="with --against: pairs of runs (orders alternate)")
     args = parser.parse_args()
@@ -291,19 +265,16 @@ def main() -> None:
             sys.exit("--pairs must be >= 1")
         compare_codes(args)
         return
-    speeds: list[float] = []
     if args.summarise:
         workdir = args.summarise
     else:
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
-        speeds += [] if args.no_probe else [machine_speed()]
         print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
         args.wall, run_cpu = run_cold(args.dataset, args.cores, workdir, args.config)
-        speeds += [] if args.no_probe else [machine_speed()]
     benchmarks = job_benchmarks(workdir, args.dataset)
     wall = args.wall or wall_from_benchmarks(benchmarks)
     print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset),
-                None if args.summarise else run_cpu, speeds))  # fmt: skip
+                None if args.summarise else run_cpu))  # fmt: skip
 
 
 if __name__ == "__main__":

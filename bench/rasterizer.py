@@ -25,13 +25,10 @@ import numpy as np
 ROOM = Path(__file__).resolve().parents[2] / "shared" / "data" / "s3dis_sample" / "Area_5" / "conferenceRoom_1"
 
 
-def load_room_points(seed: int = 0, synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
-    """Points (xyz, rgb in [0,1]) of the real room, or a synthetic box room when the shared data is absent or
-    ``synthetic`` asks for it (the same input on every machine: bench/probe.py)."""
+def load_room_points(seed: int = 0) -> tuple[np.ndarray, np.ndarray, str]:
+    """Points (xyz, rgb in [0,1]) of the real room, or a synthetic box room when the shared data is absent."""
     # the ceiling is left out so the camera above the room sees into it (tables, chairs, walls, floor)
-    files = []
-    if ROOM.exists() and not synthetic:
-        files = sorted(f for f in (ROOM / "Annotations").glob("*.txt") if not f.name.startswith("ceiling"))
+    files = sorted(f for f in (ROOM / "Annotations").glob("*.txt") if not f.name.startswith("ceiling")) if ROOM.exists() else []
     if files:
         data = np.concatenate([np.loadtxt(f, dtype=np.float64, ndmin=2) for f in files])
         return data[:, :3], data[:, 3:6] / 255.0, f"S3DIS {ROOM.parent.name}/{ROOM.name} ({len(data):,} pts)"
@@ -42,7 +39,7 @@ def load_room_points(seed: int = 0, synthetic: bool = False) -> tuple[np.ndarray
     face = rng.integers(0, 5, n)  # no ceiling
     axis, side = np.array([0, 1, 2, 0, 1])[face], np.array([0, 0, 0, 1, 1])[face]
     xyz[np.arange(n), axis] = side * size[axis]
-    return xyz, rng.uniform(0, 1, (n, 3)), "synthetic box room" + ("" if synthetic else " (../shared absent)")
+    return xyz, rng.uniform(0, 1, (n, 3)), "synthetic box room (../shared absent)"
 
 
 def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +58,7 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, n: int, seed: int = 0) ->
     return xyz[pick], rgb[pick]
 
 
-def build_scene(n: int, seed: int = 0, synthetic: bool = False):
+def build_scene(n: int, seed: int = 0):
     """Gaussian parameters (torch, float32) on the room's surfaces and a camera looking into it from above."""
     import torch
     from scipy.spatial import cKDTree
@@ -70,7 +67,7 @@ def build_scene(n: int, seed: int = 0, synthetic: bool = False):
     from pointgs_stages.splat import Camera
     from pointgs_stages.splat.sh import SH_C0
 
-    xyz, rgb, source = load_room_points(seed, synthetic)
+    xyz, rgb, source = load_room_points(seed)
     xyz, rgb = voxel_downsample(xyz, rgb, n, seed)
     distance, _ = cKDTree(xyz).query(xyz, k=4)
     spacing = np.sqrt(np.mean(distance[:, 1:] ** 2, axis=1)).clip(1e-4, None)

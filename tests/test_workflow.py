@@ -311,12 +311,6 @@ def test_end_to_end_tiny(tiny_run):
         # what the rule asks for (MEM_MB: about twice the peaks measured) holds twice this job's peak
         budget = rule_memory_mb()["figures_scene" if rule == "figures" else rule]
         assert 2 * row["peak"] * 1.048576 <= budget, (path, row["peak"], budget)  # MiB against MB
-    # the table puts the machine's speed before and after the run beside the CPU-s, and rescales them by it
-    jobs = bench_dag.jobs_by_rule(measured)
-    total = sum(row["cpu"] for rows in jobs.values() for row in rows)
-    printed = bench_dag.table(jobs, 100.0, 2, 1000, None, [1.2, 0.8])
-    assert f"1.20 before, 0.80 after; at the reference speed ~{total:.0f} CPU-s" in printed
-    assert "machine speed" not in bench_dag.table(jobs, 100.0, 2, 1000)
     # nothing half-written is left behind
     assert not list((tiny_run / "results").rglob("*.tmp"))
     # and a second run has nothing to do

@@ -1,36 +1,14 @@
-"""The benchmark tools: ``bench/probe.py`` (the machine-speed probe) and ``bench/dag.py``'s side-by-side comparison of
-two revisions (``--against``)."""
+"""``bench/dag.py``'s side-by-side comparison of two revisions (``--against``)."""
 
 import importlib.util
-import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
-
-
-@pytest.mark.slow
-def test_probe_times_every_kernel_and_reports_a_speed():
-    """The probe drives the rasterizer, PairLoss and LazyAdam through their public calls; a signature change there
-    must not leave bench/dag.py unable to start (it runs the probe first)."""
-    done = subprocess.run([sys.executable, str(BENCH / "probe.py"), "--json"], capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]
-    result = json.loads(done.stdout.strip().splitlines()[-1])
-    sys.path.insert(0, str(BENCH))
-    try:
-        import probe
-    finally:
-        sys.path.remove(str(BENCH))
-    assert set(result) == set(probe.PROBES) | {"speed"}
-    assert all(result[name] > 0 for name in probe.PROBES)
-    # the speed is the geometric mean of reference / measured over the kernels
-    ratios = [probe.REFERENCE_MS[name] / result[name] for name in probe.PROBES]
-    assert result["speed"] == pytest.approx(float(np.prod(ratios)) ** (1 / len(ratios)))
 
 
 def _bench_dag():
@@ -49,7 +27,7 @@ def test_ab_runs_alternate_which_code_goes_first():
 
 def _run(code, fit_cpu, wall, results=(50.0, 40.0)):
     rows = {"fit": [{"cpu": fit_cpu / 2}, {"cpu": fit_cpu / 2}], "group": [{"cpu": 10.0}]}
-    return dict(code=code, jobs=rows, wall=wall, cpu=fit_cpu + 12.0, speeds=[1.0, 0.9], results=results)
+    return dict(code=code, jobs=rows, wall=wall, cpu=fit_cpu + 12.0, results=results)
 
 
 def test_ab_comparison_puts_each_codes_runs_side_by_side():
@@ -78,4 +56,5 @@ def test_ab_checkout_runs_its_own_package(tmp_path):
         assert Path(where.stdout.strip()).resolve().is_relative_to(code.resolve())
     finally:
         subprocess.run(["git", "-C", str(dag.REPO), "worktree", "remove", "--force", str(code)], capture_output=True)
+        shutil.rmtree(code.parent, ignore_errors=True)
     assert not code.exists()
