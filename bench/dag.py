@@ -215,6 +215,14 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
         lines.append(f"{name:<20} {cells[0][0]:>28} {cells[1][0]:>28} {cells[1][1] / cells[0][1]:>7.3f}")
     order = ", ".join(labels[run["code"]] for run in runs)
     lines.append(f"runs in the order {order}; ratio = {labels[1]} / {labels[0]} of the sums over their runs")
+    # each pair's own ratio: a difference both pairs agree on is a change, one they split on is the machine
+    pair_ratios = []
+    for first, second in zip(runs[0::2], runs[1::2]):
+        against, tree = (first, second) if first["code"] == 0 else (second, first)
+        pair_ratios.append(sum(r["cpu"] for rows in tree["jobs"].values() for r in rows)
+                           / sum(r["cpu"] for rows in against["jobs"].values() for r in rows))  # fmt: skip
+    if pair_ratios:
+        lines.append("jobs' CPU-s ratio per pair of runs: " + ", ".join(f"{ratio:.3f}" for ratio in pair_ratios))
     results = {run["results"] for run in runs}
     if len(results) == 1:
         pointgs, baseline = results.pop()

@@ -39,6 +39,7 @@ def test_ab_comparison_puts_each_codes_runs_side_by_side():
     group = next(line for line in printed.splitlines() if line.startswith("group"))
     assert group.endswith("1.000")
     assert "runs in the order old, new, new, old" in printed
+    assert f"ratio per pair of runs: {90 / 110:.3f}, {100 / 120:.3f}" in printed  # (80 + 10) / (100 + 10), ...
     assert "results: PointGS 50.00, baseline 40.00 mIoU in every run" in printed
     runs[2]["results"] = (49.0, 40.0)
     assert "results DIFFER" in dag.comparison(("old", "new"), runs)
