@@ -51,7 +51,8 @@ REPO = Path(__file__).resolve().parents[1]
 def code_env(code: Path) -> dict[str, str]:
     """The environment in which snakemake and its jobs import the package of the checkout ``code`` (PYTHONPATH comes
     before the editable install's path entry)."""
-    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code / "src"), os.environ.get("PYTHONPATH")]))}
+    paths = [str(code / "src"), os.environ.get("PYTHONPATH")]
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(path for path in paths if path)}
 
 
 def run_cold(dataset: str, cores: int, workdir: Path, config: list[str], code: Path = REPO) -> tuple[float, float]:
@@ -167,12 +168,14 @@ def checkout(rev: str) -> Path:
                           capture_output=True, text=True)  # fmt: skip
     if proc.returncode != 0:
         sys.exit(f"--against {rev}: git worktree add failed: {proc.stderr.strip()}")
-    def remove() -> None:
-        subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(path)], capture_output=True)
-        shutil.rmtree(path.parent, ignore_errors=True)
-
-    atexit.register(remove)
+    atexit.register(remove_checkout, path)
     return path
+
+
+def remove_checkout(path: Path) -> None:
+    """Removes a :func:`checkout` worktree and its temporary directory (nothing happens if it is already gone)."""
+    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(path)], capture_output=True)
+    shutil.rmtree(path.parent, ignore_errors=True)
 
 
 def run_order(pairs: int) -> list[int]:
@@ -188,6 +191,11 @@ def results_of(workdir: Path, dataset: str) -> tuple[float, float]:
         with open(path) as fh:
             found.append(float(json.load(fh)["miou"]))
     return found[0], found[1]
+
+
+def jobs_cpu(run: dict) -> float:
+    """The CPU-s of all of a run's jobs (``run["jobs"]``: ``jobs_by_rule``)."""
+    return sum(row["cpu"] for rows in run["jobs"].values() for row in rows)
 
 
 def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
@@ -209,18 +217,15 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
         cells = [per_run(code, lambda run: sum(r["cpu"] for r in run["jobs"].get(rule, []))) for code in (0, 1)]
         ratio = f"{cells[1][1] / cells[0][1]:.3f}" if cells[0][1] > 0 else "-"
         lines.append(f"{rule:<20} {cells[0][0]:>28} {cells[1][0]:>28} {ratio:>7}")
-    for name, value in (("jobs' CPU-s", lambda run: sum(r["cpu"] for rows in run["jobs"].values() for r in rows)),
-                        ("rusage CPU-s", lambda run: run["cpu"]), ("wall s", lambda run: run["wall"])):  # fmt: skip
+    for name, value in (("jobs' CPU-s", jobs_cpu), ("rusage CPU-s", lambda run: run["cpu"]),
+                        ("wall s", lambda run: run["wall"])):  # fmt: skip
         cells = [per_run(code, value) for code in (0, 1)]
         lines.append(f"{name:<20} {cells[0][0]:>28} {cells[1][0]:>28} {cells[1][1] / cells[0][1]:>7.3f}")
     order = ", ".join(labels[run["code"]] for run in runs)
     lines.append(f"runs in the order {order}; ratio = {labels[1]} / {labels[0]} of the sums over their runs")
-    # each pair's own ratio: a difference both pairs agree on is a change, one they split on is the machine
-    pair_ratios = []
-    for first, second in zip(runs[0::2], runs[1::2]):
-        against, tree = (first, second) if first["code"] == 0 else (second, first)
-        pair_ratios.append(sum(r["cpu"] for rows in tree["jobs"].values() for r in rows)
-                           / sum(r["cpu"] for rows in against["jobs"].values() for r in rows))  # fmt: skip
+    # each pair's own ratio: a difference both pairs agree on is a change, one they split on is the machine (every
+    # pair holds one run of each code, so the i-th runs of the two codes form pair i)
+    pair_ratios = [jobs_cpu(tree) / jobs_cpu(against) for against, tree in zip(*by_code)]
     if pair_ratios:
         lines.append("jobs' CPU-s ratio per pair of runs: " + ", ".join(f"{ratio:.3f}" for ratio in pair_ratios))
     results = {run["results"] for run in runs}

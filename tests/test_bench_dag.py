@@ -1,7 +1,6 @@
 """``bench/dag.py``'s side-by-side comparison of two revisions (``--against``)."""
 
 import importlib.util
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -56,6 +55,5 @@ def test_ab_checkout_runs_its_own_package(tmp_path):
                                capture_output=True, text=True, env=dag.code_env(code), check=True)  # fmt: skip
         assert Path(where.stdout.strip()).resolve().is_relative_to(code.resolve())
     finally:
-        subprocess.run(["git", "-C", str(dag.REPO), "worktree", "remove", "--force", str(code)], capture_output=True)
-        shutil.rmtree(code.parent, ignore_errors=True)
-    assert not code.exists()
+        dag.remove_checkout(code)
+    assert not code.exists() and not code.parent.exists()
