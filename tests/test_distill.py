@@ -220,14 +220,33 @@ def test_pixel_blocks_partition_the_pixels_evenly():
     assert np.array_equal(whole, np.arange(40)) and rng.bit_generator.state == state
 
 
-@pytest.mark.parametrize("p", [1, 31, 32, 33, 250])
-def test_mirror_upper_makes_the_symmetric_gradient_over_stale_entries(p):
-    # PairLoss reuses one buffer: whatever an earlier block left below the diagonal must be overwritten
-    rng = np.random.default_rng(p)
-    upper = np.triu(rng.normal(size=(3, p, p)).astype(np.float32), 1)
-    buffer = upper + np.tril(rng.normal(size=(3, p, p)).astype(np.float32), -1)
-    pair_loss._mirror_upper(buffer)
-    assert np.array_equal(buffer, upper + upper.transpose(0, 2, 1))
+@pytest.mark.parametrize("s_count", [1, 10])
+@pytest.mark.parametrize("p", [1, 33, 250])
+@pytest.mark.parametrize("dim", [4, 32])
+def test_gram_upper_writes_the_upper_triangle_of_g_gt_and_keeps_the_rest(s_count, p, dim):
+    # PairLoss reuses one buffer: what lies below the diagonal is stale and must be neither read nor needed
+    rng = np.random.default_rng(p + dim)
+    features = rng.normal(size=(s_count, p, dim)).astype(np.float32)
+    stale = rng.normal(size=(s_count, p, p)).astype(np.float32)
+    out = pair_loss.gram_upper(features, stale.copy())
+    upper = np.triu(np.ones((p, p), dtype=bool))
+    expected = features.astype(np.float64) @ features.astype(np.float64).transpose(0, 2, 1)
+    np.testing.assert_allclose(out[:, upper], expected[:, upper], rtol=1e-5, atol=1e-5)
+    assert np.array_equal(out[:, ~upper], stale[:, ~upper])
+
+
+@pytest.mark.parametrize("s_count", [1, 10])
+@pytest.mark.parametrize("p", [1, 33, 250])
+@pytest.mark.parametrize("dim", [4, 32])
+def test_symmetric_times_reads_the_upper_triangle_only(s_count, p, dim):
+    rng = np.random.default_rng(p * dim)
+    upper = np.triu(rng.normal(size=(s_count, p, p)).astype(np.float32), 1)
+    with_stale = upper + np.tril(rng.normal(size=(s_count, p, p)).astype(np.float32), -1)
+    features = rng.normal(size=(s_count, p, dim)).astype(np.float32)
+    product = pair_loss.symmetric_times(with_stale, features)
+    symmetric = (upper + upper.transpose(0, 2, 1)).astype(np.float64)
+    assert product.dtype == np.float32 and product.shape == features.shape
+    np.testing.assert_allclose(product, symmetric @ features, rtol=1e-4, atol=1e-4)
 
 
 @pytest.mark.slow  # compiles the fused kernels on a first run

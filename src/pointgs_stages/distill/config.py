@@ -28,7 +28,7 @@ class DistillConfig:
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
         pair_block_size: The iteration's pixels are split at random into blocks of at most this many, and pairs are
             formed within each block (the blocks' losses averaged). ``>= pixels_per_iter`` forms all pairs (SAGA).
-            The pair terms (three [S, P, P] matmuls and the fused loss kernels) cost P x block x S instead of
+            The pair terms (two [S, P, P] BLAS products and the fused loss kernels) cost P x block x S instead of
             P^2 x S, while every sampled pixel still gets a gradient.
         knn_smooth: Neighbours (including itself) over which each Gaussian's feature is averaged (SAGA: 16).
             1 disables smoothing.

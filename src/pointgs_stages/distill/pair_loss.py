@@ -391,12 +391,12 @@ def fused_pair_loss(
         member: Mask membership of the sampled pixels, masks finest first. [m, P] bool.
         thresholds: Per sampled scale, the first coarse-enough mask. [S] int.
         mean_mask_area: Per pixel, the mean area of the masks holding it (> 0). [P].
-        corr_f: Feature similarity per scale (detached values). [S, P, P] float32.
+        corr_f: Feature similarity per scale (detached values), read above the diagonal only. [S, P, P] float32.
         draw: Uniform [0, 1) numbers per pair for the random share of consistent pairs. [P, P].
         config: Hard-pair thresholds, maximum pair weight and the positive clamp.
         grad_out: Optional reusable [S, P, P] float32 buffer for the gradient with a zero diagonal: its upper
             triangle is overwritten, the entries below the diagonal are left as they are (zero them for the plain
-            gradient; :class:`PairLoss` mirrors the upper triangle there). Saves allocating and page-faulting
+            gradient; :func:`symmetric_times` reads the upper triangle only). Saves allocating and page-faulting
             40 MB per iteration.
 
     Returns:
@@ -431,20 +431,54 @@ def fused_pair_loss(
     return float(loss), grad, counts
 
 
-@njit(parallel=True, cache=True)
-def _mirror_upper(grad):  # pragma: no cover - compiled
-    # grad[s] = U + U^T for an upper-triangular U with a zero diagonal: copies each upper entry below the diagonal,
-    # in 32 x 32 blocks so that the transposed side is read and written a cache line at a time
-    s_count, p, _ = grad.shape
-    n_blocks = (p + 31) // 32
-    for task in prange(s_count * n_blocks):
-        s, ib = task // n_blocks, task % n_blocks
-        i0, i1 = ib * 32, min(ib * 32 + 32, p)
-        for j0 in range(i0, p, 32):
-            j1 = min(j0 + 32, p)
-            for i in range(i0, i1):
-                for j in range(max(j0, i + 1), j1):
-                    grad[s, j, i] = grad[s, i, j]
+def gram_upper(features: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Each scale's feature Gram matrix ``G_s G_s^T``, on and above the diagonal only (BLAS ``ssyrk``).
+
+    Half the multiply-adds of a full matmul: the pair kernels read Corr_f above the diagonal only. A C-ordered
+    matrix is the transpose of a Fortran-ordered one, so the C upper triangle is BLAS's lower one.
+
+    Args:
+        features: Gated, normalised features G per scale. [S, P, D] float32, C-contiguous.
+        out: Buffer the triangles are written into; below the diagonal it is left as it was. [S, P, P] float32.
+
+    Returns:
+        ``out``.
+    """
+    from scipy.linalg import blas
+
+    for s in range(features.shape[0]):
+        # trans=1 on G^T (the Fortran view of G) forms G G^T; overwrite_c writes into out's own memory (f2py
+        # returns that same view; were it ever a copy, it is copied back)
+        target = out[s].T
+        written = blas.ssyrk(1.0, features[s].T, trans=1, lower=1, c=target, overwrite_c=1)
+        if written is not target:
+            target[...] = written
+    return out
+
+
+def symmetric_times(upper: np.ndarray, features: np.ndarray) -> np.ndarray:
+    """``(U_s + U_s^T) G_s`` per scale from U's upper triangle (BLAS ``ssymm``), U with a zero diagonal.
+
+    The pair loss's gradient C with respect to Corr_f is upper triangular with a zero diagonal, and the gradient of
+    its features is ``C G + C^T G``: one symmetric product, without writing C + C^T.
+
+    Args:
+        upper: Per scale, U on and above the diagonal (the diagonal zero); below it is not read. [S, P, P] float32.
+        features: G per scale. [S, P, D] float32, C-contiguous.
+
+    Returns:
+        ``(U + U^T) G``. [S, P, D] float32.
+    """
+    from scipy.linalg import blas
+
+    out = np.empty(features.shape, np.float32)
+    for s in range(features.shape[0]):
+        # in Fortran's view: out_s^T = G_s^T (U_s + U_s^T), the symmetric factor on the right (side=1)
+        target = out[s].T
+        written = blas.ssymm(1.0, upper[s].T, features[s].T, side=1, lower=1, c=target, overwrite_c=1)
+        if written is not target:
+            target[...] = written
+    return out
 
 
 class _Buffers:
@@ -483,21 +517,22 @@ def pixel_blocks(n_pixels: int, block_size: int, rng: np.random.Generator) -> li
 class PairLoss(torch.autograd.Function):
     """The correspondence loss as a function of the gated, normalised rendered features G [S, P, D].
 
-    Forward: ``Corr_f = G G^T`` (one batched matmul into a reused buffer), then :func:`fused_pair_loss`, then already
-    the gradient: with C = d loss / d Corr_f (upper triangular), ``d loss / d G = C G + C^T G = (C + C^T) G``, one
-    matmul after C is mirrored below the diagonal in place, while C is in cache (a block's [S, P, D] gradient is
-    kept, not its [S, P, P] C). Backward scales it by the incoming gradient.
+    Forward: the upper triangle of ``Corr_f = G G^T`` (:func:`gram_upper`, into a reused buffer), then
+    :func:`fused_pair_loss`, then already the gradient: with C = d loss / d Corr_f (upper triangular),
+    ``d loss / d G = C G + C^T G = (C + C^T) G``, one symmetric product read off C's upper triangle
+    (:func:`symmetric_times`) while C is in cache (a block's [S, P, D] gradient is kept, not its [S, P, P] C).
+    Backward scales it by the incoming gradient.
     """
 
     @staticmethod
     def forward(ctx, gated, member, thresholds, mean_area, draw, config, buffers):  # noqa: D102
         corr, grad = buffers.get((gated.shape[0], gated.shape[1], gated.shape[1]))
-        features = gated.detach()
-        torch.bmm(features, features.transpose(1, 2), out=corr)
+        features = gated.detach().contiguous().numpy()
+        # the kernels read Corr_f above the diagonal only, so its upper triangle is all that is computed
+        gram_upper(features, corr.numpy())
         loss, _, _ = fused_pair_loss(member, thresholds, mean_area, corr.numpy(), draw, config, grad.numpy())
-        # C G + C^T G = (C + C^T) G: one matmul instead of two (mirroring costs a quarter of one)
-        _mirror_upper(grad.numpy())
-        ctx.grad_gated = torch.bmm(grad, features)
+        # C G + C^T G = (C + C^T) G, read off C's upper triangle (its diagonal is zero)
+        ctx.grad_gated = torch.from_numpy(symmetric_times(grad.numpy(), features))
         return gated.new_tensor(loss)
 
     @staticmethod
