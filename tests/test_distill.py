@@ -249,6 +249,19 @@ def test_symmetric_times_reads_the_upper_triangle_only(s_count, p, dim):
     np.testing.assert_allclose(product, symmetric @ features, rtol=1e-4, atol=1e-4)
 
 
+def test_blas_into_leaves_the_result_in_the_target_even_when_f2py_copies():
+    from scipy.linalg import blas
+
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(40, 8)).astype(np.float32)
+    in_place = np.zeros((40, 40), np.float32).T  # Fortran-ordered: overwritten where it lies
+    copied = np.zeros((40, 40), np.float32)  # C-ordered: f2py works on a copy, which is copied back
+    for target in (in_place, copied):
+        pair_loss._blas_into(target, blas.ssyrk, 1.0, features.T, trans=1, lower=1)
+        lower = np.tril(np.ones((40, 40), dtype=bool))  # BLAS's lower triangle, in the target's own indexing
+        np.testing.assert_allclose(target[lower], (features @ features.T)[lower], rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.slow  # compiles the fused kernels on a first run
 def test_blocked_pair_loss_is_the_mean_of_the_blocks_reference_losses():
     # the blocks share one Corr_f buffer: each block's feature gradient must be taken before the next overwrites it

@@ -447,12 +447,8 @@ def gram_upper(features: np.ndarray, out: np.ndarray) -> np.ndarray:
     from scipy.linalg import blas
 
     for s in range(features.shape[0]):
-        # trans=1 on G^T (the Fortran view of G) forms G G^T; overwrite_c writes into out's own memory (f2py
-        # returns that same view; were it ever a copy, it is copied back)
-        target = out[s].T
-        written = blas.ssyrk(1.0, features[s].T, trans=1, lower=1, c=target, overwrite_c=1)
-        if written is not target:
-            target[...] = written
+        # trans=1 on G^T (the Fortran view of G) forms G G^T
+        _blas_into(out[s].T, blas.ssyrk, 1.0, features[s].T, trans=1, lower=1)
     return out
 
 
@@ -474,11 +470,19 @@ def symmetric_times(upper: np.ndarray, features: np.ndarray) -> np.ndarray:
     out = np.empty(features.shape, np.float32)
     for s in range(features.shape[0]):
         # in Fortran's view: out_s^T = G_s^T (U_s + U_s^T), the symmetric factor on the right (side=1)
-        target = out[s].T
-        written = blas.ssymm(1.0, upper[s].T, features[s].T, side=1, lower=1, c=target, overwrite_c=1)
-        if written is not target:
-            target[...] = written
+        _blas_into(out[s].T, blas.ssymm, 1.0, upper[s].T, features[s].T, side=1, lower=1)
     return out
+
+
+def _blas_into(target: np.ndarray, routine, *args, **kwargs) -> None:
+    """Runs a scipy BLAS routine whose result is ``c`` with ``c=target``, writing into target's own memory.
+
+    f2py returns the Fortran-ordered ``target`` itself when it can overwrite it; were the result ever a copy, it is
+    copied back, so the caller's buffer holds it either way.
+    """
+    written = routine(*args, c=target, overwrite_c=1, **kwargs)
+    if written is not target:
+        target[...] = written
 
 
 class _Buffers:
