@@ -193,9 +193,14 @@ def results_of(workdir: Path, dataset: str) -> tuple[float, float]:
     return found[0], found[1]
 
 
+def rule_cpu(run: dict, rule: str) -> float:
+    """The CPU-s of a run's jobs of one rule (``run["jobs"]``: ``jobs_by_rule``; 0 where the rule ran no job)."""
+    return sum(row["cpu"] for row in run["jobs"].get(rule, []))
+
+
 def jobs_cpu(run: dict) -> float:
-    """The CPU-s of all of a run's jobs (``run["jobs"]``: ``jobs_by_rule``)."""
-    return sum(row["cpu"] for rows in run["jobs"].values() for row in rows)
+    """The CPU-s of all of a run's jobs."""
+    return sum(rule_cpu(run, rule) for rule in run["jobs"])
 
 
 def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
@@ -206,7 +211,7 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
     """
     by_code = [[run for run in runs if run["code"] == code] for code in (0, 1)]
     rules = sorted({rule for run in runs for rule in run["jobs"]},
-                   key=lambda rule: -sum(r["cpu"] for run in runs for r in run["jobs"].get(rule, [])))  # fmt: skip
+                   key=lambda rule: -sum(rule_cpu(run, rule) for run in runs))  # fmt: skip
     lines = [f"{'rule':<20} {labels[0] + ' CPU-s per run':>28} {labels[1] + ' CPU-s per run':>28} {'ratio':>7}"]
 
     def per_run(code: int, value) -> tuple[str, float]:
@@ -214,7 +219,7 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
         return " / ".join(f"{v:.1f}" for v in values), sum(values)
 
     for rule in rules:
-        cells = [per_run(code, lambda run: sum(r["cpu"] for r in run["jobs"].get(rule, []))) for code in (0, 1)]
+        cells = [per_run(code, lambda run: rule_cpu(run, rule)) for code in (0, 1)]
         ratio = f"{cells[1][1] / cells[0][1]:.3f}" if cells[0][1] > 0 else "-"
         lines.append(f"{rule:<20} {cells[0][0]:>28} {cells[1][0]:>28} {ratio:>7}")
     for name, value in (("jobs' CPU-s", jobs_cpu), ("rusage CPU-s", lambda run: run["cpu"]),
