@@ -74,7 +74,8 @@ def _rows(properties: dict, prefix: str, out: list[str], nested: list[tuple[str,
         key = f"{prefix}{name}"
         if prop.get("type") == "object" and "properties" in prop:
             nested.append((key, prop))
-            out.append(f"| `{key}` | object | see [{key}](#{key.replace('.', '')}) | {_one_line(prop.get('description', ''))} |")
+            link = f"see [{key}](#{key.replace('.', '')})"
+            out.append(f"| `{key}` | object | {link} | {_one_line(prop.get('description', ''))} |")
             continue
         out.append(f"| `{key}` | {type_text(prop)} | {default_text(prop)} | {_one_line(prop.get('description', ''))} |")
 
