@@ -279,3 +279,47 @@ def test_no_labelled_point_gives_nan_and_json_null(tmp_path):
     assert math.isnan(m["miou"]) and math.isnan(m["oacc"]) and m["num_points"] == 0
     evaluate.write_json(tmp_path / "m.json", m)
     assert json.loads((tmp_path / "m.json").read_text())["miou"] is None
+
+
+def test_unlabelled_dataset_scores_nothing_and_says_so_once(tmp_path, capsys):
+    names = ["ceiling", "floor", "wall", "clutter"]
+    gts = [_write_gt(tmp_path / s / "gt.h5", s, [-1] * n, names) for s, n in (("scan_a", 5), ("scan_b", 3))]
+    classes = _write_classes(
+        tmp_path / "classes.h5", {"scan_a": [0, 0, 2, 2, -1], "scan_b": [2, 1, 1]},
+        {"scan_a": [0, 0, 1, 1, 2], "scan_b": [0, 1, 1]}, 4, stage="group",
+    )  # fmt: skip
+    status, out = _run_cli(tmp_path, gts, classes)
+    assert status == 0
+    metrics = json.loads((out / "miou.json").read_text())
+    assert metrics["labelled"] is False and metrics["scenes"] == ["scan_a", "scan_b"]
+    assert metrics["points"] == 8 and metrics["num_pred"] == 4 and metrics["unassigned_points"] == 1
+    # classes 0, 1, 2 hold points, class 3 none
+    assert metrics["classes_predicted"] == 3
+    assert metrics["points_per_class"] == {"0": 2, "1": 2, "2": 3, "3": 0}
+    # no metric at all, so no null one
+    assert not {"miou", "oacc", "macc", "per_class_iou", "matching", "fragmentation"} & set(metrics)
+
+    def nulls(value):
+        if isinstance(value, dict):
+            return any(nulls(v) for v in value.values())
+        return value is None
+
+    per_scene = json.loads((out / "per_scene.json").read_text())
+    assert not nulls(metrics) and not nulls(per_scene)
+    assert per_scene["scenes"]["scan_b"] == {"points": 3, "classes_predicted": 2,
+                                             "points_per_class": {"0": 0, "1": 2, "2": 1, "3": 0},
+                                             "unassigned_points": 0}  # fmt: skip
+    assert (out / "confusion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    lines = [line for line in capsys.readouterr().err.splitlines() if "pointgs.evaluate" in line]
+    assert len(lines) == 1 and "nothing to score" in lines[0] and "8 points" in lines[0]
+
+
+def test_labelled_dataset_with_an_unlabelled_scene_still_warns_about_it(tmp_path, capsys):
+    gt_a, _, classes = _cli_files(tmp_path)
+    empty = _write_gt(tmp_path / "b" / "gt.h5", "room_b", [-1] * 4, ["ceiling", "floor", "wall", "clutter"])
+    status, out = _run_cli(tmp_path, [gt_a, empty], classes)
+    assert status == 0
+    metrics = json.loads((out / "miou.json").read_text())
+    assert metrics["labelled"] is True and metrics["num_points"] == 6
+    err = capsys.readouterr().err
+    assert "room_b has no labelled point" in err and "nothing to score" not in err
