@@ -4,7 +4,9 @@
 #   snakemake -j2 results/s3dis_area5/miou.json --config s3dis_root=/path/to/Stanford3dDataset_v1.2_Aligned_Version
 #   snakemake -j2 results/demo/sweeps/scale_gate.tsv
 #
-# The logic lives in src/pointgs_stages; each rule file below is one paper stage (see ../shared/DESIGN.md).
+# The logic lives in src/pointgs_stages; the rules are thin calls of its stages, grouped by step of the data flow
+# (project.smk: partition, project; fit.smk: fit, render; distill.smk: distill, cluster, group; align.smk: align,
+# transfer; evaluate.smk: evaluate, the baseline). docs/ARCHITECTURE.md is the map, README.md the user's guide.
 
 import os
 

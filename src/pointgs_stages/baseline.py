@@ -17,13 +17,15 @@ No 2D priors, no learning, no ground truth. Per scene:
    extents. Standardised over the whole dataset, then scaled by ``feature_weights``.
 
 Then over the whole dataset (all scenes' superpoints pooled): k-means (weighted by each superpoint's point count,
-so the clustering optimises what the point-level metric counts) into ``num_classes`` classes. Deterministic for a
-fixed ``seed``. ``segments`` in the output are the per-scene superpoint ids.
+so the clustering optimises what the point-level metric counts) into ``num_classes`` classes (the workflow passes
+the dataset's class count), with ``kmeans_init`` restarts of :mod:`pointgs_stages.geometry.kmeans` (1000 by
+default, as the group stage's, so neither side's classes depend more on its seed). Deterministic for a fixed
+``seed``. ``segments`` in the output are the per-scene superpoint ids.
 
 CLI::
 
-    python -m pointgs_stages.baseline --points a/points.h5 --points b/points.h5 \
-        --classes results/{ds}/baseline/classes.h5 --model results/{ds}/baseline/group_model.h5 \
+    python -m pointgs_stages.baseline --points a/points.h5 --points b/points.h5 \\
+        --classes results/{ds}/baseline/classes.h5 --model results/{ds}/baseline/group_model.h5 \\
         --config '{"num_classes": 13}'
 
 ``grouping: learned`` replaces step 5 and the k-means by the group stage's learned grouping on the superpoints.

@@ -4,8 +4,9 @@
    on S3DIS and 0.3 on ScanNet; the workflow sets it per dataset) and L2-normalised again
    (:func:`pointgs_stages.distill.scale_gate.gated_features`).
 2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 40,
-   ``cluster_selection_epsilon`` 0.01; SAGA's 10 on its 2 % subset, scaled to our larger one; refitted with epsilon 0 where scikit-learn's epsilon code hits its
-   NumPy-2 bug, see :func:`run_hdbscan`) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
+   ``cluster_selection_epsilon`` 0.01, the :class:`ClusterConfig` defaults; SAGA's 10 on its 2 % subset, scaled to
+   our larger one; refitted with epsilon 0 where scikit-learn's epsilon code hits its NumPy-2 bug, see
+   :func:`run_hdbscan`) runs on a seeded random subset: ``sample_fraction`` of the Gaussians,
    at least ``min_samples_count`` (or all of them when fewer), at most ``max_samples_count``.
 3. Every Gaussian, sampled or not, takes the cluster whose mean (normalised) feature has the highest cosine
    similarity with its own.
@@ -21,7 +22,7 @@ downstream stages still run and the evaluation shows the failure as one segment.
 
 CLI::
 
-    python -m pointgs_stages.cluster --features p0/features.h5 --gaussians p0/gaussians.ply \
+    python -m pointgs_stages.cluster --features p0/features.h5 --gaussians p0/gaussians.ply \\
         --labels p0/gaussian_labels.h5 --config '{"scale_gate": 0.4}'
 """
 
@@ -54,9 +55,7 @@ class ClusterConfig:
         cluster_selection_epsilon: HDBSCAN's merge distance (SAGA: 0.01).
         sample_fraction: Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).
         min_samples_count: At least this many samples (or all Gaussians when fewer). The subset is what makes the
-            segments depend on the cluster seed: on 3000 samples of the demo's ~33k-Gaussian parts the cluster seed
-            alone moved the demo's mIoU by 5.9 (std over seeds 0-2: 52.1 / 49.4 / 40.7), on 12000 (with
-            ``min_cluster_size`` 40) by 0.3 (49.7 / 49.9 / 50.2); HDBSCAN takes ~3 s more per part.
+            segments depend on the cluster seed; 12000 keeps the seed from deciding them (docs/RESULTS.md, "Seeds").
         max_samples_count: At most this many samples (None: no cap); bounds HDBSCAN's time on huge scenes.
         seed: Seed of the subset.
         method: Which labeller the workflow's cluster rule runs: ``affinity`` (this module: HDBSCAN on the distilled

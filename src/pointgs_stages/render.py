@@ -15,8 +15,8 @@ part in each view, the Gaussians seen in fewer than ``consistency_window`` conse
 (:mod:`pointgs_stages.fit.consistency`), and the views they took part in are rendered again without them; a view
 where none of them was composited renders the same bits without them (the tile lists are sorted stably, so the
 other Gaussians keep their order), so those renders stand. The check sits here rather than at the end of the fit
-because it needs this very pass: run in the fit it rendered every view a second time (~5 s of a ~46 CPU-s ScanNet
-part), and a variant without the check (the paper's ablation) now shares the fit. ``--rendered-gaussians`` receives
+because it needs this very pass: run in the fit it rendered every view a second time, and a variant without the
+check (the paper's ablation) shares the fit. ``--rendered-gaussians`` receives
 the Gaussians the renders show, the set every later stage reads.
 
 Colour: SH coefficients are evaluated per view (view-dependent colour, as the trainer renders) up to the file's

@@ -13,7 +13,8 @@ Gaussians alone), the segment labels (``gaussian_labels.h5`` from stage ``cluste
    (KD-tree). Points of a part without any surviving labelled Gaussian fall back to the Gaussians of all parts.
 
 Segment ids become scene-unique by offsetting each part's labels by the sum of ``max label + 1`` over the parts
-before it (in parts.h5 order). Gaussians with a negative label (clustering noise) never label points.
+before it (in parts.h5 order). A Gaussian with a negative label would never label a point; neither cluster nor the
+ablation's mask voting writes one (every Gaussian gets a segment, noise included).
 
 Outputs: ``point_labels.h5`` (``segments`` [N] i32), ``segmented.ply`` (points coloured by segment, with ``label``),
 and all parts' Gaussians merged into the points' frame as a standard 3D-GS PLY with an integer ``label`` property

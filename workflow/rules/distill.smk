@@ -93,8 +93,8 @@ rule group:
         "logs/{ds}/group.log",
     benchmark:
         "benchmarks/{ds}/group.tsv"
-    # two: the learned grouping trains the scenes of a step on two threads (the same bits as on one), and it runs at
-    # the end of the DAG with nothing beside it (demo: 81 s on two threads, 113 s on one)
+    # two: the learned grouping trains the scenes of a step on its threads, one worker per scene (the same bits as on
+    # one thread), and it runs at the end of the DAG with nothing beside it
     priority: PRIORITY["group"]
     threads: 2
     resources:

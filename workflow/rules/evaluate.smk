@@ -55,7 +55,8 @@ rule baseline:
         "logs/{ds}/baseline.log",
     benchmark:
         "benchmarks/{ds}/baseline.tsv"
-    # one, as group: its learned grouping trains on one torch thread, and a sweep runs two baselines side by side
+    # one: its default descriptors grouping runs its k-means restarts on one thread, and a sweep runs two baselines
+    # side by side
     priority: PRIORITY["baseline"]
     threads: 1
     resources:

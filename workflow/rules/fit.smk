@@ -16,8 +16,7 @@ rule fit:
         log_path("fit", per_part=True),
     benchmark:
         bench_path("fit", per_part=True)
-    # (fit: two parts at once beat one part on two threads, a 4-part 100k-point room in 269 s against 352 s,
-    # bench/fit.py --part all)
+    # (fit: two parts at once beat one part on two threads, measured with bench/fit.py --part all)
     priority: PRIORITY["fit"]
     threads: PART_THREADS
     resources:

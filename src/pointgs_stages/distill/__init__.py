@@ -7,7 +7,11 @@ uniform quantile transform fitted on all mask scales of the scene part, so gate 
 
 One iteration (facts from SAGA's ``train_contrastive_feature.py``; the code here is our own):
 
-1. One view; ``pixels_per_iter`` pixels covered by at least one mask.
+1. One view; ``pixels_per_iter`` pixels covered by at least one mask (1000 by default,
+   :class:`~pointgs_stages.distill.config.DistillConfig`), split at random into blocks of at most
+   ``pair_block_size`` (250): pairs are formed within each block and the blocks' losses averaged, so the pair terms
+   cost ``P x block x S`` instead of SAGA's all pairs, ``P^2 x S``, while every sampled pixel still gets a gradient
+   (``pair_block_size >= pixels_per_iter`` forms all pairs, as SAGA does).
 2. ``scales_per_iter`` scales: random masks' scales, each jittered towards the next smaller mask scale, plus the
    smallest mask's scale jittered towards 0 and one scale above the largest. With the view's masks sorted by scale
    (finest first) a sampled scale is a threshold ``t``: masks ``a < t`` are finer than the scale, masks ``a >= t``
@@ -15,9 +19,10 @@ One iteration (facts from SAGA's ``train_contrastive_feature.py``; the code here
    two pixels correspond (``Corr_m = 1``) when they share that tightest mask, or share any finer mask (being
    together at a fine scale implies being together at every coarser one). The scale above the largest has no
    coarse-enough mask, so it asks pixels that share any mask to agree.
-3. ``Corr_f`` = cosine similarity of the gated, L2-normalised rendered features. Loss (the paper's Eq. 4):
-   ``(1 - 2 Corr_m) max(Corr_f, 0)`` averaged separately over the positive and the negative sampled pairs and
-   scales, each pair weighted by 1..10 (pairs of small masks weigh more: weight ~ 1 / (mean mask area of u1 x that
+3. ``Corr_f`` = cosine similarity of the gated, L2-normalised rendered features, within each pixel block (its
+   upper triangle, by BLAS ``ssyrk``; the feature gradient by ``ssymm``). Loss (the paper's Eq. 4):
+   ``(1 - 2 Corr_m) max(Corr_f, 0)`` averaged separately over the positive and the negative pairs of a block and
+   the scales, each pair weighted by 1..10 (pairs of small masks weigh more: weight ~ 1 / (mean mask area of u1 x that
    of u2), min-max scaled to [1, 10]). Pairs that SAGA keeps: pairs whose correspondence differs across the sampled
    scales, hard positives (similarity < 0.75 at a positive scale), hard negatives (similarity > 0.5 at a negative
    scale), and a random share of the remaining consistent pairs (about half the inconsistent count each).
@@ -36,7 +41,7 @@ Gaussians that reached a sampled pixel (and their smoothing neighbours) move in 
 
 CLI::
 
-    python -m pointgs_stages.distill --gaussians p0/gaussians.ply --renders p0/renders.h5 --masks p0/masks.h5 \
+    python -m pointgs_stages.distill --gaussians p0/gaussians.ply --renders p0/renders.h5 --masks p0/masks.h5 \\
         --features p0/features.h5 --config '{"iterations": 1000}'
 
 Modules:

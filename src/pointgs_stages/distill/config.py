@@ -14,15 +14,8 @@ class DistillConfig:
     Attributes:
         feature_dim: D, the affinity feature's dimension (paper and SAGA: 32).
         iterations: Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000
-            of 1,000 pixels at lr 0.0025. Smaller budgets were measured (``config/sweeps/distill_budget.yaml``,
-            demo mIoU over 3 distill seeds, the same fits and masks): 1000 x 1000 49.11 +- 1.36; at lr 0.0025,
-            500 x 500 43.89 +- 0.38, 400 x 700 43.08 +- 2.49, 250 x 1000 37.98 +- 3.37; 500 x 500 at lr 0.005
-            48.71 (seed 0; a Gaussian is updated a quarter as often, so each step must move it further), at 0.01
-            46.46. With 450 fit iterations beside it the whole demo pipeline fell from 49.89 +- 1.28 to
-            47.95 +- 2.76 over 3 seeds (oracle 80.37 -> 75.69, fewer segments), so the default keeps the budget.
-            With pairs in blocks of 250 pixels (``config/sweeps/distill_blocks.yaml``, learned grouping, distill
-            seeds 0-2) the smaller budgets still lose: 500 x 1000 at lr 0.005 54.08 +- 2.38 (oracle 78.46 +- 0.71),
-            500 x 500 51.40 +- 2.30 (76.63 +- 0.93), against an oracle of 80.58 +- 1.01 for 1000 x 1000.
+            of 1,000 pixels at lr 0.0025: every smaller budget measured (``config/sweeps/distill_budget.yaml``,
+            ``distill_blocks.yaml``) gave coarser segments and a lower mIoU (docs/RESULTS.md, "Distill").
         lr: Adam learning rate of the features and the gate (SAGA: 0.0025 over 10,000 iterations).
         pixels_per_iter: Mask-covered pixels sampled per iteration (their pairs form the loss).
         scales_per_iter: Scales per iteration, including the smallest mask's and one above the largest.
@@ -40,8 +33,8 @@ class DistillConfig:
         pixel_pool_per_view: Mask-covered pixels per view whose compositing weights are kept (a random subset;
             all covered pixels when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup:
             the rasterizer composites only the pool's pixels. 1000 iterations of 1000 pixels over ~150 views draw
-            ~6,700 pixels per view, under the default's 8,192; a demo part's setup took 8.7 s at 8,192 and 11.9 s
-            at 16,384 (one thread).
+            ~6,700 pixels per view, under the default's 8,192; a smaller pool lost accuracy
+            (``config/sweeps/distill_pool_scales.yaml``, docs/RESULTS.md).
         max_entries_per_pixel: The heaviest compositing entries kept per pixel (the rest carry little weight).
         min_weight: Compositing weights below this are dropped by the rasterizer (1/255 as 3D-GS).
         init_std: Standard deviation of the initial random features.

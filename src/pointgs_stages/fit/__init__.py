@@ -13,7 +13,12 @@ What it does (paper Sec. 3.2-3.3, following the 3D-GS trainer of Kerbl et al. 20
    ``(1 - ssim_weight) * L1 + ssim_weight * D-SSIM``, per-parameter learning rates as 3D-GS with an exponentially
    decaying position rate scaled by the scene extent (3D-GS's: 1.1 x the largest camera-centre distance from the
    cameras' mean), densification (clone small / split large Gaussians whose mean view-space positional gradient
-   exceeds ``densify_grad_threshold`` in 3D-GS's NDC units), opacity pruning and opacity resets on a schedule.
+   exceeds ``densify_grad_threshold`` in 3D-GS's NDC units) and opacity pruning at each densification step, and a
+   stop, after ``densify_until``, once the validation views' PSNR gains under ``stop_min_gain_db`` in
+   ``validate_every`` iterations. 3D-GS's
+   opacity reset (and the big-Gaussian pruning that follows it) runs only with ``opacity_reset_every`` > 0; the
+   default, 0 (:class:`~pointgs_stages.fit.config.FitConfig`), leaves it out because a reset needs more iterations
+   to recover from than the CPU budget holds.
 3. Write ``gaussians_fit.ply`` (INRIA layout) and ``fit.json``. The paper's multi-view consistency check (Sec. 3.3)
    follows in the render stage (:mod:`pointgs_stages.render`), on the pass over every view that stage makes
    anyway; the rule itself is :mod:`pointgs_stages.fit.consistency`.
@@ -27,10 +32,12 @@ left out of the loss (their target is replaced by the detached render), depth-0 
 and are fitted to the fixed ``background`` colour. PSNR is measured on the same pixels (foreground + background,
 holes excluded); ``fit.json`` also reports it over all pixels.
 
-Known limitation: the project stage back-face culls the near walls per view (a "dollhouse" view), which no single
-set of 3D Gaussians can reproduce: a wall must be opaque seen from inside and absent seen from outside. The fit
-settles on half-transparent near walls (visible in renders.png). Culling Gaussians by an oriented normal in fit and
-render, as the project stage culls points, would remove the conflict; it needs normals stored in the PLY.
+Back-face culling: with ``project.backface_cull: true`` (off by default, ``ProjectConfig.backface_cull``) the
+project stage culls the near walls per view (a "dollhouse" view), which no single set of 3D Gaussians can reproduce:
+a wall must be opaque seen from inside and absent seen from outside, and the fit settles on half-transparent near
+walls (visible in renders.png). With the default every view is a plain z-buffer of the points, consistent with one
+opaque scene (a near wall hides what lies behind it). Culling Gaussians by an oriented normal in fit and render
+would remove the conflict; it needs normals stored in the PLY.
 
 Held-out views: every ``holdout_every``-th view of the trajectory (indices 0, 8, 16, ... as 3D-GS's ``llffhold``)
 is never trained on; its PSNR is reported as ``psnr_heldout``, and ``psnr_train`` over 16 training views spread

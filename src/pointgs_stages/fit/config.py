@@ -16,19 +16,14 @@ TRAIN_PSNR_VIEWS = 16
 class FitConfig:
     """Parameters of the fit stage.
 
-    Defaults are the CPU configuration, sized for a part of a room (~25-50k Gaussians, 150 views of 256x256) in
-    about 40 CPU-s on one thread: at most 500 iterations, densification every 100 from 100 to 300, no opacity
-    reset (a reset needs ~1000 iterations to recover from, more than the whole CPU run), and a stop once the
-    validation PSNR gains under 0.05 dB in 50 iterations (measured at 350, 400 and 450). On a demo part and a
-    ScanNet part both stop at 450 and lose 0.39 and 0.31 dB held-out against the 700 iterations (densification
-    150-500) that were the default before (32.05 -> 31.66 dB and 30.41 -> 30.10 dB, the same held-out views),
-    for about a third less CPU. The validation PSNR still rose 0.05 dB per 50 iterations at 650 of 700, so
-    stopping on it alone would not cut the longer schedule much: the short one comes from the compressed
-    densification. Training the first iterations at half resolution bought nothing (500 iterations with the first
-    200 at 128x128: 31.38 dB for the CPU time of 450 at full resolution; the per-Gaussian work does not shrink with
-    the pixels). The input point cloud is a far denser initialisation than 3D-GS's SfM points, which is why so
-    short a run suffices. The paper's GPU run is ``iterations=10000, densify_from=500, densify_until=5000,
-    opacity_reset_every=3000, max_init_gaussians`` and ``max_gaussians`` large (and ``validate_every=0``).
+    Defaults are the CPU configuration, sized for a part of a room (~25-50k Gaussians, 150 views of 256x256) on one
+    thread: at most 500 iterations, densification every 100 from 100 to 300, no opacity reset (a reset needs ~1000
+    iterations to recover from, more than the whole CPU run), and a stop once the validation PSNR gains under
+    0.05 dB in 50 iterations. The input point cloud is a far denser initialisation than 3D-GS's SfM points, which is
+    why so short a run suffices; what the budget costs in held-out PSNR against longer schedules, and what was tried
+    instead, is in docs/RESULTS.md ("Fit"). The paper's GPU run is ``iterations=10000, densify_from=500,
+    densify_until=5000, opacity_reset_every=3000, max_init_gaussians`` and ``max_gaussians`` large (and
+    ``validate_every=0``).
 
     Attributes:
         iterations: optimisation steps (one training view each), the most a fit runs: it stops earlier when the
@@ -38,9 +33,8 @@ class FitConfig:
         sh_degree: degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from
             the start (no progressive degree schedule).
         init_opacity: opacity of every initial Gaussian. 3D-GS starts SfM points at 0.1; our points are dense
-            samples of the surfaces themselves, and 0.5 lets pixels saturate after a few layers: on a demo part
-            (bench/fit.py) it fitted to 26.09 dB held-out against 25.95 dB for 0.1, and at 450 iterations it ran
-            2.3x as many iterations per second (fewer semi-transparent layers per pixel for the rasterizer).
+            samples of the surfaces themselves, and 0.5 lets pixels saturate after a few layers, so the rasterizer
+            composites fewer semi-transparent layers per pixel (docs/RESULTS.md, "Fit").
         lr_means: initial learning rate of the positions, times the scene extent (3D-GS: 1.6e-4).
         lr_means_final: final position rate, times the scene extent, reached exponentially at the last iteration.
         lr_sh: learning rate of the degree-0 SH coefficient (higher degrees use lr_sh / 20 as 3D-GS).

@@ -1,4 +1,4 @@
-"""3D Gaussian Splatting rasteriser: EWA projection (torch) + tile-based front-to-back alpha compositing.
+"""3D Gaussian Splatting rasteriser: EWA projection + tile-based front-to-back alpha compositing.
 
 Rendering is split the way gsplat splits it: ``project_gaussians`` is differentiable (a numba kernel with a
 hand-written backward on the cpu backend, plain torch otherwise; ``projected.means2d.retain_grad()`` gives the
