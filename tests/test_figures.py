@@ -150,16 +150,78 @@ def test_metrics_table(tmp_path):
     tables = metrics_table.run(metrics_table.MetricsTableConfig(dataset="tiny"), metrics=tmp_path / "m.json",
                                baseline=tmp_path / "b.json", fit=[fit], table=table, summary=summary)  # fmt: skip
     assert tables["summary"][1][:2] == ["PointGS", "42.2"] and tables["summary"][2][1] == "12.0"
-    assert tables["per_class"][2] == ["wall", "–", "–", "–", "–"]
+    assert tables["per_class"][2] == ["wall"] + ["–"] * 8
     # as run beside the oracle grouping; a miou.json without it (older runs) shows dashes
-    assert tables["summary"][0][6:] == ["oracle mIoU", "oracle oAcc", "oracle mAcc", "segments per scene"]
-    assert tables["summary"][2][6:] == ["77.7", "90.0", "80.0", "95.0"] and tables["summary"][1][6] == "–"
+    assert tables["summary"][0][6:] == ["oracle mIoU", "oracle oAcc", "oracle mAcc", "segments per scene",
+                                        "mean completeness"]  # fmt: skip
+    assert tables["summary"][2][6:] == ["77.7", "90.0", "80.0", "95.0", "–"] and tables["summary"][1][6] == "–"
     assert tables["fit"][1][:4] == ["room_1", "p0", "24.6", "26.0"]
     page = table.read_text()
     assert "<table>" in page and "room_1" in page and "geometric baseline" in page
     assert summary.read_text().splitlines()[0].split("\t")[:4] == ["method", "mIoU", "oAcc", "mAcc"]
     (tmp_path / "b.json").write_text(json.dumps({"miou": 1.0}))
     with pytest.raises(InputError, match="b.json.*oacc"):
+        metrics_table.run(metrics_table.MetricsTableConfig(), metrics=tmp_path / "m.json",
+                          baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
+
+
+def test_metrics_table_fragmentation(tmp_path):
+    def metrics(floor_completeness, floor_pieces):
+        return {
+            "labelled": True, "miou": 40.0, "oacc": 70.0, "macc": 50.0, "num_pred": 3, "num_points": 1200,
+            "per_class_iou": {"floor": 32.0, "wall": 30.8, "chair": 5.0}, "per_class_acc": {},
+            "fragmentation": {
+                "mean_completeness": 61.0, "mean_completeness_pooled": 48.0,
+                "per_class": {
+                    "floor": {"completeness": floor_completeness, "completeness_pooled": 45.0,
+                              "segments_for_90": floor_pieces, "largest_segment_share": 21.0},
+                    "wall": {"completeness": 55.5, "segments_for_90": 9.0, "largest_segment_share": 30.0},
+                    "chair": {"completeness": None, "segments_for_90": None},
+                },
+            },
+        }  # fmt: skip
+
+    (tmp_path / "m.json").write_text(json.dumps(metrics(70.0, 2.5)))
+    (tmp_path / "b.json").write_text(json.dumps(metrics(95.0, 17.0)))
+    table, summary = tmp_path / "t.html", tmp_path / "s.tsv"
+    tables = metrics_table.run(metrics_table.MetricsTableConfig(dataset="d"), metrics=tmp_path / "m.json",
+                               baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
+    rows = tables["fragmentation"]
+    assert rows[0] == ["method", "mean completeness", "mean completeness pooled",
+                       "floor IoU", "floor completeness", "floor segments for 90 %", "floor largest segment",
+                       "wall IoU", "wall completeness", "wall segments for 90 %", "wall largest segment"]  # fmt: skip
+    assert rows[1] == ["PointGS", "61.0", "48.0", "32.0", "70.0", "2.5", "21.0", "30.8", "55.5", "9.0", "30.0"]
+    assert rows[2][4:6] == ["95.0", "17.0"]
+    assert tables["summary"][1][-1] == "61.0"
+    # per class: completeness and segments of both methods; the chair has none (null)
+    assert tables["per_class"][1][5:] == ["70.0", "95.0", "2.5", "17.0"]
+    assert tables["per_class"][3][5:] == ["–"] * 4
+    page = table.read_text()
+    assert "<h3>Fragmentation</h3>" in page and "floor segments for 90 %" in page
+    # a dataset without the surface classes has no surface columns
+    tables = metrics_table.build_tables(metrics(70.0, 2.5), metrics(1.0, 1.0), [], 1, ("ceiling",))
+    assert tables["fragmentation"][0] == ["method", "mean completeness", "mean completeness pooled"]
+
+
+def test_metrics_table_of_unlabelled_data(tmp_path):
+    def unlabelled(sizes):
+        return {"labelled": False, "scenes": ["scan"], "points": sum(sizes), "num_pred": len(sizes),
+                "classes_predicted": sum(1 for n in sizes if n), "unassigned_points": 0,
+                "points_per_class": {str(k): n for k, n in enumerate(sizes)}}  # fmt: skip
+
+    (tmp_path / "m.json").write_text(json.dumps(unlabelled([600, 0, 400])))
+    (tmp_path / "b.json").write_text(json.dumps(unlabelled([250, 250, 250, 250])))
+    table, summary = tmp_path / "t.html", tmp_path / "s.tsv"
+    tables = metrics_table.run(metrics_table.MetricsTableConfig(dataset="scan"), metrics=tmp_path / "m.json",
+                               baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
+    assert set(tables) == {"summary", "fit"}
+    assert tables["summary"][1] == ["PointGS", "1", "1000", "2", "0: 60.0, 2: 40.0"]
+    assert tables["summary"][2][:4] == ["geometric baseline", "1", "1000", "4"]
+    page = table.read_text()
+    assert "nothing to score" in page and "oracle" not in page and "matched" not in page
+    assert summary.read_text().splitlines()[0].split("\t")[:3] == ["method", "scenes", "points"]
+    (tmp_path / "m.json").write_text(json.dumps({"labelled": False}))
+    with pytest.raises(InputError, match="m.json.*points"):
         metrics_table.run(metrics_table.MetricsTableConfig(), metrics=tmp_path / "m.json",
                           baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
 

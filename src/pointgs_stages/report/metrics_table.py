@@ -1,11 +1,16 @@
 """Stage ``metrics_table``: the report's summary of one dataset, as an HTML page and a TSV.
 
-Three tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent; as run
-beside evaluate's oracle grouping, each segment taking its majority true class), the
-IoU of every class for both, and the fit quality of every scene part (held-out and training PSNR, Gaussians, fit
-time) read from ``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no scene or part name, so both are taken from
-its path (``.../<scene>/<part>/fit.json``, the layout of docs/ARTIFACTS.md). Scenes whose Gaussians were trained
-elsewhere have no fit.json; pass none for them.
+Four tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent; as run
+beside evaluate's oracle grouping, each segment taking its majority true class, and the mean completeness); the
+fragmentation of the large surfaces (``surface_classes``, floor and wall by default: their IoU, completeness and the
+segments holding 90 % of them, from miou.json's ``fragmentation``); the IoU, accuracy and completeness of every
+class for both; and the fit quality of every scene part (held-out and training PSNR, Gaussians, fit time) read from
+``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no scene or part name, so both are taken from its path
+(``.../<scene>/<part>/fit.json``, the layout of docs/ARTIFACTS.md). Scenes whose Gaussians were trained elsewhere
+have no fit.json; pass none for them.
+
+Unlabelled data (miou.json ``"labelled": false``, nothing was scored): the page says so and shows, per method, the
+scenes, the points and the predicted classes with their sizes; the TSV has those columns.
 """
 
 from __future__ import annotations
@@ -41,10 +46,13 @@ class MetricsTableConfig:
     Attributes:
         dataset: dataset name shown in the page title.
         digits: decimals of percentages and PSNR.
+        surface_classes: the classes of the fragmentation table (those the dataset has; the large surfaces that
+            arrive in pieces).
     """
 
     dataset: str = ""
     digits: int = 1
+    surface_classes: tuple[str, ...] = ("floor", "wall")
 
 
 def read_json(path: Path, what: str, required: tuple[str, ...]) -> dict[str, Any]:
@@ -63,6 +71,13 @@ def read_json(path: Path, what: str, required: tuple[str, ...]) -> dict[str, Any
     return content
 
 
+def read_metrics(path: Path, what: str) -> dict[str, Any]:
+    """A ``miou.json`` with the keys its kind needs: the metrics when labelled, the class sizes when not."""
+    content = read_json(path, what, ())
+    required = ("miou", "oacc", "macc", "per_class_iou") if is_labelled(content) else ("points", "points_per_class")
+    return read_json(path, what, required)
+
+
 def fmt(value: Any, digits: int) -> str:
     """A table cell: floats rounded, None / NaN as an en dash."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
@@ -72,43 +87,102 @@ def fmt(value: Any, digits: int) -> str:
     return str(value)
 
 
-def build_tables(pointgs: dict, baseline: dict, fits: list[tuple[str, str, dict]], digits: int) -> dict:
-    """The three tables as lists of rows (first row = header), cells already formatted.
+#: Per-class figures of miou.json's ``fragmentation`` in the fragmentation table: key, column label.
+SURFACE_KEYS = (("completeness", "completeness"), ("segments_for_90", "segments for 90 %"),
+                ("largest_segment_share", "largest segment"))  # fmt: skip
+
+
+def is_labelled(metrics: dict) -> bool:
+    """Whether a ``miou.json`` holds scores (``"labelled": false`` = unlabelled data; files before the key: true)."""
+    return metrics.get("labelled", True) is not False
+
+
+def fragmentation_of(metrics: dict, name: str) -> dict:
+    """The ``fragmentation`` figures of class ``name`` in a ``miou.json`` (empty for files without them)."""
+    return ((metrics.get("fragmentation") or {}).get("per_class") or {}).get(name) or {}
+
+
+def build_tables(
+    pointgs: dict, baseline: dict, fits: list[tuple[str, str, dict]], digits: int,
+    surface_classes: tuple[str, ...] = MetricsTableConfig.surface_classes,
+) -> dict:  # fmt: skip
+    """The tables as lists of rows (first row = header), cells already formatted.
 
     Args:
         pointgs: PointGS ``miou.json``.
         baseline: baseline ``miou.json``.
         fits: ``(scene, part, fit.json content)`` per part.
         digits: decimals.
+        surface_classes: the classes of the fragmentation table (those of the dataset are shown).
 
     Returns:
-        ``{"summary": rows, "per_class": rows, "fit": rows}``.
+        ``{"summary": rows, "fragmentation": rows, "per_class": rows, "fit": rows}``; for unlabelled data (either
+        file says ``"labelled": false``) ``{"summary": rows, "fit": rows}`` with the predicted classes' sizes.
     """
     methods = (("PointGS", pointgs), ("geometric baseline", baseline))
+    fit = [["scene", "part"] + [label for _, label in FIT_KEYS]]
+    for scene, part, content in sorted(fits, key=lambda item: (item[0], item[1])):
+        fit.append([scene, part] + [fmt(content.get(key), digits) for key, _ in FIT_KEYS])
+    if not (is_labelled(pointgs) and is_labelled(baseline)):
+        return {"summary": unlabelled_summary(methods, digits), "fit": fit}
     # "as run" beside the oracle grouping (each segment takes its majority true class; evaluate's diagnostic), so
     # the page shows what the grouping loses against what the segments allow
     summary = [
         ["method"] + [label for _, label in SUMMARY_KEYS] + ["predicted classes", "points"]
-        + [f"oracle {label}" for _, label in SUMMARY_KEYS] + ["segments per scene"]
+        + [f"oracle {label}" for _, label in SUMMARY_KEYS] + ["segments per scene", "mean completeness"]
     ]  # fmt: skip
     for name, metrics in methods:
         oracle = metrics.get("oracle_grouping") or {}
         summary.append([name] + [fmt(metrics[key], digits) for key, _ in SUMMARY_KEYS]
                        + [fmt(metrics.get("num_pred"), digits), fmt(metrics.get("num_points"), digits)]
                        + [fmt(oracle.get(key), digits) for key, _ in SUMMARY_KEYS]
-                       + [fmt(oracle.get("segments_per_scene"), digits)])  # fmt: skip
+                       + [fmt(oracle.get("segments_per_scene"), digits)]
+                       + [fmt((metrics.get("fragmentation") or {}).get("mean_completeness"), digits)])  # fmt: skip
     classes = list(pointgs["per_class_iou"])
-    per_class = [["class", "IoU PointGS", "IoU baseline", "acc PointGS", "acc baseline"]]
+    surfaces = [name for name in surface_classes if name in classes]
+    fragmentation = [
+        ["method", "mean completeness", "mean completeness pooled"]
+        + [f"{name} {label}" for name in surfaces for label in ("IoU",) + tuple(label for _, label in SURFACE_KEYS)]
+    ]  # fmt: skip
+    for name, metrics in methods:
+        spread = metrics.get("fragmentation") or {}
+        row = [name, fmt(spread.get("mean_completeness"), digits), fmt(spread.get("mean_completeness_pooled"), digits)]
+        for surface in surfaces:
+            row.append(fmt(metrics["per_class_iou"].get(surface), digits))
+            row += [fmt(fragmentation_of(metrics, surface).get(key), digits) for key, _ in SURFACE_KEYS]
+        fragmentation.append(row)
+    per_class = [["class", "IoU PointGS", "IoU baseline", "acc PointGS", "acc baseline", "completeness PointGS",
+                  "completeness baseline", "segments for 90 % PointGS", "segments for 90 % baseline"]]  # fmt: skip
     for name in classes:
         per_class.append([
             name, fmt(pointgs["per_class_iou"].get(name), digits), fmt(baseline["per_class_iou"].get(name), digits),
             fmt(pointgs.get("per_class_acc", {}).get(name), digits),
             fmt(baseline.get("per_class_acc", {}).get(name), digits),
-        ])  # fmt: skip
-    fit = [["scene", "part"] + [label for _, label in FIT_KEYS]]
-    for scene, part, content in sorted(fits, key=lambda item: (item[0], item[1])):
-        fit.append([scene, part] + [fmt(content.get(key), digits) for key, _ in FIT_KEYS])
-    return {"summary": summary, "per_class": per_class, "fit": fit}
+        ] + [fmt(fragmentation_of(m, name).get(key), digits)
+             for key in ("completeness", "segments_for_90") for m in (pointgs, baseline)])  # fmt: skip
+    return {"summary": summary, "fragmentation": fragmentation, "per_class": per_class, "fit": fit}
+
+
+def unlabelled_summary(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
+    """Rows of the summary of unlabelled data: per method the scenes, points and predicted classes with sizes.
+
+    Args:
+        methods: ``(name, miou.json content)`` per method.
+        digits: decimals.
+
+    Returns:
+        The rows, header first; ``class sizes`` lists the predicted classes holding points, largest first, as
+        ``id: percent of the points``.
+    """
+    rows = [["method", "scenes", "points", "predicted classes", "class sizes (% of points)"]]
+    for name, metrics in methods:
+        sizes = sorted(((int(n), k) for k, n in (metrics.get("points_per_class") or {}).items() if int(n) > 0),
+                       reverse=True)  # fmt: skip
+        total = sum(n for n, _ in sizes)
+        listed = ", ".join(f"{k}: {fmt(100.0 * n / total, digits)}" for n, k in sizes)
+        rows.append([name, fmt(len(metrics.get("scenes") or []), digits), fmt(metrics.get("points"), digits),
+                     fmt(metrics.get("classes_predicted"), digits), listed or "–"])  # fmt: skip
+    return rows
 
 
 def html_table(rows: list[list[str]]) -> str:
@@ -118,7 +192,7 @@ def html_table(rows: list[list[str]]) -> str:
 
 
 def render_html(tables: dict, dataset: str, protocol: str) -> str:
-    """A self-contained HTML page of the tables."""
+    """A self-contained HTML page of the tables (of :func:`build_tables`, labelled or unlabelled data)."""
     style = (
         "body{font-family:sans-serif;margin:1em}table{border-collapse:collapse;margin-bottom:1.5em}"
         "th,td{border:1px solid #bbb;padding:3px 8px;text-align:right}th{background:#eee}"
@@ -126,6 +200,15 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
     )
     title = f"Metrics of dataset {dataset}" if dataset else "Metrics"
     fit = html_table(tables["fit"]) if len(tables["fit"]) > 1 else "<p>No part was fitted here (external 3D-GS).</p>"
+    if "per_class" not in tables:
+        return (
+            f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{style}</style></head><body><h2>{html.escape(title)}</h2>"
+            "<p>The data has no ground-truth labels: nothing to score (no mIoU, oAcc or mAcc). The table lists what "
+            "each method predicted; the pictures show the classes in their own colours.</p>"
+            f"<h3>Predicted classes</h3>{html_table(tables['summary'])}"
+            f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
+        )
     return (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{style}</style></head><body><h2>{html.escape(title)}</h2>"
@@ -133,6 +216,12 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
         f"<h3>PointGS vs geometric baseline</h3>{html_table(tables['summary'])}"
         "<p>oracle: a diagnostic that reads the ground truth (each per-scene segment takes its majority true class);"
         " the bound any grouping of the segments into classes can reach, not a result.</p>"
+        f"<h3>Fragmentation</h3>{html_table(tables['fragmentation'])}"
+        "<p>Diagnostics that read the ground truth. completeness: the share of a class's points in the predicted"
+        " class holding most of them, per scene, averaged over scenes weighted by points (pooled: over all points of"
+        " all scenes, as the predicted classes are dataset-level); segments for 90 %: the fewest per-scene segments,"
+        " largest first, holding 90 % of the class's points in a scene (mean over scenes); largest segment: the share"
+        " of the class's points in its largest segment. A surface whole in one class has completeness 100.</p>"
         f"<h3>Per class</h3>{html_table(tables['per_class'])}"
         f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
     )
@@ -143,16 +232,15 @@ def run(
     summary: Path,
 ) -> dict:
     """Writes the HTML page ``table`` and the TSV ``summary`` (method, mIoU, oAcc, mAcc) of one dataset."""
-    required = ("miou", "oacc", "macc", "per_class_iou")
-    pointgs = read_json(metrics, "the PointGS miou.json of stage evaluate", required)
-    base = read_json(baseline, "the baseline miou.json of stage evaluate", required)
+    pointgs = read_metrics(metrics, "the PointGS miou.json of stage evaluate")
+    base = read_metrics(baseline, "the baseline miou.json of stage evaluate")
     fits = []
     for path in fit:
         path = Path(path)
         if path.name != "fit.json" or len(path.parts) < 3:
             raise InputError(f"{path}: expected a path .../<scene>/<part>/fit.json (scene and part come from it)")
         fits.append((path.parent.parent.name, path.parent.name, read_json(path, "the output of stage fit", ())))
-    tables = build_tables(pointgs, base, fits, config.digits)
+    tables = build_tables(pointgs, base, fits, config.digits, tuple(config.surface_classes))
     protocol = str(pointgs.get("protocol", "")) if not isinstance(pointgs.get("protocol"), dict) else json.dumps(
         pointgs["protocol"], sort_keys=True
     )
@@ -160,6 +248,11 @@ def run(
         tmp.write_text(render_html(tables, config.dataset, protocol))
     with atomic_path(summary) as tmp:
         tmp.write_text("\n".join("\t".join(row) for row in tables["summary"]) + "\n")
+    if "per_class" not in tables:
+        log.info("metrics table of %s: unlabelled data, nothing scored; PointGS %s and baseline %s predicted classes "
+                 "hold points, %d fitted parts", config.dataset or "?", pointgs.get("classes_predicted"),
+                 base.get("classes_predicted"), len(fits))  # fmt: skip
+        return tables
     log.info("metrics table of %s: PointGS mIoU %.2f, baseline %.2f, %d classes, %d fitted parts",
              config.dataset or "?", pointgs["miou"], base["miou"], len(tables["per_class"]) - 1, len(fits))  # fmt: skip
     return tables
