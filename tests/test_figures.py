@@ -108,6 +108,64 @@ def test_colour_pred_matches_gt_colours():
     assert (colours[2:] == figures.UNMATCHED_COLOUR).all()
 
 
+def unlabelled_scene(tmp_path, labelled_dataset=False):
+    """The synthetic room without labels, predicted ids 0..3 (and a few points without a class), as evaluate
+    leaves it: gt.h5 all -1 and miou.json ``"labelled": false`` (or, with ``labelled_dataset``, a matched one)."""
+    from pointgs_stages import evaluate
+
+    xyz, rgb, gt = synthetic_room()
+    pred = np.array([2, 0, 3, 1])[np.maximum(gt, 0)].astype(np.int32)
+    pred[gt < 0] = 0  # the room's unlabelled points are floor points
+    pred[:30] = -1
+    points = write_h5(tmp_path / "points.h5", "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"scene": "scan"})
+    gt_path = write_h5(tmp_path / "gt.h5", "ingest_gt", {"labels": np.full(len(gt), -1, np.int32)},
+                       attrs={"scene": "scan", "class_names": CLASS_NAMES, "has_labels": False})  # fmt: skip
+    classes = write_h5(tmp_path / "classes.h5", "group", {"scenes/scan/pred": pred},
+                       attrs={"scenes": ["scan"], "num_classes": 4})  # fmt: skip
+    metrics = tmp_path / "miou.json"
+    if labelled_dataset:
+        metrics.write_text(json.dumps({"labelled": True, "miou": 50.0, "matching": {"0": "wall", "1": "floor"}}))
+    else:
+        evaluate.write_json(metrics, evaluate.unlabelled_summary({"scan": pred}, 4)[0])
+    return {"points": points, "gt": gt_path, "classes": classes, "metrics": metrics}, pred
+
+
+def test_unlabelled_scene_shows_rgb_and_prediction_in_class_colours(tmp_path):
+    files, pred = unlabelled_scene(tmp_path)
+    config = figures.FiguresConfig(panel_width=120, panel_height=90)
+    out = tmp_path / "scan.png"
+    result = figures.run(config, **files, figure=out)
+    assert result["columns"] == ("RGB", "prediction (class colours)")
+    assert not any("matched" in c or "ground truth" in c for c in result["columns"])
+    labels = [label for label, _ in result["legend"]]
+    # the ceiling (id 2) is cut away; the 30 points without a class are on the floor (drawn)
+    assert labels == ["class 0", "class 1", "class 3", "no class"]
+    image = read_png(out)
+    assert (image.shape[1], image.shape[0]) == figures.sheet_size(config, len(labels), 2) == result["size"]
+    palette = figures.class_palette(4)
+    for row in range(2):
+        x, y = figures.panel_origin(config, row, 1)
+        panel = image[y + 2 : y + config.panel_height - 2, x + 2 : x + config.panel_width - 2]
+        for k in (0, 1, 3):  # each predicted class in its own palette colour
+            assert (panel == palette[k]).all(axis=-1).any(), (row, k)
+        assert not (panel == figures.UNLABELLED_COLOUR).all(axis=-1).any()
+    # there is no third panel column: the sheet ends a gap right of the prediction panel
+    x, _ = figures.panel_origin(config, 0, 1)
+    assert image.shape[1] == x + config.panel_width + figures.GAP_PX
+    colours = figures.colour_own(np.array([3, 0, -1]), 4)
+    assert (colours[0] == palette[3]).all() and (colours[1] == palette[0]).all()
+    assert (colours[2] == figures.UNMATCHED_COLOUR).all()
+
+
+def test_unlabelled_scene_of_a_labelled_dataset_keeps_matched_colours(tmp_path):
+    files, _ = unlabelled_scene(tmp_path, labelled_dataset=True)
+    config = figures.FiguresConfig(panel_width=80, panel_height=60)
+    result = figures.run(config, **files, figure=tmp_path / "scan.png")
+    assert result["columns"] == ("RGB", "prediction (matched colours)")
+    # ids 0 and 1 are matched to wall and floor, 3 is unmatched; no "unlabelled" entry for the missing column
+    assert [label for label, _ in result["legend"]] == ["floor", "wall", "unmatched prediction"]
+
+
 def test_bad_inputs(scene, tmp_path):
     out = tmp_path / "bad.png"
     config = figures.FiguresConfig(panel_width=60, panel_height=40)

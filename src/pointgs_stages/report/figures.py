@@ -6,14 +6,19 @@ class-colour legend. Predictions are drawn in the colour of the ground-truth cla
 (``miou.json`` ``matching``: predicted id -> class name) assigns them, so the prediction panel reads like the ground
 truth panel; predicted ids left unmatched are dark grey, unlabelled ground truth (-1) light grey.
 
+Unlabelled data (``miou.json`` says ``"labelled": false``: nothing was matched): RGB | prediction, each predicted
+class in its own colour (the palette indexed by the predicted id, so one class has one colour in every scene of the
+dataset), points without a class dark grey; no ground-truth column. A scene without labels in a labelled dataset
+drops the ground-truth column too but keeps the matched colours, so its classes look as in the other scenes.
+
 Ceiling: both views look into the room from above, so the points above ``zlo + cut_height_fraction * (zhi - zlo)``
 are removed before rendering, where ``zlo`` and ``zhi`` are the 1st and 99th percentiles of the height (robust to
 stray points). With the default 0.8 the ceiling and the top fifth of the walls go, and the floor, furniture and wall
 footprints stay visible. The height axis is ``up_axis`` (``z`` for S3DIS, ScanNet and the synthetic rooms).
 
 Rendering reuses the projection stage's point z-buffer (:func:`pointgs_stages.project.render_depth_index`, discs of
-``splat_scale`` times the local point spacing) and the cameras of :mod:`pointgs_stages.geometry.cameras`, so a picture shows
-the cloud the way the views of the ``project`` stage do.
+``splat_scale`` times the local point spacing) and the cameras of :mod:`pointgs_stages.geometry.cameras`, so a
+picture shows the cloud the way the views of the ``project`` stage do.
 """
 
 from __future__ import annotations
@@ -58,6 +63,8 @@ GAP_PX = 4
 LEGEND_ROW_PX = 22
 LEGEND_COLUMNS = 5
 COLUMNS = ("RGB", "ground truth", "prediction (matched colours)")
+#: Columns of a scene without labels: no ground truth; matched colours only where the dataset was matched.
+COLUMNS_UNLABELLED = ("RGB", "prediction (class colours)")
 ROWS = ("top-down", "oblique")
 
 
@@ -174,6 +181,19 @@ def matched_class_of_pred(matching: dict, class_names: list[str], num_pred: int)
         if 0 <= pred_id < num_pred:
             mapped[pred_id] = index[name]
     return mapped
+
+
+def colour_own(pred: np.ndarray, num_pred: int) -> np.ndarray:
+    """Colours of predicted ids in their own colours (palette index = predicted id); ids < 0 dark grey.
+
+    Args:
+        pred: predicted id per point (negative = none). [N] int.
+        num_pred: number of predicted ids K.
+
+    Returns:
+        [N, 3] uint8.
+    """
+    return colour_pred(pred, np.arange(num_pred, dtype=np.int64), class_palette(num_pred))
 
 
 def colour_pred(pred: np.ndarray, matched: np.ndarray, palette: np.ndarray) -> np.ndarray:
@@ -351,9 +371,26 @@ def legend_entries(
     return entries
 
 
-def sheet_size(config: FiguresConfig, num_legend: int) -> tuple[int, int]:
-    """``(width, height)`` in pixels of the sheet for a legend of ``num_legend`` entries."""
-    width = ROW_HEADER_PX + len(COLUMNS) * config.panel_width + (len(COLUMNS) + 1) * GAP_PX
+def own_legend(pred_kept: np.ndarray, num_pred: int) -> list[tuple[str, np.ndarray]]:
+    """Legend of predictions in their own colours: ``class k`` per predicted id drawn, then ``no class``.
+
+    Args:
+        pred_kept: predicted id per drawn point, negative = none. [M] int.
+        num_pred: number of predicted ids K.
+
+    Returns:
+        ``[(label, colour [3] uint8), ...]``.
+    """
+    palette = class_palette(num_pred)
+    entries = [(f"class {k}", palette[k]) for k in np.unique(pred_kept[(pred_kept >= 0) & (pred_kept < num_pred)])]
+    if ((pred_kept < 0) | (pred_kept >= num_pred)).any():
+        entries.append(("no class", UNMATCHED_COLOUR))
+    return entries
+
+
+def sheet_size(config: FiguresConfig, num_legend: int, num_columns: int = len(COLUMNS)) -> tuple[int, int]:
+    """``(width, height)`` in pixels of the sheet of ``num_columns`` panel columns and ``num_legend`` entries."""
+    width = ROW_HEADER_PX + num_columns * config.panel_width + (num_columns + 1) * GAP_PX
     legend_rows = max(1, math.ceil(num_legend / LEGEND_COLUMNS))
     height = (TITLE_PX + COLUMN_HEADER_PX + len(ROWS) * config.panel_height + (len(ROWS) + 1) * GAP_PX
               + legend_rows * LEGEND_ROW_PX + GAP_PX)  # fmt: skip
@@ -368,9 +405,18 @@ def panel_origin(config: FiguresConfig, row: int, column: int) -> tuple[int, int
 
 
 def draw_sheet(
-    path: Path, panels: np.ndarray, legend: list[tuple[str, np.ndarray]], title: str, config: FiguresConfig
-) -> tuple[int, int]:
-    """Writes the PNG: panels [rows, columns, H, W, 3] placed 1:1, headers, title and legend.
+    path: Path, panels: np.ndarray, legend: list[tuple[str, np.ndarray]], title: str, config: FiguresConfig,
+    columns: tuple[str, ...] = COLUMNS,
+) -> tuple[int, int]:  # fmt: skip
+    """Writes the PNG: panels placed 1:1, headers, title and legend.
+
+    Args:
+        path: destination ``.png``.
+        panels: one image per view and column. [rows, columns, H, W, 3] uint8.
+        legend: ``(label, colour [3] uint8)`` per entry.
+        title: the sheet's title.
+        config: the stage config.
+        columns: the column headers. [columns].
 
     Returns:
         The PNG's ``(width, height)``.
@@ -381,7 +427,9 @@ def draw_sheet(
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    width, height = sheet_size(config, len(legend))
+    if panels.shape[1] != len(columns):
+        raise ValueError(f"{panels.shape[1]} panel columns for {len(columns)} headers")
+    width, height = sheet_size(config, len(legend), len(columns))
     dpi = config.dpi
     fig = plt.figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
 
@@ -389,7 +437,7 @@ def draw_sheet(
         return [x / width, 1.0 - (y + h) / height, w / width, h / height]
 
     fig.text(0.5, 1.0 - (TITLE_PX / 2) / height, title, ha="center", va="center", fontsize=11, weight="bold")
-    for column, name in enumerate(COLUMNS):
+    for column, name in enumerate(columns):
         x, y = panel_origin(config, 0, column)
         fig.text((x + config.panel_width / 2) / width, 1.0 - (y - GAP_PX - COLUMN_HEADER_PX / 2) / height, name,
                  ha="center", va="center", fontsize=9)  # fmt: skip
@@ -397,7 +445,7 @@ def draw_sheet(
         x, y = panel_origin(config, row, 0)
         fig.text((ROW_HEADER_PX / 2) / width, 1.0 - (y + config.panel_height / 2) / height, name, rotation=90,
                  ha="center", va="center", fontsize=9)  # fmt: skip
-        for column in range(len(COLUMNS)):
+        for column in range(len(columns)):
             x, y = panel_origin(config, row, column)
             ax = fig.add_axes(box(x, y, config.panel_width, config.panel_height))
             ax.imshow(panels[row, column], interpolation="nearest", aspect="auto")
@@ -426,14 +474,16 @@ def draw_sheet(
 # stage
 
 
-def read_matching(path: Path) -> tuple[dict, float | None]:
-    """``matching`` and ``miou`` of a ``miou.json``."""
+def read_matching(path: Path) -> tuple[dict | None, float | None]:
+    """``matching`` and ``miou`` of a ``miou.json``; ``(None, None)`` for unlabelled data (``"labelled": false``)."""
     try:
         metrics = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: file not found (expected the output of stage evaluate)") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from exc
+    if isinstance(metrics, dict) and metrics.get("labelled") is False:
+        return None, None
     if not isinstance(metrics, dict) or not isinstance(metrics.get("matching"), dict):
         raise InputError(f"{path}: key 'matching' (pred id -> class name) missing")
     return metrics["matching"], metrics.get("miou")
@@ -442,14 +492,21 @@ def read_matching(path: Path) -> tuple[dict, float | None]:
 def run(
     config: FiguresConfig, threads: int = 1, *, points: Path, gt: Path, classes: Path, metrics: Path, figure: Path
 ) -> dict:
-    """Draws the segmented scene of ``points`` (RGB | ground truth | prediction, top-down and oblique) to ``figure``."""
+    """Draws the segmented scene of ``points`` (RGB | ground truth | prediction, top-down and oblique) to ``figure``.
+
+    Without labels (the scene's, or the whole dataset's: ``miou.json`` ``"labelled": false``) the ground-truth
+    column is left out, and an unmatched dataset's classes take their own colours (see the module docstring).
+
+    Returns:
+        ``{"size": (width, height), "legend": [(label, colour)], "columns": headers, "foreground": [2]}``.
+    """
     config.validate()
     start = time.perf_counter()
     data, _ = read_h5(points, "ingest", ["xyz", "rgb"])
     xyz = check_points(np.asarray(data["xyz"], dtype=np.float64), str(points))
     rgb = np.asarray(data["rgb"], dtype=np.uint8)
     scene, labels, class_names = read_gt(gt)
-    preds, _, _ = read_classes(classes, [scene])
+    preds, _, num_pred = read_classes(classes, [scene])
     pred = preds[scene]
     if not (len(xyz) == len(rgb) == len(labels) == len(pred)):
         raise InputError(
@@ -457,7 +514,7 @@ def run(
             f"{classes} {len(pred)} predictions of scene {scene!r}"
         )
     matching, miou = read_matching(metrics)
-    matched = matched_class_of_pred(matching, class_names, int(pred.max()) + 1 if len(pred) else 0)
+    scene_labelled = bool((labels >= 0).any())
 
     up = resolve_up(xyz, config.up_axis)
     keep = keep_below_ceiling(xyz, up, config.cut_height_fraction)
@@ -469,23 +526,34 @@ def run(
     index = render_index(xyz[chosen], up, config, threads)
     palette = class_palette(len(class_names))
     gt_kept, pred_kept = labels[chosen], pred[chosen]
-    colourings = [rgb[chosen], colour_gt(gt_kept, palette), colour_pred(pred_kept, matched, palette)]
+    if matching is None:  # nothing was matched: each predicted class in its own colour
+        columns = COLUMNS_UNLABELLED
+        colourings = [rgb[chosen], colour_own(pred_kept, num_pred)]
+        legend = own_legend(pred_kept, num_pred)
+        used = int(np.unique(pred[pred >= 0]).size)
+        title = f"{config.method}: scene {scene} ({len(xyz):,} points, {used} predicted classes; no labels, not scored)"
+    else:
+        matched = matched_class_of_pred(matching, class_names, int(pred.max()) + 1 if len(pred) else 0)
+        colourings = [rgb[chosen], colour_gt(gt_kept, palette), colour_pred(pred_kept, matched, palette)]
+        columns = COLUMNS
+        if not scene_labelled:  # a scene without labels in a labelled dataset: no (all grey) ground-truth column
+            columns, colourings = (COLUMNS[0], COLUMNS[2]), [colourings[0], colourings[2]]
+        pred_classes = np.full(len(pred_kept), -1, dtype=np.int64)
+        valid = (pred_kept >= 0) & (pred_kept < len(matched))
+        pred_classes[valid] = matched[pred_kept[valid]]
+        shown_gt = gt_kept if scene_labelled else gt_kept[:0]
+        legend = legend_entries(class_names, shown_gt, pred_classes, bool((pred_classes < 0).any()))
+        score = "" if miou is None else f", dataset mIoU {miou:.1f}"
+        title = f"{config.method}: scene {scene} ({len(xyz):,} points{score})"
     panels = np.stack([np.stack([paint(index[view], colours) for colours in colourings]) for view in range(2)])
-
-    pred_classes = np.full(len(pred_kept), -1, dtype=np.int64)
-    valid = (pred_kept >= 0) & (pred_kept < len(matched))
-    pred_classes[valid] = matched[pred_kept[valid]]
-    legend = legend_entries(class_names, gt_kept, pred_classes, bool((pred_classes < 0).any()))
-    score = "" if miou is None else f", dataset mIoU {miou:.1f}"
-    title = f"{config.method}: scene {scene} ({len(xyz):,} points{score})"
-    size = draw_sheet(figure, panels, legend, title, config)
+    size = draw_sheet(figure, panels, legend, title, config, columns)
     foreground = (index >= 0).mean(axis=(1, 2))
     log.info(
         "scene %s: %d points, %d drawn (ceiling cut %.2f), %d classes in legend, foreground top %.2f / oblique "
         "%.2f, %dx%d px, %.1f s", scene, len(xyz), len(chosen), config.cut_height_fraction, len(legend),
         foreground[0], foreground[1], size[0], size[1], time.perf_counter() - start,
     )  # fmt: skip
-    return {"size": size, "legend": legend, "foreground": foreground.tolist()}
+    return {"size": size, "legend": legend, "columns": columns, "foreground": foreground.tolist()}
 
 
 def main(argv=None) -> int:
