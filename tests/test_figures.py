@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pointgs_stages.report import figures, metrics_table
+from pointgs_stages.report import figures, metrics_table, sweep
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import write_h5
 
@@ -282,6 +282,15 @@ def test_metrics_table_of_unlabelled_data(tmp_path):
     with pytest.raises(InputError, match="m.json.*points"):
         metrics_table.run(metrics_table.MetricsTableConfig(), metrics=tmp_path / "m.json",
                           baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
+
+
+def test_sweep_table_refuses_unlabelled_data_by_name(tmp_path):
+    from pointgs_stages import evaluate
+
+    path = tmp_path / "miou.json"
+    evaluate.write_json(path, evaluate.unlabelled_summary({"scan": np.array([0, 1, 1])}, 2)[0])
+    with pytest.raises(InputError, match="miou.json: the data has no labels"):
+        sweep.read_metrics(path)
 
 
 @pytest.mark.slow

@@ -65,6 +65,8 @@ def read_metrics(path: Path, prefix: str = "") -> dict[str, float]:
         metrics = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: unreadable metrics ({exc})") from exc
+    if isinstance(metrics, dict) and metrics.get("labelled") is False:
+        raise InputError(f"{path}: the data has no labels ('labelled': false), so no row has a metric to compare")
     missing = [m for m in METRICS if m not in metrics]
     if missing:
         raise InputError(f"{path}: metrics file lacks {missing}")
