@@ -243,8 +243,8 @@ def composite_weights(
         backend: auto | cpu | reference | gsplat (gsplat computes them with the cpu kernels).
         min_weight: Weights below this are dropped from the list (they still attenuate what lies behind).
         pixels: Only these pixels' triplets (flat indices row * W + col); None: every pixel. The cpu backend then
-            composites only these pixels: 31 ms for a quarter of a 256x256 view's pixels, 47 ms for all (demo
-            part). [P] int.
+            composites only these pixels, so its cost falls with their share (distill asks for its pixel pool).
+            [P] int.
 
     Returns:
         pixel_index (row * W + col) [E] int64, gaussian_index [E] int64, weight [E] float32, on the device of
