@@ -10,7 +10,13 @@ import pytest
 
 from pointgs_stages.datasets import S3DIS_CLASSES, discover_scenes, read_scene
 from pointgs_stages.datasets.s3dis import read_points_txt
-from pointgs_stages.datasets.synthetic.generate import generate_dataset, main, room_size, scene_ids
+from pointgs_stages.datasets.synthetic.generate import (
+    MIN_POINTS_PER_ROOM,
+    generate_dataset,
+    main,
+    room_size,
+    scene_ids,
+)
 from pointgs_stages.datasets.synthetic.text_format import format_rows, format_rows_reference
 from pointgs_stages.errors import ConfigError
 
@@ -143,6 +149,18 @@ def test_bad_parameters():
         generate_dataset("/nonexistent/x", rooms=0)
     with pytest.raises(ConfigError, match="synthetic.points_per_room"):
         generate_dataset("/nonexistent/x", points_per_room=100)
+
+
+def test_the_dataset_schema_allows_the_points_per_room_the_generator_takes(tmp_path):
+    """One definition: the schema's minimum is the generator's, and the generator takes exactly that many."""
+    import yaml
+
+    schema = yaml.safe_load((Path(__file__).resolve().parents[1] / "workflow/schemas/dataset.schema.yaml").read_text())
+    assert schema["properties"]["synthetic"]["properties"]["points_per_room"]["minimum"] == MIN_POINTS_PER_ROOM
+    with pytest.raises(ConfigError, match=f">= {MIN_POINTS_PER_ROOM}"):
+        generate_dataset("/nonexistent/x", preset="tiny", points_per_room=MIN_POINTS_PER_ROOM - 1)
+    manifest = generate_dataset(tmp_path / "d", preset="tiny", points_per_room=MIN_POINTS_PER_ROOM)
+    assert manifest["points_per_room"] == MIN_POINTS_PER_ROOM
 
 
 @pytest.mark.slow  # the stage CLI imports torch (set_threads): seconds on a cold start

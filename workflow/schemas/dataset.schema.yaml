@@ -37,7 +37,7 @@ properties:
     properties:
       rooms: {type: integer, minimum: 1}
       seed: {type: integer}
-      points_per_room: {type: integer, minimum: 1000}
+      points_per_room: {type: integer, minimum: 3000}  # datasets.synthetic.generate.MIN_POINTS_PER_ROOM
       preset: {type: string, enum: [default, tiny]}
   gaussians_ply:
     type: object

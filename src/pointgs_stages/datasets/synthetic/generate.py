@@ -22,6 +22,9 @@ from pointgs_stages.errors import ConfigError
 log = logging.getLogger("pointgs.synthetic")
 
 GENERATOR_VERSION = 1
+#: The fewest points a room may have, so that every class gets points (workflow/schemas/dataset.schema.yaml's
+#: ``synthetic.points_per_room`` minimum; tests/test_synthetic.py ties the two).
+MIN_POINTS_PER_ROOM = 3000
 
 #: Per preset: number of rooms, points per room, and room size ranges in metres (length, width, height).
 PRESETS: dict[str, dict] = {
@@ -148,8 +151,10 @@ def generate_dataset(
     points_per_room = spec["points_per_room"] if points_per_room is None else points_per_room
     if isinstance(rooms, bool) or not isinstance(rooms, int) or rooms < 1:
         raise ConfigError(f"config key synthetic.rooms: must be a positive integer, got {rooms!r}")
-    if isinstance(points_per_room, bool) or not isinstance(points_per_room, int) or points_per_room < 3000:
-        raise ConfigError(f"config key synthetic.points_per_room: must be an integer >= 3000, got {points_per_room!r}")
+    if isinstance(points_per_room, bool) or not isinstance(points_per_room, int) or points_per_room < MIN_POINTS_PER_ROOM:
+        raise ConfigError(
+            f"config key synthetic.points_per_room: must be an integer >= {MIN_POINTS_PER_ROOM}, got {points_per_room!r}"
+        )
     root = Path(root)
     root.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
