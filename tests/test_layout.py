@@ -11,17 +11,15 @@ from pathlib import Path
 import pytest
 
 from pointgs_stages import provenance
+from pointgs_stages.workflow import stages
 
 PACKAGE_DIR = Path(provenance.__file__).resolve().parent
 
-#: The paper's stages (and the side stage baseline, which reuses group's learned grouping and is scored by
-#: evaluate) in data-flow order. A stage may import from itself and from stages before it, never from a later one.
-STAGE_ORDER = [
-    "ingest", "partition", "project", "fit", "render", "segment", "distill", "cluster", "align", "transfer", "group",
-    "baseline", "evaluate",
-]  # fmt: skip
+#: The stages in data-flow order (pointgs_stages.workflow.stages, which the rule files read too). A stage may import
+#: from itself and from stages before it, never from a later one.
+STAGE_ORDER = list(stages.STAGE_ORDER)
 #: Below every stage: they import no stage.
-LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim"}
+LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "workflow"}
 #: Above every stage: they may import any stage; no stage or lower layer imports them.
 UPPER_LAYERS = {"report", "ablation"}
 MAX_LINES = 700

@@ -1,53 +1,21 @@
 # The paper's ablation (Table 6): config/ablation.yaml lists the rows, each a variant (common.smk) of the dataset.
 #   snakemake -j2 results/tiny/ablation.tsv
-# Needs sweep.smk (variant_of, _read_yaml, _split_key; the table is written by pointgs_stages.report.sweep).
+# Needs sweep.smk (the `sweeps` module; the table is written by pointgs_stages.report.sweep).
 #
 # The projection-only row has no 3D-GS: views.h5 -> view_masks.h5 (the segment stage on the projected point images)
 # -> projection_labels.h5 (pointgs_stages.ablation.project_labels: labels through the visible-point index, merged across views
 # by the vote stage's rule) -> results/{ds}/projection/classes.h5 (group) -> results/{ds}/projection/miou.json.
 # Its artifacts live in the canonical directory of that chain: only overrides of its own stages count.
 
-PROJECTION_CHAIN = ["partition", "project", "segment", "vote", "group", "evaluate"]
-ABLATION_PATHS = ("gaussians", "projection")
-
-
-def projection_dir(ds, stage):
-    """The directory of `stage`'s artifacts on the projection-only path: the base dataset plus the overrides of
-    the stages of that path up to `stage` (fit, render, distill, cluster, align... do not touch it)."""
-    base, overrides = parse_variant(ds)
-    allowed = PROJECTION_CHAIN[: PROJECTION_CHAIN.index(stage) + 1]
-    return f"results/{variant_name(base, {k: v for k, v in overrides.items() if k[0] in allowed})}"
+ABLATION_SCHEMA = yaml.safe_load((SCHEMAS / "ablation.schema.yaml").read_text())
+projection_dir = VARIANTS.projection_dir
 
 
 def ablation_rows(ds):
-    """(spec, rows): per row of config/ablation.yaml its label, the metrics file, and one value per override key
-    (the same columns for every row; '' where the key is no part of the row's path)."""
-    spec, path = _read_yaml("config/ablation.yaml")
-    if not spec.get("rows"):
-        raise ValueError(f"{path}: no rows")
-    parsed = []
-    for i, row in enumerate(spec["rows"]):
-        if "label" not in row:
-            raise ValueError(f"{path}: row {i + 1} has no label")
-        kind = row.get("path", "gaussians")
-        if kind not in ABLATION_PATHS:
-            raise ValueError(f"{path}: row {row['label']!r}: path must be one of {ABLATION_PATHS}, got {kind!r}")
-        overrides = {_split_key(k, str(path)): v for k, v in (row.get("overrides") or {}).items()}
-        parsed.append((row["label"], kind, overrides))
-    keys = []
-    for _, _, overrides in parsed:
-        keys += [k for k in overrides if k not in keys]
-    rows = []
-    for label, kind, overrides in parsed:
-        variant = variant_of(ds, overrides)
-        metrics = f"results/{variant}/projection/miou.json" if kind == "projection" else f"results/{variant}/miou.json"
-        values = {"path": kind}
-        for section, name in keys:
-            relevant = kind == "gaussians" or section in PROJECTION_CHAIN
-            current = stage_config(ds, section).get(name)
-            values[f"{section}.{name}"] = overrides.get((section, name), current) if relevant else ""
-        rows.append({"label": label, "values": values, "metrics": metrics})
-    return spec, rows
+    """(spec, rows) of config/ablation.yaml (pointgs_stages.workflow.sweeps.ablation_rows): per row its label, the
+    metrics file, and one value per override key."""
+    spec, path = sweeps.load_spec("config/ablation.yaml", WORKFLOW_ROOT.parent, ABLATION_SCHEMA)
+    return spec, sweeps.ablation_rows(VARIANTS, ds, spec, str(path))
 
 
 rule ablation:

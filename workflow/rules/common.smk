@@ -3,12 +3,11 @@
 # Variants. A dataset directory name may carry parameter overrides after a "~", e.g.
 #     results/demo~cluster.scale_gate=0.3,cluster.min_cluster_size=5/miou.json
 # Every stage reads its params from `stage_config(ds, stage)`, which applies the dataset's own `overrides` and then the
-# variant's. Each artifact is looked up in the *canonical* directory of its stage: the base dataset plus only those
-# overrides that touch that stage or a stage upstream of it (STAGE_INPUTS). So a variant of `cluster` reuses the base
-# dataset's views, Gaussians, renders, masks, features and alignments, and computes only cluster -> transfer ->
-# group -> evaluate. Sweeps and ablations (workflow/rules/sweep.smk) are lists of such variants.
+# variant's, and each artifact is looked up in the canonical directory of its stage, `stage_dir(ds, stage)`: so a
+# variant of `cluster` reuses the base dataset's views, Gaussians, renders, masks, features and alignments. The logic
+# is pointgs_stages.workflow (variants, sweeps; the stage graph in its `stages`); this file holds thin calls into it.
+# Sweeps and ablations (workflow/rules/sweep.smk, ablation.smk) are lists of such variants.
 
-import copy
 import glob
 import json
 import os
@@ -20,7 +19,9 @@ import h5py
 import yaml
 from snakemake.utils import validate
 
+from pointgs_stages.datasets.scene import CLASS_SETS
 from pointgs_stages.provenance import module_hash
+from pointgs_stages.workflow.variants import Variants, check_moved, deep_merge, stage_keys
 
 # libyaml's loader where PyYAML has it: the same documents, ~5x faster to read than the pure-Python one
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -44,61 +45,17 @@ def _sample_benchmarks_every(seconds):
 
 _sample_benchmarks_every(BENCHMARK_SAMPLE_S)
 
-# The stages in data-flow order, each with the stages its artifacts are computed from (direct inputs; the rest
-# follows transitively). The order is that of a variant's overrides in its directory name. An override
-# of a stage's section affects that stage and every stage downstream of it here, and nothing else: align reads the
-# Gaussians that render kept (after the consistency check), not the clusters, so a variant of segment, distill or
-# cluster (or of their seeds) reuses the alignment, and a variant of render (the check off) reuses the fit.
-# `vote` (direct mask voting, cluster.method=vote) feeds cluster: its parameters change the labels.
-STAGE_INPUTS = {
-    "partition": [], "project": ["partition"], "fit": ["project"], "render": ["fit"], "segment": ["render"],
-    "distill": ["segment"], "vote": ["segment"], "cluster": ["distill", "vote"], "align": ["render"],
-    "transfer": ["align", "cluster"], "group": ["transfer"], "evaluate": ["group"],
-}  # fmt: skip
-STAGE_ORDER = list(STAGE_INPUTS)
-
-
-def upstream_stages(stage):
-    """`stage` and every stage whose artifacts it is computed from, directly or not."""
-    found, todo = set(), [stage]
-    while todo:
-        current = todo.pop()
-        if current not in found:
-            found.add(current)
-            todo.extend(STAGE_INPUTS[current])
-    return found
-
-
-# Sections that form no part of the PointGS chain: baseline depends on ingest only.
-SIDE_STAGES = ["baseline"]
-CLASS_SETS = {
-    "s3dis": [
-        "ceiling", "floor", "wall", "beam", "column", "window", "door", "table", "chair", "sofa", "bookcase", "board",
-        "clutter",
-    ],
-    "scannet20": [
-        "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window", "bookshelf", "picture",
-        "counter", "desk", "curtain", "refrigerator", "shower-curtain", "toilet", "sink", "bathtub", "otherfurniture",
-    ],
-}
-
 WORKFLOW_ROOT = Path(workflow.basedir) / "workflow"
-
-
-def _deep_merge(base, extra):
-    out = copy.deepcopy(base)
-    for key, value in (extra or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
+SCHEMAS = WORKFLOW_ROOT / "schemas"
+with open(SCHEMAS / "config.schema.yaml") as _fh:
+    _CONFIG_SCHEMA = yaml.load(_fh, Loader=_YAML_LOADER)
 
 
 def _load_dataset_files():
     """Declared datasets: config/datasets/*.yaml, each holding `name: {...}`; --config/--configfile entries win."""
     declared = {}
-    folder = Path(config.get("datasets_dir", "config/datasets"))
+    # read before validation fills in the schema's defaults: the default is the schema's
+    folder = Path(config.get("datasets_dir", _CONFIG_SCHEMA["properties"]["datasets_dir"]["default"]))
     if not folder.is_absolute() and not folder.is_dir():
         folder = WORKFLOW_ROOT.parent / folder  # relative to the repository when run with -d elsewhere
     for path in sorted(glob.glob(str(folder / "*.yaml"))):
@@ -108,168 +65,28 @@ def _load_dataset_files():
             raise ValueError(f"{path}: expected a mapping of dataset name -> settings")
         declared.update(content)
     for name, settings in (config.get("datasets") or {}).items():
-        declared[name] = _deep_merge(declared.get(name, {}), settings or {})
+        declared[name] = deep_merge(declared.get(name, {}), settings or {})
     config["datasets"] = declared
 
 
 _load_dataset_files()
-
-# Keys that moved to another section: named in the error, so an older config fails with where the key went.
-MOVED_KEYS = {
-    # the multi-view consistency check runs on the render stage's pass over every view (pointgs_stages.render)
-    ("fit", "consistency_check"): "render", ("fit", "consistency_window"): "render",
-    ("fit", "consistency_min_contrib"): "render",
-}  # fmt: skip
-
-
-def check_moved(section, key, where):
-    if (section, key) in MOVED_KEYS:
-        raise ValueError(f"{where}: config key {section}.{key} moved to {MOVED_KEYS[section, key]}.{key}")
-
-
-for _section, _values in config.items():
-    for _key in _values if isinstance(_values, dict) and _section != "datasets" else ():
-        check_moved(_section, _key, "config")
+for _section, _key in stage_keys(config):
+    check_moved(_section, _key, "config")
 # The stage keys the user's config really sets (config.yaml, --configfile, --config), taken before validation fills
-# in the schema's defaults: a key that a dataset decides (DATASET_DECIDED) must not be shadowed by a schema default.
-EXPLICIT_KEYS = {
-    (section, key)
-    for section, values in config.items()
-    if isinstance(values, dict) and section != "datasets"
-    for key in values
-}
-validate(config, str(WORKFLOW_ROOT / "schemas" / "config.schema.yaml"))
-with open(WORKFLOW_ROOT / "schemas" / "config.schema.yaml") as _fh:
-    _SECTION_SCHEMAS = yaml.load(_fh, Loader=_YAML_LOADER)["properties"]
-
-
-def check_section(stage, section, where):
-    """Validates a (merged) stage section against the schema, so bad overrides fail before any job runs."""
-    import jsonschema
-
-    try:
-        jsonschema.validate(section, _SECTION_SCHEMAS[stage])
-    except jsonschema.ValidationError as exc:
-        key = ".".join(str(k) for k in exc.absolute_path)
-        raise ValueError(f"{where}: invalid config {stage}{'.' + key if key else ''}: {exc.message}") from None
-
-
+# in the schema's defaults: a key that a dataset decides must not be shadowed by a schema default.
+_EXPLICIT_KEYS = set(stage_keys(config))
+validate(config, str(SCHEMAS / "config.schema.yaml"))
+# Variants, merged sections and stage directories: pointgs_stages.workflow.variants (unit-tested there).
+VARIANTS = Variants(config, _CONFIG_SCHEMA["properties"], _EXPLICIT_KEYS, CLASS_SETS)
 for _name, _settings in config["datasets"].items():
-    validate(_settings, str(WORKFLOW_ROOT / "schemas" / "dataset.schema.yaml"))
-    if "~" in _name or "/" in _name:
-        raise ValueError(f"dataset name {_name!r}: '~' and '/' are reserved (variants, paths)")
-    for _stage, _section in (_settings.get("overrides") or {}).items():
-        if _stage not in _SECTION_SCHEMAS or _stage in ("datasets",):
-            raise ValueError(f"dataset {_name}: overrides name unknown stage {_stage!r}")
-        for _key in _section or {}:
-            check_moved(_stage, _key, f"dataset {_name} overrides")
-        check_section(_stage, {**config[_stage], **_section}, f"dataset {_name} overrides")
+    validate(_settings, str(SCHEMAS / "dataset.schema.yaml"))
+    VARIANTS.check_dataset(_name, _settings)
 
-
-def parse_variant(ds):
-    """'demo~cluster.scale_gate=0.3,fit.iterations=500' -> ('demo', {('cluster', 'scale_gate'): 0.3, ...})."""
-    base, _, spec = ds.partition("~")
-    if base not in config["datasets"]:
-        raise ValueError(f"unknown dataset {base!r}; declared: {sorted(config['datasets'])}")
-    overrides = {}
-    for item in filter(None, spec.split(",")):
-        key, sep, value = item.partition("=")
-        section, _, name = key.partition(".")
-        if not sep or not name or (section not in STAGE_ORDER and section not in SIDE_STAGES):
-            raise ValueError(f"variant {ds!r}: {item!r} is not <stage>.<key>=<value> with a known stage")
-        if name not in _SECTION_SCHEMAS[section]["properties"]:
-            check_moved(section, name, f"variant {ds!r}")
-            raise ValueError(f"variant {ds!r}: unknown config key {section}.{name}")
-        overrides[(section, name)] = yaml.safe_load(value)
-        check_section(section, {**config[section], name: overrides[(section, name)]}, f"variant {ds!r}")
-    return base, overrides
-
-
-def variant_name(base, overrides):
-    """Canonical directory name of a variant: overrides sorted by stage order, then key."""
-    if not overrides:
-        return base
-    order = {s: i for i, s in enumerate(STAGE_ORDER + SIDE_STAGES)}
-    items = sorted(overrides.items(), key=lambda kv: (order[kv[0][0]], kv[0][1]))
-    return base + "~" + ",".join(f"{s}.{k}={json.dumps(v) if not isinstance(v, str) else v}" for (s, k), v in items)
-
-
-def stage_dir(ds, stage):
-    """The directory holding `stage`'s artifacts for dataset (variant) `ds`: results/<canonical name>."""
-    base, overrides = parse_variant(ds)
-    if stage == "ingest":
-        return f"results/{base}"
-    if stage in SIDE_STAGES:
-        kept = {k: v for k, v in overrides.items() if k[0] == stage}
-        if stage == "baseline" and stage_config(ds, "baseline").get("grouping") == "learned":
-            # the baseline's learned grouping takes group.learned: a variant of it is a variant of the baseline
-            kept.update({k: v for k, v in overrides.items() if k == ("group", "learned")})
-    else:
-        upstream = upstream_stages(stage)
-        kept = {k: v for k, v in overrides.items() if k[0] in upstream}
-    return f"results/{variant_name(base, kept)}"
-
-
-def dataset(ds):
-    """The settings of the base dataset of `ds`, with its root resolved."""
-    base, _ = parse_variant(ds)
-    settings = dict(config["datasets"][base])
-    if "root" in settings:
-        settings["root"] = settings["root"].format(**{k: v for k, v in config.items() if isinstance(v, str)})
-    return settings
-
-
-def class_names(ds):
-    classes = dataset(ds).get("classes", "s3dis")
-    return CLASS_SETS[classes] if isinstance(classes, str) else list(classes)
-
-
-# Stage keys whose value the dataset decides: (stage, key) -> value for a dataset variant. They take the schema's
-# default only in direct calls of a stage; in the workflow the dataset's value wins unless the config, the dataset's
-# overrides or a variant set the key explicitly.
-DATASET_DECIDED = {
-    ("group", "num_classes"): lambda ds: len(class_names(ds)),
-    ("baseline", "num_classes"): lambda ds: len(class_names(ds)),
-}
-
-
-def _merged_section(ds, stage):
-    """`stage`'s section for `ds`: defaults <- dataset-decided values <- the config's explicit keys <- dataset
-    overrides <- variant overrides; with the dataset's and the variant's overrides of it."""
-    dataset_overrides = dataset(ds).get("overrides", {}).get(stage, {})
-    variant_overrides = {key: value for (s, key), value in parse_variant(ds)[1].items() if s == stage}
-    section = _deep_merge(config.get(stage, {}), dataset_overrides)
-    for (s, key), value_of in DATASET_DECIDED.items():
-        explicit = (s, key) in EXPLICIT_KEYS or key in dataset_overrides or key in variant_overrides
-        if s == stage and not explicit:
-            section[key] = value_of(ds)
-    section.update(variant_overrides)
-    return section, dataset_overrides, variant_overrides
-
-
-def stage_config(ds, stage):
-    """The config section of `stage` for dataset variant `ds` (:func:`_merged_section`), holding the learned
-    grouping's parameters only where the stage uses them (:func:`_grouping_params`)."""
-    return _grouping_params(ds, stage, *_merged_section(ds, stage))
-
-
-# The stages whose grouping of segments into classes may be the learned one: (stage, key naming the method).
-GROUPING_METHOD = {"group": "method", "baseline": "grouping"}
-
-
-def _grouping_params(ds, stage, section, dataset_overrides, variant_overrides):
-    """The learned grouping's parameters reach a stage's params only where that stage uses them, so editing
-    group.learned reruns neither a descriptors grouping nor a baseline that does not learn; the baseline's learned
-    grouping is the group stage's (group.learned, as merged for `ds`) unless baseline.learned itself is set."""
-    if stage not in GROUPING_METHOD:
-        return section
-    if section.get(GROUPING_METHOD[stage], "descriptors") != "learned":
-        section.pop("learned", None)
-    elif stage == "baseline":
-        explicit = ("baseline", "learned") in EXPLICIT_KEYS or "learned" in dataset_overrides or "learned" in variant_overrides
-        if not explicit:
-            section["learned"] = _merged_section(ds, "group")[0]["learned"]
-    return section
+parse_variant = VARIANTS.parse
+stage_dir = VARIANTS.stage_dir
+dataset = VARIANTS.dataset
+class_names = VARIANTS.class_names
+stage_config = VARIANTS.stage_config
 
 
 def stage_json(ds, stage, **extra):
@@ -295,14 +112,14 @@ def scenes(ds):
         if settings["format"] == "synthetic":
             from pointgs_stages.datasets.synthetic.generate import scene_ids
 
-            synthetic = settings.get("synthetic", {})
-            _SCENES[base] = scene_ids(synthetic.get("rooms"), synthetic.get("preset", "default"))
+            synthetic = settings.get("synthetic", {})  # the generator's own defaults where the dataset sets none
+            _SCENES[base] = scene_ids(**{key: synthetic[key] for key in ("rooms", "preset") if key in synthetic})
         else:
             from pointgs_stages.datasets import discover_scenes
 
             spec = settings.get("scenes", "*")
             if isinstance(spec, str):
-                spec = spec.format(**{k: v for k, v in config.items() if isinstance(v, str)})
+                spec = spec.format(**VARIANTS.string_settings())
             _SCENES[base] = discover_scenes(settings["format"], settings["root"], spec)
     return _SCENES[base]
 
@@ -429,7 +246,7 @@ def gpu_resource(ds, stage):
     On a cluster whose submit host has no GPU, the slurm profile asks for GPUs through set-resources instead.
     """
     global _CUDA
-    backend = stage_config(ds, stage).get("backend", "auto")
+    backend = stage_config(ds, stage)["backend"]
     if backend == "gsplat":
         return 1
     if backend != "auto":

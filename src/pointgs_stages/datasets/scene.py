@@ -20,6 +20,8 @@ SCANNET20_CLASSES: list[str] = [
     "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window", "bookshelf", "picture", "counter",
     "desk", "curtain", "refrigerator", "shower-curtain", "toilet", "sink", "bathtub", "otherfurniture",
 ]  # fmt: skip
+#: The class sets a dataset names by ``classes:`` (config/datasets/*.yaml; workflow/schemas/dataset.schema.yaml).
+CLASS_SETS: dict[str, list[str]] = {"s3dis": S3DIS_CLASSES, "scannet20": SCANNET20_CLASSES}
 #: NYU40 ids of the ScanNet-20 benchmark classes, in the order of :data:`SCANNET20_CLASSES`.
 SCANNET20_NYU40_IDS: list[int] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39]
 

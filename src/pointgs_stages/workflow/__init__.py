@@ -1,0 +1,14 @@
+"""The workflow's glue in Python: which stage a config section belongs to, dataset variants, sweeps and ablations.
+
+The rule files (``workflow/rules/*.smk``) call into this package; it imports no stage, so editing it reruns no job
+(no stage's code hash covers it), and its logic is unit-tested (``tests/test_variants.py``).
+
+Modules:
+
+* ``stages``: the stages in data-flow order and the artifacts each is computed from (one definition, read by the
+  rule files and by ``tests/test_layout.py``).
+* ``variants``: the variant mini-language (``demo~cluster.scale_gate=0.3``), the merged config section of a stage
+  for a dataset variant, and the directory that holds a stage's artifacts.
+* ``sweeps``: the sweep files (``config/sweeps/*.yaml``) and the ablation (``config/ablation.yaml``) as rows of
+  variants, checked against ``workflow/schemas/sweep.schema.yaml`` and ``ablation.schema.yaml``.
+"""
