@@ -878,6 +878,58 @@ properties:
           trained across all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style;
           group.learned), then k-means of the segments' learned features beside their own input statistics;
           ``descriptors``, k-means of handcrafted segment descriptors (the feature groups above).
+      surfaces:
+        type: object
+        additionalProperties: false
+        description: Whole surfaces (pointgs_stages.geometry.surfaces.SurfaceParams). Before the grouping, each
+          scene's large planes (floor, walls, ceiling), found from its flat geometric superpoints and grown over the
+          voxels on them, replace the PointGS segments they cut through, so a floor or a wall is named as one unit.
+        default:
+          enabled: false
+          min_area: 1.5
+          max_angle_deg: 10.0
+          max_offset: 0.05
+          max_thickness: 0.03
+          min_voxels: 10
+          colour_sigmas: 2.0
+          colour_slack: 10.0
+        properties:
+          enabled:
+            type: boolean
+            description: whether the room's large planes are kept whole before the grouping.
+          min_area:
+            type: number
+            exclusiveMinimum: 0
+            description: least area (square metres) of a structural plane; walls and floors are several, a table
+              top or a shelf one or less.
+          max_angle_deg:
+            type: number
+            exclusiveMinimum: 0
+            exclusiveMaximum: 90
+            description: largest angle between a superpoint's (or a voxel's) normal and a plane's that still puts
+              it on the plane.
+          max_offset:
+            type: number
+            exclusiveMinimum: 0
+            description: largest distance (metres) from a plane, along its normal, of a superpoint's centroid or a
+              voxel; about a voxel, below the 10-20 cm a cabinet front or a table stands off a wall or the floor.
+          max_thickness:
+            type: number
+            exclusiveMinimum: 0
+            description: thickest superpoint (standard deviation along its normal, metres) that counts as flat.
+          min_voxels:
+            type: integer
+            minimum: 3
+            description: fewest voxels a superpoint needs for its plane to be trusted.
+          colour_sigmas:
+            type: number
+            minimum: 0
+            description: a superpoint or voxel joins a plane only within this many of the plane's colour standard
+              deviations (Lab), so a picture or a board on a wall stays its own.
+          colour_slack:
+            type: number
+            minimum: 0
+            description: Lab units always allowed beyond that.
       learned: &learned_grouping
         type: object
         additionalProperties: false

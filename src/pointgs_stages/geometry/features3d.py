@@ -325,6 +325,34 @@ def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     return lab.astype(np.float32)
 
 
+def majority(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
+    """The most frequent value per group (ties to the smallest value). [num_groups] int64 (-1 for empty groups)."""
+    groups = np.asarray(groups, np.int64)
+    values = np.asarray(values, np.int64)
+    out = np.full(num_groups, -1, np.int64)
+    if len(groups) == 0:
+        return out
+    span = int(values.max()) + 1
+    pairs, counts = np.unique(groups * span + values, return_counts=True)
+    group, value = pairs // span, pairs % span
+    # per group, the pair with most points; np.lexsort's last key is the primary one
+    order = np.lexsort((value, -counts, group))
+    first = np.r_[True, group[order][1:] != group[order][:-1]]
+    out[group[order][first]] = value[order][first]
+    return out
+
+
+def majority_reference(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
+    """Obviously-correct :func:`majority`: one group at a time."""
+    out = np.full(num_groups, -1, np.int64)
+    for g in range(num_groups):
+        members = np.asarray(values)[np.asarray(groups) == g]
+        if len(members):
+            counts = np.bincount(members)
+            out[g] = int(np.argmax(counts))  # argmax takes the first (smallest) value among ties
+    return out
+
+
 def segment_sizes(segments: np.ndarray, num_segments: int | None = None) -> np.ndarray:
     """Points per segment. Segment ids must be in ``0..S-1``. [S] int64."""
     segments = np.asarray(segments, dtype=np.int64).reshape(-1)

@@ -185,6 +185,12 @@ class SceneGeometry:
         lab: Lab colour per point. [N, 3].
         floor: estimated floor height.
         ceiling: estimated ceiling height.
+        voxel_of_point: voxel of each point on the ``voxel_size`` grid. [N] int64.
+        voxel_xyz: voxel centroids. [V, 3] float64.
+        voxel_cells: integer grid cell of each voxel. [V, 3] int64.
+        voxel_lab: mean Lab colour per voxel. [V, 3].
+        voxel_normals: unit PCA normal per voxel (sign arbitrary). [V, 3] float64.
+        voxel_superpoint: superpoint of each voxel. [V] int64.
     """
 
     superpoint_of_point: np.ndarray
@@ -193,6 +199,12 @@ class SceneGeometry:
     lab: np.ndarray
     floor: float
     ceiling: float
+    voxel_of_point: np.ndarray
+    voxel_xyz: np.ndarray
+    voxel_cells: np.ndarray
+    voxel_lab: np.ndarray
+    voxel_normals: np.ndarray
+    voxel_superpoint: np.ndarray
 
 
 def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: SuperpointParams, threads: int = 1) -> SceneGeometry:
@@ -234,4 +246,11 @@ def scene_superpoints(xyz: np.ndarray, rgb: np.ndarray, config: SuperpointParams
         lab=lab,
         floor=floor,
         ceiling=ceiling,
+        voxel_of_point=voxel_of_point,
+        voxel_xyz=voxel_xyz,
+        # a centroid lies inside its voxel's cell (anchored at the points' minimum, as voxelise anchors it)
+        voxel_cells=np.floor((voxel_xyz - xyz.min(axis=0)) / config.voxel_size).astype(np.int64) if num_voxels else np.zeros((0, 3), np.int64),
+        voxel_lab=voxel_lab,
+        voxel_normals=voxel_normals,
+        voxel_superpoint=np.asarray(voxel_superpoint, np.int64),
     )

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from pointgs_stages.errors import ConfigError
+from pointgs_stages.geometry.surfaces import SurfaceParams
 
 
 @dataclass
@@ -145,6 +146,9 @@ class GroupConfig:
             segments it gave 30.5 +- 0.7 mIoU on the ScanNet sample and 57.1 +- 1.8 on the demo, against 19.2 +- 1.2
             and 50.6 +- 0.0 with the descriptors.
         learned: parameters of the learned grouping.
+        surfaces: the merge of each scene's touching coplanar segments into whole surfaces before the grouping
+            (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names surfaces, and ``segments`` in
+            ``classes.h5`` are those surfaces.
     """
 
     num_classes: int = 13
@@ -157,6 +161,7 @@ class GroupConfig:
     context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
     method: Literal["descriptors", "learned"] = "learned"
     learned: LearnedConfig = field(default_factory=LearnedConfig)
+    surfaces: SurfaceParams = field(default_factory=SurfaceParams)
 
     @property
     def weights(self) -> dict[str, float]:

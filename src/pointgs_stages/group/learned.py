@@ -71,6 +71,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.features3d import majority, majority_reference  # noqa: F401 (re-exported)
 from pointgs_stages.geometry.kmeans import kmeans
 from pointgs_stages.group.config import LearnedConfig
 from pointgs_stages.optim import Adam
@@ -114,34 +115,6 @@ class SceneVoxels:
         """``(segment per voxel [V], points per segment [S or T])`` of the training segments (``train``) or of
         the grouped ones."""
         return (self.train_segment, self.train_sizes) if train else (self.voxel_segment, self.segment_sizes)
-
-
-def majority(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
-    """The most frequent value per group (ties to the smallest value). [num_groups] int64 (-1 for empty groups)."""
-    groups = np.asarray(groups, np.int64)
-    values = np.asarray(values, np.int64)
-    out = np.full(num_groups, -1, np.int64)
-    if len(groups) == 0:
-        return out
-    span = int(values.max()) + 1
-    pairs, counts = np.unique(groups * span + values, return_counts=True)
-    group, value = pairs // span, pairs % span
-    # per group, the pair with most points; np.lexsort's last key is the primary one
-    order = np.lexsort((value, -counts, group))
-    first = np.r_[True, group[order][1:] != group[order][:-1]]
-    out[group[order][first]] = value[order][first]
-    return out
-
-
-def majority_reference(groups: np.ndarray, values: np.ndarray, num_groups: int) -> np.ndarray:
-    """Obviously-correct :func:`majority`: one group at a time."""
-    out = np.full(num_groups, -1, np.int64)
-    for g in range(num_groups):
-        members = np.asarray(values)[np.asarray(groups) == g]
-        if len(members):
-            counts = np.bincount(members)
-            out[g] = int(np.argmax(counts))  # argmax takes the first (smallest) value among ties
-    return out
 
 
 #: The per-voxel values whose cell statistics the inputs carry, in order.

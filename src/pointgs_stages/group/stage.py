@@ -14,6 +14,7 @@ from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
+from pointgs_stages.geometry.surfaces import whole_surfaces
 from pointgs_stages.group.config import GroupConfig
 from pointgs_stages.group.descriptors import group_segments, segment_descriptors
 from pointgs_stages.group.learned import SceneVoxels, learned_grouping, scene_voxels
@@ -33,10 +34,11 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 def prepare_scene(
     xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig
-) -> tuple[SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
-    """What the grouping keeps of one scene: its voxels (``learned``; with the FH superpoints the network trains
-    on when ``learned.train_on`` is ``superpoints``) and its segments' handcrafted descriptors (``descriptors``, or
-    ``learned`` with ``descriptor_weight`` above 0).
+) -> tuple[np.ndarray, int, SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
+    """What the grouping keeps of one scene: the units it names (the segments, with the room's large planes
+    whole when ``surfaces.enabled``), their voxels (``learned``; with the FH superpoints the network trains on when
+    ``learned.train_on`` is ``superpoints``) and their handcrafted descriptors (``descriptors``, or ``learned``
+    with ``descriptor_weight`` above 0).
 
     Args:
         xyz: points. [N, 3].
@@ -46,28 +48,34 @@ def prepare_scene(
         config: the stage parameters.
 
     Returns:
-        ``(voxels or None, (descriptors [S, F], point counts [S], group of each column [F]) or None)``.
+        ``(unit per point [N] int64, units U, voxels or None, (descriptors [U, F], point counts [U], group of each
+        column [F]) or None)``.
     """
     learned = config.method == "learned"
+    train_on_superpoints = learned and config.learned.train_on == "superpoints"
+    geometry = None
+    if config.surfaces.enabled or train_on_superpoints:
+        params = SuperpointParams(voxel_size=config.voxel_size, normal_k=config.normal_k, up_axis=config.up_axis)
+        geometry = scene_superpoints(xyz, rgb, params)
+    units, num_units = compact, count
+    if config.surfaces.enabled and count:
+        units, num_units = whole_surfaces(compact, count, geometry, config.voxel_size, config.surfaces)
     voxels = descriptors = None
     if learned:
-        train_segments = None
-        if config.learned.train_on == "superpoints":
-            params = SuperpointParams(voxel_size=config.voxel_size, normal_k=config.normal_k, up_axis=config.up_axis)
-            train_segments = scene_superpoints(xyz, rgb, params).superpoint_of_point
-        voxels = scene_voxels(xyz, rgb, compact, count, config.voxel_size, config.normal_k, config.up_axis,
+        train_segments = geometry.superpoint_of_point if train_on_superpoints else None
+        voxels = scene_voxels(xyz, rgb, units, num_units, config.voxel_size, config.normal_k, config.up_axis,
                               config.learned, train_segments)  # fmt: skip
     if not learned or config.learned.descriptor_weight > 0:
-        descriptors = segment_descriptors(xyz, rgb, compact, config)
-    return voxels, descriptors
+        descriptors = segment_descriptors(xyz, rgb, units, config)
+    return units, num_units, voxels, descriptors
 
 
 def group_dataset(
     scenes: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
-) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, np.ndarray]]:
     """The stage on scenes given one after the other.
 
-    Each scene is reduced to its segments' descriptors (or, for ``learned``, to its voxels) before the next is
+    Each scene is reduced to its units' descriptors (or, for ``learned``, to its voxels) before the next is
     taken, so a generator that reads one scene at a time holds one scene's points at a time.
 
     Args:
@@ -75,25 +83,26 @@ def group_dataset(
         config: the stage parameters.
 
     Returns:
-        ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, checkpoint)``: the checkpoint's
-        arrays are those of :func:`group_segments` (``descriptors``) or of
+        ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, the unit the grouping named per
+        point per scene [N_s] int32 each, checkpoint)``: a unit is a segment or one of the scene's whole surfaces
+        (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
-    compacts, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
+    units_per_scene, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
-        compacts.append(compact.astype(np.int32))
-        counts.append(count)
-        prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
+        units, num_units, prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
+        units_per_scene.append(units.astype(np.int32))
+        counts.append(num_units)
         if prepared_voxels is not None:
             voxels.append(prepared_voxels)
         if scene_descriptors is not None:
             descriptors.append(scene_descriptors[0])
             sizes.append(scene_descriptors[1])
             groups = scene_descriptors[2]
-    if not compacts:
+    if not units_per_scene:
         raise InputError("no scene given to group")
-    log.info("%d scene(s), %d segments, K = %d", len(compacts), sum(counts), config.num_classes)
+    log.info("%d scene(s), %d units, K = %d", len(units_per_scene), sum(counts), config.num_classes)
     if config.method == "learned":
         matrix = None
         if descriptors:
@@ -102,8 +111,8 @@ def group_dataset(
     else:
         classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
         per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
-    predictions = [scene_classes[compact].astype(np.int32) for scene_classes, compact in zip(per_scene_classes, compacts)]
-    return predictions, checkpoint
+    predictions = [scene_classes[units].astype(np.int32) for scene_classes, units in zip(per_scene_classes, units_per_scene)]
+    return predictions, units_per_scene, checkpoint
 
 
 def read_scenes(
@@ -137,13 +146,14 @@ def run(
         raise InputError(f"{len(points)} --points files but {len(point_labels)} --point-labels files; give one pair per scene")
     names: list[str] = []
     raw_segments: list[np.ndarray] = []
-    predictions, checkpoint = group_dataset(read_scenes(points, point_labels, names, raw_segments), config)
+    predictions, units, checkpoint = group_dataset(read_scenes(points, point_labels, names, raw_segments), config)
     datasets = {}
-    for scene, pred, segments in zip(names, predictions, raw_segments):
+    for scene, pred, scene_units, segments in zip(names, predictions, units, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred
-        datasets[f"scenes/{scene}/segments"] = segments
-        log.info("scene %s: %d points, %d segments -> %d classes", scene, len(pred), compact_segments(segments)[1],
-                 len(np.unique(pred)))  # fmt: skip
+        # what the grouping named: the segments, or with surfaces enabled the segments with the room's planes whole
+        datasets[f"scenes/{scene}/segments"] = scene_units if config.surfaces.enabled else segments
+        log.info("scene %s: %d points, %d segments, %d units -> %d classes", scene, len(pred),
+                 compact_segments(segments)[1], compact_segments(scene_units)[1], len(np.unique(pred)))  # fmt: skip
     write_h5(
         classes, "group", datasets, params=config_to_dict(config),
         attrs={"scenes": names, "num_classes": config.num_classes},
