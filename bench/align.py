@@ -1,6 +1,6 @@
 """Benchmark of stages align + transfer: 1M points, 300k Gaussians (goal: <= 60 s on 2 cores).
 
-A synthetic labelled room (tests/test_align.py's generator) is sampled with ``--points`` points; the Gaussians are a
+A synthetic labelled room (tests/helpers.py's generator) is sampled with ``--points`` points; the Gaussians are a
 noisy subsample with 5 % floaters, moved into their own frame by a random similarity (scale 0.2-5, a cube rotation
 plus up to 10 degrees, translation up to two rooms). Both stages run in-process through their ``run`` functions on
 real files; the table shows each step's wall time and process CPU time (all threads), and the load average (the
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from pointgs_stages import align, transfer  # noqa: E402
 from pointgs_stages.cli import set_threads  # noqa: E402
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply  # noqa: E402
-from test_align import make_gaussians, make_room, random_similarity, write_labels, write_scene  # noqa: E402
+from helpers import make_gaussians, make_room, random_similarity, write_labels, write_scene  # noqa: E402
 
 
 def main() -> None:

@@ -25,12 +25,13 @@ import numpy as np  # noqa: E402
 from pointgs_stages.segment import graph_masker as graph  # noqa: E402
 from pointgs_stages.segment import stage  # noqa: E402
 from pointgs_stages.segment.config import SegmentConfig, valid_pixels  # noqa: E402
-from test_segment import ROOM, look_camera, raycast, write_renders  # noqa: E402
+from helpers import BOX_ROOM, look_camera, raycast, write_renders  # noqa: E402
 
 
 def make_views(size: int, n_views: int) -> list[dict]:
     yaws = np.linspace(-35, 35, n_views)
-    return [raycast(*look_camera(size, size, yaw_deg=float(y)), size, size, ROOM, seed=i) for i, y in enumerate(yaws)]
+    cameras = [look_camera(size, size, yaw_deg=float(y)) for y in yaws]
+    return [raycast(K, world_to_camera, size, size, BOX_ROOM, seed=i) for i, (K, world_to_camera) in enumerate(cameras)]
 
 
 def time_views(views: list[dict], config: SegmentConfig) -> tuple[float, float, float]:

@@ -7,9 +7,7 @@ import json
 
 import h5py
 import pytest
-from conftest import run_snakemake
-
-from test_workflow import planned_rules
+from helpers import planned_rules, run_snakemake
 
 
 def test_ablation_dry_run_plans_every_row(tmp_path):

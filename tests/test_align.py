@@ -12,81 +12,9 @@ from scipy.spatial import cKDTree
 
 from pointgs_stages import align
 from pointgs_stages.errors import InputError
-from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5, write_points_ply
+from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_points_ply
 
-ROOM = (6.0, 5.0, 3.0)
-
-
-def make_room(n_points: int = 60000, seed: int = 0, size: tuple[float, float, float] = ROOM):
-    """A labelled room: floor, ceiling, 4 walls, a board hanging 5 cm in front of a wall, 3 boxes (asymmetric).
-
-    Returns:
-        ``(xyz [N, 3] f32, labels [N] i32)``, labels 0..9.
-    """
-    rng = np.random.default_rng(seed)
-    w, d, h = size
-    e = np.eye(3)
-    planes = [(np.zeros(3), w * e[0], d * e[1], 0), (h * e[2], w * e[0], d * e[1], 1),
-              (np.zeros(3), w * e[0], h * e[2], 2), (d * e[1], w * e[0], h * e[2], 3),
-              (np.zeros(3), d * e[1], h * e[2], 4), (w * e[0], d * e[1], h * e[2], 5),
-              (np.array([1.0, d - 0.05, 1.0]), 2.0 * e[0], 1.0 * e[2], 6)]  # fmt: skip
-    boxes = [((1.0, 1.0, 0.4), (1.6, 0.9, 0.35)), ((4.2, 3.0, 0.2), (0.6, 1.2, 1.6)), ((3.0, 0.6, 1.2), (0.5, 0.4, 0.3))]
-    for label, (low, extent) in enumerate(boxes, start=7):
-        low, extent = np.array(low), np.array(extent)
-        for axis in range(3):
-            a, b = [k for k in range(3) if k != axis]
-            for shift in (0.0, extent[axis]):
-                planes.append((low + shift * e[axis], extent[a] * e[a], extent[b] * e[b], label))
-    areas = np.array([np.linalg.norm(np.cross(u, v)) for _, u, v, _ in planes])
-    counts = rng.multinomial(n_points, areas / areas.sum())
-    xyz = [o + rng.random((c, 1)) * u + rng.random((c, 1)) * v for (o, u, v, _), c in zip(planes, counts)]
-    labels = [np.full(c, label) for (_, _, _, label), c in zip(planes, counts)]
-    return np.concatenate(xyz).astype(np.float32), np.concatenate(labels).astype(np.int32)
-
-
-def make_gaussians(xyz, labels, rng, n_gaussians=20000, noise=0.005, floater_fraction=0.05):
-    """Gaussians = noisy subsample of the points + floaters (random labels) in the room's padded box.
-
-    Returns:
-        ``(centres [G, 3], labels [G], is_floater [G] bool)``.
-    """
-    pick = rng.choice(len(xyz), n_gaussians, replace=False)
-    centres = xyz[pick] + rng.normal(0, noise, (n_gaussians, 3))
-    n_floaters = int(round(floater_fraction * n_gaussians))
-    low, high = xyz.min(0) - 0.5, xyz.max(0) + 0.5
-    floaters = rng.uniform(low, high, (n_floaters, 3))
-    out_labels = np.concatenate([labels[pick], rng.integers(0, labels.max() + 1, n_floaters)]).astype(np.int32)
-    is_floater = np.r_[np.zeros(n_gaussians, bool), np.ones(n_floaters, bool)]
-    return np.concatenate([centres, floaters]), out_labels, is_floater
-
-
-def random_similarity(rng, room_size: float = max(ROOM)) -> np.ndarray:
-    """Scale 0.2-5 (log-uniform), one of the 24 cube rotations plus up to 10 degrees, translation up to 2 rooms."""
-    scale = float(np.exp(rng.uniform(np.log(0.2), np.log(5.0))))
-    axis = rng.normal(size=3)
-    tilt = align._axis_angle(axis, np.deg2rad(rng.uniform(0, 10)))
-    rotation = tilt @ align.cube_rotations()[rng.integers(24)][1]
-    translation = rng.uniform(-2 * room_size, 2 * room_size, 3) * scale
-    return align.similarity(scale, rotation, translation)
-
-
-def write_scene(folder: Path, xyz, part_of_point=None, part_names=("p0",)):
-    """points.h5 and parts.h5 of a scene. Returns their paths."""
-    folder.mkdir(parents=True, exist_ok=True)
-    rgb = np.full((len(xyz), 3), 128, np.uint8)
-    points = write_h5(folder / "points.h5", "ingest", {"xyz": np.asarray(xyz, np.float32), "rgb": rgb},
-                      attrs={"dataset": "synthetic", "scene": "room", "source": "test"})  # fmt: skip
-    if part_of_point is None:
-        part_of_point = np.zeros(len(xyz), np.int16)
-    parts = write_h5(folder / "parts.h5", "partition", {"part_of_point": np.asarray(part_of_point, np.int16)},
-                     attrs={"parts": [{"name": n, "role": "whole"} for n in part_names]})  # fmt: skip
-    return points, parts
-
-
-def write_labels(path: Path, centres, labels) -> Path:
-    """A cluster stage's gaussian_labels.h5 (``xyz``: the Gaussians' means as gaussians.ply holds them)."""
-    return write_h5(path, "cluster", {"xyz": np.asarray(centres, np.float32), "labels": np.asarray(labels, np.int32)},
-                    attrs={"n_clusters": int(np.max(labels, initial=-1)) + 1, "noise": 0})  # fmt: skip
+from helpers import make_gaussians, make_room, random_similarity, write_scene
 
 
 def gaussian_cloud(centres) -> GaussianCloud:

@@ -296,7 +296,7 @@ def test_sweep_table_refuses_unlabelled_data_by_name(tmp_path):
 @pytest.mark.slow
 def test_workflow_report_of_tiny(tiny_run):
     """The report rules on the real tiny DAG: figures of both methods, the metrics page, and the HTML report."""
-    from conftest import run_snakemake
+    from helpers import run_snakemake
 
     run_snakemake(tiny_run, "-j2", "results/tiny/figures.done")
     results = tiny_run / "results" / "tiny"

@@ -2,62 +2,27 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from pointgs_stages.group import descriptors as group_descriptors
 from pointgs_stages.group import stage
 from pointgs_stages.group.config import GroupConfig
-from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.io import read_h5
 
+from helpers import box_room, run_group, write_segment_scene
 
-def _box_room(rng: np.random.Generator, shift: float = 0.0, n: int = 1500):
-    """Floor, ceiling, two walls and a red table top as separate segments (metres, z up)."""
-    parts = []
-    def plane(axis, value, lo, hi, colour, count):
-        p = rng.uniform(lo, hi, (count, 3))
-        p[:, axis] = value
-        parts.append((p, np.tile(colour, (count, 1))))
-    plane(2, 0.0, [0, 0, 0], [4, 4, 3], [120, 100, 80], n)  # floor
-    plane(2, 3.0, [0, 0, 0], [4, 4, 3], [240, 240, 240], n)  # ceiling
-    plane(0, 0.0, [0, 0, 0], [4, 4, 3], [200, 200, 180], n)  # wall x
-    plane(1, 0.0, [0, 0, 0], [4, 4, 3], [200, 200, 180], n)  # wall y
-    plane(2, 0.75, [1.5, 1.5, 0], [2.5, 2.5, 3], [200, 30, 30], n // 3)  # table top
-    xyz = np.concatenate([p for p, _ in parts]) + np.array([shift, 0, 0])
-    rgb = np.concatenate([c for _, c in parts]).astype(np.uint8)
-    segments = np.concatenate([np.full(len(p), i) for i, (p, _) in enumerate(parts)]).astype(np.int32)
-    return xyz.astype(np.float32), rgb, segments
-
-
-def _write_scene(tmp_path, name, xyz, rgb, segments):
-    points = tmp_path / name / "points.h5"
-    labels = tmp_path / name / "point_labels.h5"
-    write_h5(points, "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"dataset": "t", "scene": name, "source": "test"})
-    write_h5(labels, "transfer", {"segments": segments}, attrs={"n_segments": int(segments.max()) + 1})
-    return points, labels
-
-
-def _run(paths, out, **config):
-    argv = []
-    for points, _ in paths:
-        argv += ["--points", str(points)]
-    for _, labels in paths:
-        argv += ["--point-labels", str(labels)]
-    return stage.main(argv + ["--classes", str(out), "--model", str(out.with_name(out.stem + "_model.h5")),
-                              "--config", json.dumps(config)])
 
 
 @pytest.mark.slow
 def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     rng = np.random.default_rng(0)
-    xyz, rgb, segments = _box_room(rng)
+    xyz, rgb, segments = box_room(rng)
     # scene b: the same room (the same points, shifted, ids renumbered +100): identical descriptors
-    a = _write_scene(tmp_path, "room_a", xyz, rgb, segments)
-    b = _write_scene(tmp_path, "room_b", xyz + np.float32(10.0), rgb, segments + 100)
+    a = write_segment_scene(tmp_path, "room_a", xyz, rgb, segments)
+    b = write_segment_scene(tmp_path, "room_b", xyz + np.float32(10.0), rgb, segments + 100)
     out = tmp_path / "classes.h5"
-    assert _run([a, b], out, num_classes=3, method="descriptors") == 0
+    assert run_group([a, b], out, num_classes=3, method="descriptors") == 0
     data_a, attrs = read_h5(out, "group", [])
     assert attrs["scenes"] == ["room_a", "room_b"] and attrs["num_classes"] == 3
     import h5py
@@ -75,18 +40,18 @@ def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     assert pred_a[segments == 0][0] != pred_a[segments == 1][0]
     assert pred_a[segments == 2][0] == pred_a[segments == 3][0]
     out2 = tmp_path / "classes2.h5"
-    assert _run([a, b], out2, num_classes=3, method="descriptors") == 0
+    assert run_group([a, b], out2, num_classes=3, method="descriptors") == 0
     with h5py.File(out2) as f:
         np.testing.assert_array_equal(f["scenes/room_a/pred"][()], pred_a)
 
 
 def test_more_classes_than_segments_and_negative_ids(tmp_path):
     rng = np.random.default_rng(1)
-    xyz, rgb, segments = _box_room(rng, n=300)
+    xyz, rgb, segments = box_room(rng, n=300)
     segments = segments.copy()
     segments[:10] = -1  # unassigned points form one extra segment
     out = tmp_path / "classes.h5"
-    assert _run([_write_scene(tmp_path, "r", xyz, rgb, segments)], out, num_classes=13) == 0
+    assert run_group([write_segment_scene(tmp_path, "r", xyz, rgb, segments)], out, num_classes=13) == 0
     import h5py
 
     with h5py.File(out) as f:
@@ -97,12 +62,12 @@ def test_more_classes_than_segments_and_negative_ids(tmp_path):
 
 def test_bad_inputs(tmp_path, capsys):
     rng = np.random.default_rng(2)
-    xyz, rgb, segments = _box_room(rng, n=100)
-    points, labels = _write_scene(tmp_path, "r", xyz, rgb, segments)
-    _, short = _write_scene(tmp_path, "s", xyz[:10], rgb[:10], segments[:10])
-    assert _run([(points, short)], tmp_path / "c.h5") == 2
+    xyz, rgb, segments = box_room(rng, n=100)
+    points, labels = write_segment_scene(tmp_path, "r", xyz, rgb, segments)
+    _, short = write_segment_scene(tmp_path, "s", xyz[:10], rgb[:10], segments[:10])
+    assert run_group([(points, short)], tmp_path / "c.h5") == 2
     assert "segment ids but" in capsys.readouterr().err
-    assert _run([(points, labels), (points, labels)], tmp_path / "c.h5") == 2
+    assert run_group([(points, labels), (points, labels)], tmp_path / "c.h5") == 2
     assert "given twice" in capsys.readouterr().err
     argv = ["--points", str(points), "--points", str(points), "--point-labels", str(labels)]
     assert stage.main(argv + ["--classes", str(tmp_path / "c.h5"), "--model", str(tmp_path / "m.h5")]) == 2

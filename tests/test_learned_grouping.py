@@ -18,7 +18,7 @@ from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
 from pointgs_stages.group.learned import LearnedConfig
 
-from test_group import _box_room, _run, _write_scene
+from helpers import box_room, run_group, write_segment_scene
 
 #: Small and fast: the tests check behaviour, not accuracy.
 FAST = {"rounds": 2, "steps_per_round": 5, "hidden": 16, "embedding_dim": 8, "kmeans_init": 4, "round_kmeans_init": 3}
@@ -91,7 +91,7 @@ def _voxels(xyz, rgb, segments, config):
 
 def test_scene_voxels_inputs_are_translation_invariant_and_segments_majority():
     rng = np.random.default_rng(3)
-    xyz, rgb, segments = _box_room(rng, n=600)
+    xyz, rgb, segments = box_room(rng, n=600)
     # scan noise, so no point sits exactly on a height-histogram bin edge (where rounding picks the bin)
     xyz = xyz + rng.normal(0.0, 0.003, xyz.shape).astype(np.float32)
     config = LearnedConfig(**FAST)
@@ -107,7 +107,7 @@ def test_scene_voxels_inputs_are_translation_invariant_and_segments_majority():
 
 def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     rng = np.random.default_rng(0)
-    xyz, rgb, segments = _box_room(rng, n=800)
+    xyz, rgb, segments = box_room(rng, n=800)
     config = LearnedConfig(**FAST)
     scenes = [_voxels(xyz, rgb, segments, config), _voxels(xyz + np.float32(10.0), rgb, segments, config)]
     torch.set_num_threads(1)
@@ -132,7 +132,7 @@ def test_learned_grouping_same_bits_on_one_and_on_two_threads():
     config = LearnedConfig(**FAST)
     scenes = []
     for shift in (0.0, 10.0, 20.0):  # three scenes: one worker, or (two threads) one worker per scene
-        xyz, rgb, segments = _box_room(rng, n=700)
+        xyz, rgb, segments = box_room(rng, n=700)
         scenes.append(_voxels(xyz + np.float32(shift), rgb, segments, config))
     results = []
     for threads in (1, 2):
@@ -148,7 +148,7 @@ def test_learned_grouping_same_bits_on_one_and_on_two_threads():
 
 def test_learned_grouping_round_ensemble_clusters_every_rounds_features():
     rng = np.random.default_rng(2)
-    xyz, rgb, segments = _box_room(rng, n=700)
+    xyz, rgb, segments = box_room(rng, n=700)
     torch.set_num_threads(1)
     checkpoints = {}
     for ensemble in (False, True):
@@ -170,7 +170,7 @@ def test_learned_grouping_round_ensemble_clusters_every_rounds_features():
 
 def test_learned_grouping_network_ensemble_clusters_every_networks_features():
     rng = np.random.default_rng(3)
-    xyz, rgb, segments = _box_room(rng, n=700)
+    xyz, rgb, segments = box_room(rng, n=700)
     torch.set_num_threads(1)
     checkpoints = {}
     for networks in (1, 3):
@@ -195,7 +195,7 @@ def test_learned_grouping_network_ensemble_clusters_every_networks_features():
 
 def test_scene_voxels_train_on_other_segments():
     rng = np.random.default_rng(4)
-    xyz, rgb, segments = _box_room(rng, n=600)
+    xyz, rgb, segments = box_room(rng, n=600)
     config = LearnedConfig(**FAST)
     own = _voxels(xyz, rgb, segments, config)
     assert own.train_segment is own.voxel_segment and own.num_train == own.num_segments  # None: train on the segments
@@ -213,7 +213,7 @@ def test_scene_voxels_train_on_other_segments():
 
 def test_learned_grouping_trained_on_superpoints_classes_the_grouped_segments():
     rng = np.random.default_rng(1)
-    xyz, rgb, segments = _box_room(rng, n=800)
+    xyz, rgb, segments = box_room(rng, n=800)
     config = LearnedConfig(**FAST)
     compact, count = group_stage.compact_segments(segments)
     superpoints = scene_superpoints(xyz, rgb, SuperpointParams()).superpoint_of_point
@@ -244,11 +244,11 @@ def test_learned_config_refuses_bad_values():
 
 def test_group_stage_learned_writes_classes_and_checkpoint(tmp_path, capsys):
     rng = np.random.default_rng(5)
-    xyz, rgb, segments = _box_room(rng, n=500)
-    a = _write_scene(tmp_path, "room_a", xyz, rgb, segments)
-    b = _write_scene(tmp_path, "room_b", xyz + np.float32(5.0), rgb, segments + 7)
+    xyz, rgb, segments = box_room(rng, n=500)
+    a = write_segment_scene(tmp_path, "room_a", xyz, rgb, segments)
+    b = write_segment_scene(tmp_path, "room_b", xyz + np.float32(5.0), rgb, segments + 7)
     out = tmp_path / "classes.h5"
-    assert _run([a, b], out, num_classes=3, method="learned", learned=FAST) == 0
+    assert run_group([a, b], out, num_classes=3, method="learned", learned=FAST) == 0
     with h5py.File(out) as f:
         pred_a, pred_b = f["scenes/room_a/pred"][()], f["scenes/room_b/pred"][()]
     np.testing.assert_array_equal(pred_a, pred_b)
@@ -258,13 +258,13 @@ def test_group_stage_learned_writes_classes_and_checkpoint(tmp_path, capsys):
         assert f.attrs["method"] == "learned"
         assert "model" in f and f["centroids"].shape[0] == 3
         assert json.loads(f.attrs["params"])["learned"]["rounds"] == FAST["rounds"]
-    assert _run([a, b], tmp_path / "c.h5", num_classes=3, method="learned", learned={"nope": 1}) == 2
+    assert run_group([a, b], tmp_path / "c.h5", num_classes=3, method="learned", learned={"nope": 1}) == 2
     assert "group.learned.nope" in capsys.readouterr().err
 
 
 def test_baseline_learned_grouping():
     rng = np.random.default_rng(6)
-    xyz, rgb, _ = _box_room(rng, n=500)
+    xyz, rgb, _ = box_room(rng, n=500)
     config = baseline.BaselineConfig(num_classes=3, grouping="learned", learned=LearnedConfig(**FAST))
     [(pred, superpoints)], model = baseline.segment_dataset([(xyz, rgb)], config)
     assert pred.shape == (len(xyz),) and pred.min() >= 0 and pred.max() < 3

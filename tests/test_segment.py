@@ -35,20 +35,12 @@ from pointgs_stages.segment.masks_file import MaskFile, load_view_masks
 from pointgs_stages.segment.sam import make_sam_generator, sam_view_masks
 from pointgs_stages.segment.stage import main, run
 
+from helpers import BOX_ROOM, WALL_RGB, look_camera, raycast, write_renders
+
 # ------------------------------------------------------------------------------------------------------------
-# A tiny ray caster of axis-aligned boxes (world z up), standing in for the render stage.
+# Views ray-cast from axis-aligned boxes (world z up; helpers.raycast), standing in for the render stage.
 # ------------------------------------------------------------------------------------------------------------
 
-WALL_RGB = (185, 180, 170)
-ROOM = {
-    "wall": ((-2.0, 4.0, 0.0), (2.0, 4.2, 3.0), WALL_RGB),
-    "floor": ((-2.0, 0.0, -0.2), (2.0, 4.0, 0.0), (150, 120, 90)),
-    # The board lies on the wall's plane (1 mm proud): only its colour separates it.
-    "board": ((-1.4, 3.999, 1.3), (-0.3, 4.0, 2.1), (40, 90, 60)),
-    "sign": ((0.5, 3.999, 1.6), (0.8, 4.0, 1.9), (200, 40, 40)),
-    # The chair has the wall's colour: only depth separates the two.
-    "chair": ((0.2, 2.0, 0.0), (1.0, 2.6, 0.9), WALL_RGB),
-}
 # A box floating in front of the wall, same colour, no floor in sight: nothing but the depth edge tells them apart.
 FLOATING = {
     "wall": ((-3.0, 4.0, -2.0), (3.0, 4.2, 4.0), WALL_RGB),
@@ -56,79 +48,9 @@ FLOATING = {
 }
 
 
-def look_camera(width, height, position=(0.0, 0.0, 1.4), yaw_deg=0.0, pitch_deg=12.0, focal=200.0):
-    """OpenCV camera looking along +y (yawed about z, pitched down). Returns (K [3,3], world_to_camera [4,4])."""
-    yaw, pitch = np.radians(yaw_deg), np.radians(pitch_deg)
-    forward = np.array([np.sin(yaw) * np.cos(pitch), np.cos(yaw) * np.cos(pitch), -np.sin(pitch)])
-    right = np.array([np.cos(yaw), -np.sin(yaw), 0.0])
-    down = np.cross(forward, right)
-    rotation = np.stack([right, down, forward])
-    world_to_camera = np.eye(4)
-    world_to_camera[:3, :3] = rotation
-    world_to_camera[:3, 3] = -rotation @ np.asarray(position, float)
-    f = focal * width / 256
-    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
-    return K, world_to_camera
-
-
-def raycast(K, world_to_camera, width, height, boxes, seed=0, rgb_noise=4.0, depth_noise=0.002):
-    """Renders boxes: dict with rgb [H,W,3] u8, depth [H,W] f32, alpha [H,W] f32, object [H,W] (-1 none)."""
-    rotation, translation = world_to_camera[:3, :3], world_to_camera[:3, 3]
-    centre = -rotation.T @ translation
-    u = np.arange(width) + 0.5
-    v = np.arange(height) + 0.5
-    x, y = (u[None, :] - K[0, 2]) / K[0, 0], (v[:, None] - K[1, 2]) / K[1, 1]
-    rays_cam = np.stack(np.broadcast_arrays(x, y, np.ones((height, width))), axis=-1)
-    rays = rays_cam @ rotation  # camera z = 1, so the ray parameter is the camera depth
-    nearest = np.full((height, width), np.inf)
-    obj = np.full((height, width), -1)
-    colour = np.zeros((height, width, 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for i, (lo, hi, rgb) in enumerate(boxes.values()):
-            t1 = (np.asarray(lo) - centre) / rays
-            t2 = (np.asarray(hi) - centre) / rays
-            t_near = np.nanmax(np.minimum(t1, t2), axis=-1)
-            t_far = np.nanmin(np.maximum(t1, t2), axis=-1)
-            hit = (t_near <= t_far) & (t_near > 0) & (t_near < nearest)
-            nearest[hit], obj[hit], colour[hit] = t_near[hit], i, rgb
-    rng = np.random.default_rng(seed)
-    surface = obj >= 0
-    colour = colour + rng.normal(0.0, rgb_noise, colour.shape)
-    depth = np.where(surface, nearest * (1 + rng.normal(0.0, depth_noise, nearest.shape)), 0.0)
-    return {
-        "rgb": np.clip(np.round(colour), 0, 255).astype(np.uint8),
-        "depth": depth.astype(np.float32),
-        "alpha": surface.astype(np.float32),
-        "object": obj,
-        "names": list(boxes),
-        "K": K.astype(np.float32),
-        "world_to_camera": world_to_camera.astype(np.float32),
-    }
-
-
-def write_renders(path: Path, views: list[dict], K=None) -> Path:
-    """Writes a renders.h5 (stage "render") from ray-cast views."""
-    first = views[0]
-    height, width = first["depth"].shape
-    write_h5(
-        path,
-        "render",
-        {
-            "K": first["K"] if K is None else K,
-            "world_to_camera": np.stack([v["world_to_camera"] for v in views]),
-            "rgb": np.stack([v["rgb"] for v in views]),
-            "depth": np.stack([v["depth"] for v in views]),
-            "alpha": np.stack([v["alpha"] for v in views]),
-            "contrib": np.zeros((len(views), 1), np.float32),
-        },
-        attrs={"width": width, "height": height, "n_gaussians": 1},
-    )
-    return path
-
-
 def room_view(yaw_deg=0.0, size=256, seed=0):
     K, world_to_camera = look_camera(size, size, yaw_deg=yaw_deg)
-    return raycast(K, world_to_camera, size, size, ROOM, seed=seed)
+    return raycast(K, world_to_camera, size, size, BOX_ROOM, seed=seed)
 
 
 def segment(view, config=None):

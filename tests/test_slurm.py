@@ -1,6 +1,6 @@
 """The tiny DAG submitted through the shipped Slurm profile to a real single-node Slurm, compared with a local run.
 
-The cluster and the run are session fixtures in tests/slurm_cluster.py: Debian's slurmctld, slurmd, slurm-client
+The cluster and the run are session fixtures in tests/conftest.py: Debian's slurmctld, slurmd, slurm-client
 and munge (`.ci/run` installs them where it can), started and stopped by the fixtures, run as root. The Slurm run
 starts with the session (conftest's `_slurm_run_in_background`) and runs beside the other tests; this test, sorted
 to the end of the session, waits for it and checks it. Skipped, with the reason, where Slurm is not installed; never
@@ -18,8 +18,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from conftest import TINY_TARGETS, rule_memory_mb
-from slurm_cluster import SHIPPED_PROFILE
+from helpers import SHIPPED_PROFILE, TINY_TARGETS, rule_memory_mb
 
 pytestmark = [pytest.mark.slurm, pytest.mark.slow]
 

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from pointgs_stages import align, transfer
 from pointgs_stages.errors import InputError
 from pointgs_stages.io import GaussianCloud, read_gaussians_ply, read_h5, read_ply, write_gaussians_ply, write_h5
-from test_align import make_room, write_labels, write_scene
+from helpers import make_room, write_labels, write_scene
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 

@@ -13,9 +13,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import rule_memory_mb, run_snakemake
+from helpers import REPO, planned_rules, rule_memory_mb, run_snakemake
 
-REPO = Path(__file__).resolve().parents[1]
 
 # stage section -> (module, config dataclass)
 STAGE_CONFIGS = {
@@ -38,23 +37,6 @@ STAGE_CONFIGS = {
 
 def snakemake(workdir: Path, *args: str, check: bool = True, timeout: int = 900):
     return run_snakemake(workdir, *args, check=check, timeout=timeout)
-
-
-def planned_rules(proc: subprocess.CompletedProcess) -> dict[str, int]:
-    """Rule -> job count from a dry run's job-stats table."""
-    counts = {}
-    text = proc.stdout + proc.stderr
-    if "Nothing to be done" in text:
-        return counts
-    table = text.split("Job stats:", 1)[1]
-    for line in table.splitlines()[3:]:
-        parts = line.split()
-        if len(parts) != 2 or parts[0] == "total":
-            if parts and parts[0] == "total":
-                break
-            continue
-        counts[parts[0]] = int(parts[1])
-    return counts
 
 
 # ------------------------------------------------------------------ config
