@@ -11,27 +11,28 @@ machine may be shared: under load, CPU time is the better measure), and the labe
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from pointgs_stages import align, transfer  # noqa: E402
 from pointgs_stages.cli import set_threads  # noqa: E402
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply  # noqa: E402
 from helpers import make_gaussians, make_room, random_similarity, write_labels, write_scene  # noqa: E402
+from _timing import Column, bench_parser, emit, machine, table, timed  # noqa: E402
+
+COLUMNS = [Column("step", "step", "<52"), Column("wall_s", "wall s", ">8.2f"), Column("cpu_s", "CPU s", ">8.2f")]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = bench_parser(__doc__)
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--gaussians", type=int, default=300_000)
     parser.add_argument("--seed", type=int, default=0)
@@ -53,19 +54,17 @@ def main() -> None:
         points, parts = write_scene(tmp, xyz)
         label_path = write_labels(tmp / "p0" / "gaussian_labels.h5", own, gaussian_labels)
         write_gaussians_ply(tmp / "p0" / "gaussians.ply", cloud)
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        align.run(align.AlignConfig(), args.threads, gaussians=tmp / "p0" / "gaussians.ply", points=points,
-                  parts=parts, part="p0", alignment=tmp / "p0" / "alignment.json",
-                  aligned=tmp / "p0" / "aligned.h5")  # fmt: skip
-        wall_align = time.perf_counter() - wall0
-        wall1 = time.perf_counter()
-        transfer.run(transfer.TransferConfig(filter=not args.no_filter), args.threads, points=points, parts=parts,
-                     aligned=[tmp / "p0" / "aligned.h5"], labels=[label_path],
-                     gaussians=[tmp / "p0" / "gaussians.ply"],
-                     point_labels=tmp / "point_labels.h5", segmented=tmp / "segmented.ply",
-                     labelled_gaussians=tmp / "gaussians_labelled.ply")  # fmt: skip
-        wall_transfer = time.perf_counter() - wall1
-        cpu = time.process_time() - cpu0
+        with timed() as aligning:
+            align.run(align.AlignConfig(), args.threads, gaussians=tmp / "p0" / "gaussians.ply", points=points,
+                      parts=parts, part="p0", alignment=tmp / "p0" / "alignment.json",
+                      aligned=tmp / "p0" / "aligned.h5")  # fmt: skip
+        with timed() as transferring:
+            transfer.run(transfer.TransferConfig(filter=not args.no_filter), args.threads, points=points,
+                         parts=parts, aligned=[tmp / "p0" / "aligned.h5"], labels=[label_path],
+                         gaussians=[tmp / "p0" / "gaussians.ply"],
+                         point_labels=tmp / "point_labels.h5", segmented=tmp / "segmented.ply",
+                         labelled_gaussians=tmp / "gaussians_labelled.ply")  # fmt: skip
+        wall_align, wall_transfer, cpu = aligning.wall, transferring.wall, aligning.cpu + transferring.cpu
         report = json.loads((tmp / "p0" / "alignment.json").read_text())
         data, attrs = read_h5(tmp / "point_labels.h5", "transfer")
         _, aligned_attrs = read_h5(tmp / "p0" / "aligned.h5", "align", names=[])
@@ -85,14 +84,17 @@ def main() -> None:
         ("transfer total, incl. read/write", wall_transfer, t["cpu_total"]),
         ("align + transfer", wall_align + wall_transfer, cpu),
     ]
-    print(f"points {len(xyz)}, Gaussians {n}, threads {args.threads}, load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} CPUs")  # fmt: skip
-    print(f"{'step':<52} {'wall s':>8} {'CPU s':>8}")
-    for name, wall, cpu_seconds in rows:
-        print(f"{name:<52} {wall:8.2f} {cpu_seconds:8.2f}")
-    print(f"winner {report['winner']}, transform error {error:.2e}, label accuracy vs ground truth {accuracy:.4f}, "
-          f"{attrs['n_segments']} segments")  # fmt: skip
+    rows = [{"step": name, "wall_s": wall, "cpu_s": cpu_seconds} for name, wall, cpu_seconds in rows]
+    load = machine()
+    head = (f"points {len(xyz)}, Gaussians {n}, threads {args.threads}, load average {load['load_average']:.1f} "
+            f"on {load['cpus']} CPUs")  # fmt: skip
+    tail = (f"winner {report['winner']}, transform error {error:.2e}, label accuracy vs ground truth {accuracy:.4f}, "
+            f"{attrs['n_segments']} segments")  # fmt: skip
+    result = {"points": len(xyz), "gaussians": n, "threads": args.threads, "machine": load, "rows": rows,
+              "winner": report["winner"], "transform_error": error, "label_accuracy": accuracy,
+              "segments": attrs["n_segments"]}  # fmt: skip
+    return emit(args, result, lambda: "\n".join([head, table(COLUMNS, rows), tail]))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

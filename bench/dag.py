@@ -39,11 +39,14 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from collections import defaultdict
 from pathlib import Path
 
-from pointgs_stages.cli import logged_usage
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import bench_parser, emit, progress, timed  # noqa: E402
+
+from pointgs_stages.cli import logged_usage  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -71,13 +74,12 @@ def run_cold(dataset: str, cores: int, workdir: Path, config: list[str], code: P
                    capture_output=True)  # fmt: skip
     env = code_env(code)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - start
+    with timed() as run:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         sys.exit(f"snakemake failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
-    return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return run.wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
 def job_benchmarks(workdir: Path, dataset: str) -> list[tuple[str, Path, dict[str, float]]]:
@@ -122,21 +124,31 @@ def input_points(workdir: Path, dataset: str) -> int:
     return total
 
 
+def rule_summary(jobs: dict[str, list[dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Per rule (most CPU-s first): jobs, wall-s and CPU-s summed over its jobs, the most CPU-s and peak MB of one
+    job, and whether any of its figures are snakemake's samples."""
+    summary = {}
+    for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu"] for r in kv[1])):
+        summary[rule] = {
+            "jobs": len(rows), "wall_s": sum(r["s"] for r in rows), "cpu_s": sum(r["cpu"] for r in rows),
+            "max_cpu_s": max(r["cpu"] for r in rows), "peak_mb": max(r["peak"] for r in rows),
+            "sampled": any(r["sampled"] for r in rows),
+        }  # fmt: skip
+    return summary
+
+
 def table(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
           run_cpu: float | None = None) -> str:
     lines = [f"{'rule':<20} {'jobs':>5} {'wall-s':>9} {'CPU-s':>9} {'CPU-s/job':>10} {'max/job':>8} {'peak MB':>8}"]
     total_cpu = total_wall = 0.0
     any_sampled = False
-    for rule, rows in sorted(jobs.items(), key=lambda kv: -sum(r["cpu"] for r in kv[1])):
-        cpu = sum(r["cpu"] for r in rows)
-        seconds = sum(r["s"] for r in rows)
+    for rule, row in rule_summary(jobs).items():
+        cpu, seconds, sampled = row["cpu_s"], row["wall_s"], row["sampled"]
         total_cpu += cpu
         total_wall += seconds
-        sampled = any(r["sampled"] for r in rows)
         any_sampled |= sampled
-        lines.append(f"{rule:<20} {len(rows):>5} {seconds:>9.1f} {cpu:>9.1f}{'*' if sampled else ' '}"
-                     f"{cpu / len(rows):>9.1f} {max(r['cpu'] for r in rows):>8.1f} "
-                     f"{max(r['peak'] for r in rows):>8.0f}")  # fmt: skip
+        lines.append(f"{rule:<20} {row['jobs']:>5} {seconds:>9.1f} {cpu:>9.1f}{'*' if sampled else ' '}"
+                     f"{cpu / row['jobs']:>9.1f} {row['max_cpu_s']:>8.1f} {row['peak_mb']:>8.0f}")  # fmt: skip
     lines.append(f"{'total':<20} {sum(map(len, jobs.values())):>5} {total_wall:>9.1f} {total_cpu:>9.1f}")
     note = "; * snakemake's sampled cpu_time and max_rss, for jobs whose log has none" if any_sampled else ""
     lines.append("CPU-s and peak MB: user + system CPU and peak RSS of each job's process as its log's last line states"
@@ -244,7 +256,16 @@ def comparison(labels: tuple[str, str], runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def compare_codes(args: argparse.Namespace) -> None:
+def run_result(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int, points: int,
+               run_cpu: float | None = None) -> dict:
+    """What :func:`table` prints, as data (``--json``)."""
+    rules = rule_summary(jobs)
+    total_cpu = sum(row["cpu_s"] for row in rules.values())
+    return {"wall_s": wall, "cores": cores, "rules": rules, "jobs_cpu_s": total_cpu, "busy": total_cpu / (cores * wall),
+            "run_cpu_s": run_cpu, "points": points}  # fmt: skip
+
+
+def compare_codes(args: argparse.Namespace) -> int:
     """``--against``: warm both checkouts' kernel caches on the tiny dataset, run the dataset cold in ABBA order and
     print every run's table and the side-by-side comparison."""
     codes = (checkout(args.against), REPO)
@@ -252,23 +273,29 @@ def compare_codes(args: argparse.Namespace) -> None:
     root = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_ab_"))
     names = ("against", "tree")
     for code, label, name in zip(codes, labels, names):
-        print(f"warming {label}'s kernel caches on the tiny dataset ...", flush=True)
+        progress(args, f"warming {label}'s kernel caches on the tiny dataset ...")
         run_cold("tiny", args.cores, root / f"warm_{name}", [], code)
     runs = []
     for number, code in enumerate(run_order(args.pairs)):
         workdir = root / f"run{number}_{names[code]}"
-        print(f"cold run {number + 1} ({labels[code]}) of {args.dataset} in {workdir} ...", flush=True)
+        progress(args, f"cold run {number + 1} ({labels[code]}) of {args.dataset} in {workdir} ...")
         wall, cpu = run_cold(args.dataset, args.cores, workdir, args.config, codes[code])
         benchmarks = job_benchmarks(workdir, args.dataset)
         jobs = jobs_by_rule(benchmarks)
-        print(table(jobs, wall, args.cores, input_points(workdir, args.dataset), cpu), flush=True)
-        runs.append(dict(code=code, jobs=jobs, wall=wall, cpu=cpu, results=results_of(workdir, args.dataset)))
-    print()
-    print(comparison(labels, runs))
+        points = input_points(workdir, args.dataset)
+        if not args.json:
+            print(table(jobs, wall, args.cores, points, cpu), flush=True)
+        runs.append(dict(code=code, jobs=jobs, wall=wall, cpu=cpu, results=results_of(workdir, args.dataset),
+                         points=points))  # fmt: skip
+    result = {"labels": labels, "runs": [
+        {"code": labels[run["code"]], **run_result(run["jobs"], run["wall"], args.cores, run["points"], run["cpu"]),
+         "miou": {"pointgs": run["results"][0], "baseline": run["results"][1]}} for run in runs
+    ]}  # fmt: skip
+    return emit(args, result, lambda: "\n" + comparison(labels, runs))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = bench_parser(__doc__.splitlines()[0])
     parser.add_argument("--dataset", default="demo")
     parser.add_argument("--cores", type=int, default=2)
     parser.add_argument("--config", nargs="*", default=[], help="passed to snakemake --config (e.g. roots)")
@@ -281,19 +308,19 @@ def main() -> None:
     if args.against:
         if args.pairs < 1:
             sys.exit("--pairs must be >= 1")
-        compare_codes(args)
-        return
+        return compare_codes(args)
     if args.summarise:
         workdir = args.summarise
     else:
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_"))
-        print(f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...", flush=True)
+        progress(args, f"cold run of {args.dataset} in {workdir} with -j{args.cores} ...")
         args.wall, run_cpu = run_cold(args.dataset, args.cores, workdir, args.config)
     benchmarks = job_benchmarks(workdir, args.dataset)
     wall = args.wall or wall_from_benchmarks(benchmarks)
-    print(table(jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset),
-                None if args.summarise else run_cpu))  # fmt: skip
+    summary = (jobs_by_rule(benchmarks), wall, args.cores, input_points(workdir, args.dataset),
+               None if args.summarise else run_cpu)  # fmt: skip
+    return emit(args, {"dataset": args.dataset, **run_result(*summary)}, lambda: table(*summary))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -9,28 +9,23 @@ without ../shared), parsing a 1,000,000-line ``x y z r g b`` file, generating th
 
 from __future__ import annotations
 
-import argparse
-import time
+import sys
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import Column, bench_parser, best_of, emit, machine, table  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 S3DIS_SAMPLE = REPO.parent / "shared" / "data" / "s3dis_sample"
-
-
-def timed(function, *args, repeat: int = 3, **kwargs) -> tuple[float, object]:
-    """Best wall time of ``repeat`` calls and the last result."""
-    best, result = float("inf"), None
-    for _ in range(repeat):
-        start = time.perf_counter()
-        result = function(*args, **kwargs)
-        best = min(best, time.perf_counter() - start)
-    return best, result
+COLUMNS = [Column("operation", "operation", "<48"), Column("points", "points", ">10,"),
+           Column("seconds", "seconds", ">8.2f"), Column("mpoints_per_s", "Mpoints/s", ">10.2f")]  # fmt: skip
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/bench_datasets"))
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -44,7 +39,7 @@ def main() -> int:
 
     rows = []
     if S3DIS_SAMPLE.is_dir():
-        seconds, scene = timed(read_scene, "s3dis", S3DIS_SAMPLE, "Area_5_conferenceRoom_1")
+        seconds, scene = best_of(3, read_scene, "s3dis", S3DIS_SAMPLE, "Area_5_conferenceRoom_1")
         rows.append(("parse shared S3DIS room (9 files)", len(scene), seconds))
     else:
         rows.append(("parse shared S3DIS room: ../shared absent", 0, float("nan")))
@@ -56,19 +51,18 @@ def main() -> int:
         colours = rng.integers(0, 256, (1_000_000, 3))
         columns = [(millimetres[:, i], 3) for i in range(3)] + [(colours[:, i], 0) for i in range(3)]
         big.write_bytes(format_rows(columns))
-    seconds, (xyz, _) = timed(read_points_txt, big)
+    seconds, (xyz, _) = best_of(3, read_points_txt, big)
     rows.append(("parse 1M-line x y z r g b file", len(xyz), seconds))
 
-    seconds, manifest = timed(generate_dataset, args.workdir / "demo", seed=0, repeat=2)
+    seconds, manifest = best_of(2, generate_dataset, args.workdir / "demo", seed=0)
     rows.append(("generate default synthetic dataset (3 rooms)", sum(r["points"] for r in manifest["rooms"]), seconds))
-    seconds, scene = timed(read_scene, "s3dis", args.workdir / "demo", "Area_1_room_0")
+    seconds, scene = best_of(3, read_scene, "s3dis", args.workdir / "demo", "Area_1_room_0")
     rows.append(("read one generated room back", len(scene), seconds))
 
-    print(f"{'operation':<48} {'points':>10} {'seconds':>8} {'Mpoints/s':>10}")
-    for name, points, seconds in rows:
-        print(f"{name:<48} {points:>10,} {seconds:>8.2f} {points / seconds / 1e6:>10.2f}")
-    return 0
+    rows = [{"operation": name, "points": points, "seconds": seconds, "mpoints_per_s": points / seconds / 1e6}
+            for name, points, seconds in rows]  # fmt: skip
+    return emit(args, {"machine": machine(), "rows": rows}, lambda: table(COLUMNS, rows))
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

@@ -16,9 +16,7 @@ times.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import resource
 import sys
 import tempfile
@@ -26,6 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import bench_parser, emit, machine, timed  # noqa: E402
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -181,24 +183,22 @@ def _time_stage_parts(stage) -> dict[str, float]:
         stage.prepare_views, stage.composite_view_weights, stage.pool_weights, stage.train_features
     )
 
-    def timed(key, function):
+    def accumulated(key, function):
         def wrapper(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return function(*args, **kwargs)
-            finally:
-                timings[key] += time.perf_counter() - start
+            with timed() as t:
+                result = function(*args, **kwargs)
+            timings[key] += t.wall
+            return result
 
         return wrapper
 
-    timed_composite = timed("composite_s", composite)
-    stage.pool_weights = timed("pool_s", pool)
-    stage.prepare_views = timed("prepare_s", lambda *a, **k: prepare(*a, composite=timed_composite, **k))
+    timed_composite = accumulated("composite_s", composite)
+    stage.pool_weights = accumulated("pool_s", pool)
+    stage.prepare_views = accumulated("prepare_s", lambda *a, **k: prepare(*a, composite=timed_composite, **k))
+    timed_train_features = accumulated("train_s", train)
 
     def timed_train(*args, **kwargs):
-        start = time.perf_counter()
-        result = train(*args, **kwargs)
-        timings["train_s"] += time.perf_counter() - start
+        result = timed_train_features(*args, **kwargs)
         timings["train_iter_s"] += result.timings["train_s"]
         return result
 
@@ -207,7 +207,7 @@ def _time_stage_parts(stage) -> dict[str, float]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--gaussians", type=int, default=100_000)
     parser.add_argument("--views", type=int, default=150)
     parser.add_argument("--size", type=int, default=256)
@@ -235,20 +235,19 @@ def main() -> int:
     timings = _time_stage_parts(stage)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        t0 = time.perf_counter()
-        paths, info = make_inputs(tmp, args.gaussians, args.views, args.size, args.seed, args.backend)
-        gen_s = time.perf_counter() - t0
+        with timed() as generation:
+            paths, info = make_inputs(tmp, args.gaussians, args.views, args.size, args.seed, args.backend)
+        gen_s = generation.wall
         rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        stage.run(config, args.threads, features=tmp / "features.h5", **paths)
-        wall = time.perf_counter() - wall0
-        cpu = time.process_time() - cpu0
+        with timed() as run:
+            stage.run(config, args.threads, features=tmp / "features.h5", **paths)
+        wall, cpu = run.wall, run.cpu
         data, attrs = read_h5(tmp / "features.h5", "distill")
         # the stage logs its own split; recompute the training share from the per-iteration timing it stores
         params = attrs["params"]
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     loss = data["loss"]
-    load = os.getloadavg()
+    load = (machine()["load_average"],)
     rows = [
         ("Gaussians", f"{args.gaussians:,}"),
         ("views x size", f"{args.views} x {args.size}x{args.size}"),
@@ -270,10 +269,15 @@ def main() -> int:
         ("load average (1 min) at end", f"{load[0]:.1f}"),
     ]
     width = max(len(r[0]) for r in rows)
-    print("\ndistill benchmark")
-    for name, value in rows:
-        print(f"  {name:<{width}}  {value}")
-    return 0
+    result = {
+        "gaussians": args.gaussians, "views": args.views, "size": args.size, "masks": info["masks"],
+        "iterations": params["iterations"], "pixels_per_iter": params["pixels_per_iter"],
+        "scales_per_iter": params["scales_per_iter"], "threads": args.threads, "input_generation_s": gen_s,
+        "stage_wall_s": wall, "stage_cpu_s": cpu, **timings, "weights_mib": attrs["weights_mib"],
+        "peak_rss_before_mib": rss_before, "peak_rss_mib": peak, "loss_first_50": float(loss[:50].mean()),
+        "loss_last_50": float(loss[-50:].mean()), "machine": machine(),
+    }  # fmt: skip
+    return emit(args, result, lambda: "\ndistill benchmark\n" + "\n".join(f"  {n:<{width}}  {v}" for n, v in rows))
 
 
 if __name__ == "__main__":

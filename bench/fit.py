@@ -13,9 +13,7 @@ runs in a fresh subprocess so its peak RSS is its own.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -23,6 +21,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import bench_parser, emit, machine, timed  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,11 +56,11 @@ def prepare(workdir: Path, n_points: int, threads: int, part: str) -> tuple[Path
         part_of_point, descriptions = partition_points(table[:, :3], PartitionConfig())
         write_h5(parts, "partition", {"part_of_point": part_of_point}, attrs={"parts": descriptions})
         room_stamp.write_text(json.dumps(room_key))
-    start = time.perf_counter()
-    project.run(project.ProjectConfig(), threads, points=points, parts=parts, views=views,
-                contact_sheet=workdir / part / "views.png", part=part)  # fmt: skip
+    with timed() as t:
+        project.run(project.ProjectConfig(), threads, points=points, parts=parts, views=views,
+                    contact_sheet=workdir / part / "views.png", part=part)  # fmt: skip
     views_stamp.write_text(json.dumps(views_key))
-    print(f"prepared {views} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    print(f"prepared {views} in {t.wall:.1f} s", file=sys.stderr)
     return points, views
 
 
@@ -103,7 +105,7 @@ def fit_parts(args, inputs: list[tuple[str, Path, Path]]) -> tuple[list[tuple[st
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--part", default="p0", help="the part to fit, or 'all': every part of the room in turn")
@@ -145,18 +147,21 @@ def main() -> int:
             ("backend, threads", f"{m['backend']}, {args.threads}"),
         ]
 
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"fit benchmark: synthetic room 0, {args.points:,} points, parts {', '.join(parts)}, config {args.config}, "
-          f"{args.jobs} at a time, load average {load:.1f} at the end")  # fmt: skip
+    load = machine()["load_average"]
+    lines = [f"fit benchmark: synthetic room 0, {args.points:,} points, parts {', '.join(parts)}, config {args.config}, "
+             f"{args.jobs} at a time, load average {load:.1f} at the end"]  # fmt: skip
     table = [rows_of(m, wall) for _, m, wall in results]
     names = [name for name, _ in table[0]]
     width = max(len(name) for name in names)
-    print(f"  {'':<{width}}  " + "  ".join(f"{part:>14}" for part, *_ in results))
+    lines.append(f"  {'':<{width}}  " + "  ".join(f"{part:>14}" for part, *_ in results))
     for i, name in enumerate(names):
-        print(f"  {name:<{width}}  " + "  ".join(f"{rows[i][1]:>14}" for rows in table))
-    print(f"  all parts: {batch_wall:.1f} s wall, {batch_cpu:.1f} CPU s (processes), peak RSS per process "
-          f"{max(m['peak_rss_mb'] for _, m, _ in results):.0f} MiB")  # fmt: skip
-    return 0
+        lines.append(f"  {name:<{width}}  " + "  ".join(f"{rows[i][1]:>14}" for rows in table))
+    lines.append(f"  all parts: {batch_wall:.1f} s wall, {batch_cpu:.1f} CPU s (processes), peak RSS per process "
+                 f"{max(m['peak_rss_mb'] for _, m, _ in results):.0f} MiB")  # fmt: skip
+    result = {"points": args.points, "config": json.loads(args.config), "jobs": args.jobs, "threads": args.threads,
+              "machine": machine(), "batch_wall_s": batch_wall, "batch_cpu_s": batch_cpu,
+              "parts": {part: {**m, "process_wall_s": wall} for part, m, wall in results}}  # fmt: skip
+    return emit(args, result, "\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -16,9 +16,19 @@ import json
 import resource
 import subprocess
 import sys
-import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import Column, bench_parser, emit, machine, progress, table, timed  # noqa: E402
+
+COLUMNS = [
+    Column("method", "method", "<12"), Column("scenes", "scenes", ">6"), Column("points", "points", ">10"),
+    Column("segments", "segments", ">9"), Column("seconds", "group s", ">8.1f"),
+    Column("preparation_seconds", "prep. s", ">8.1f"), Column("peak_rss_mib", "peak RSS MiB", ">13.0f"),
+]  # fmt: skip
 
 
 def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -43,22 +53,20 @@ def child(method: str, rooms: int, points: int) -> dict:
     set_threads(2)
     scenes = make_scenes(rooms, points)
     config = group_config.GroupConfig(num_classes=13, method=method)
-    start = time.perf_counter()
-    for xyz, rgb, segments in scenes:
-        stage.prepare_scene(xyz, rgb, *stage.compact_segments(segments), config)
-    preparation = time.perf_counter() - start
-    start = time.perf_counter()
-    stage.group_dataset(scenes, config)
-    total = time.perf_counter() - start
+    with timed() as preparation:
+        for xyz, rgb, segments in scenes:
+            stage.prepare_scene(xyz, rgb, *stage.compact_segments(segments), config)
+    with timed() as grouping:
+        stage.group_dataset(scenes, config)
     return {
         "method": method, "scenes": rooms, "points": sum(len(s[0]) for s in scenes),
-        "segments": sum(stage.compact_segments(s[2])[1] for s in scenes), "seconds": total,
-        "preparation_seconds": preparation, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "segments": sum(stage.compact_segments(s[2])[1] for s in scenes), "seconds": grouping.wall,
+        "preparation_seconds": preparation.wall, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }  # fmt: skip
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--rooms", type=int, nargs="+", default=[1, 3, 10])
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--methods", nargs="+", default=["descriptors", "learned"], choices=["descriptors", "learned"])
@@ -68,15 +76,14 @@ def main() -> int:
     if args.child is not None:
         print(json.dumps(child(args.method, args.child, args.points)))
         return 0
-    print(f"{'method':<12} {'scenes':>6} {'points':>10} {'segments':>9} {'group s':>8} {'prep. s':>8} {'peak RSS MiB':>13}")
+    rows = []
     for method in args.methods:
         for rooms in args.rooms:
             command = [sys.executable, __file__, "--child", str(rooms), "--points", str(args.points), "--method", method]
             out = subprocess.run(command, capture_output=True, text=True, check=True).stdout
-            row = json.loads(out.strip().splitlines()[-1])
-            print(f"{method:<12} {row['scenes']:>6} {row['points']:>10} {row['segments']:>9} {row['seconds']:>8.1f} "
-                  f"{row['preparation_seconds']:>8.1f} {row['peak_rss_mib']:>13.0f}", flush=True)  # fmt: skip
-    return 0
+            rows.append(json.loads(out.strip().splitlines()[-1]))
+            progress(args, f"{method}, {rooms} scene(s): {rows[-1]['seconds']:.1f} s")
+    return emit(args, {"machine": machine(), "rows": rows}, lambda: table(COLUMNS, rows))
 
 
 if __name__ == "__main__":

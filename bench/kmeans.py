@@ -15,11 +15,14 @@ superpoints of the ScanNet sample the baseline job (its k-means on one thread) t
 
 from __future__ import annotations
 
-import argparse
-import os
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import bench_parser, best_of, emit, machine  # noqa: E402
 
 SHAPES = {
     "learned final, ScanNet sample": (232, 104, 20, 1000),
@@ -37,17 +40,8 @@ def make_data(rows: int, columns: int, seed: int) -> tuple[np.ndarray, np.ndarra
     return data, weights
 
 
-def best_of(repeats: int, run) -> tuple[float, float]:
-    times, inertia = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        inertia = run()
-        times.append(time.perf_counter() - start)
-    return min(times), inertia
-
-
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--rows", choices=["small", "all"], default="all")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
@@ -59,11 +53,11 @@ def main() -> int:
 
     kmeans(np.random.default_rng(0).normal(size=(50, 3)), None, 3, 2, 0)  # compile / load the cache first
     shapes = dict(list(SHAPES.items())[:3]) if args.rows == "small" else SHAPES
-    print(f"load average {os.getloadavg()[0]:.2f}; best of {args.repeats}; inertia: the winning restart's")
+    lines = [f"load average {machine()['load_average']:.2f}; best of {args.repeats}; inertia: the winning restart's"]
     header = f"{'k-means':34s} {'N x D':>10s} {'K':>3s} {'restarts':>8s} | {'sklearn s':>9s} {'inertia':>12s} |"
     header += f" {'ours 1t s':>9s} {'ours 2t s':>9s} {'inertia':>12s} | {'speed-up 2t':>11s}"
-    print(header)
-    print("-" * len(header))
+    lines += [header, "-" * len(header)]
+    results = []
     for name, (rows, columns, clusters, restarts) in shapes.items():
         data, weights = make_data(rows, columns, seed=rows)
         sk_time, sk_inertia = best_of(
@@ -74,12 +68,15 @@ def main() -> int:
         for threads in (1, 2):
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
             ours[threads] = best_of(args.repeats, lambda: kmeans(data, weights, clusters, restarts, 0).inertia)
-        print(
+        lines.append(
             f"{name:34s} {f'{rows}x{columns}':>10s} {clusters:3d} {restarts:8d} | {sk_time:9.2f} {sk_inertia:12.1f} |"
             f" {ours[1][0]:9.2f} {ours[2][0]:9.2f} {ours[2][1]:12.1f} | {sk_time / ours[2][0]:10.1f}x"
         )
-    return 0
+        results.append({"shape": name, "rows": rows, "columns": columns, "k": clusters, "restarts": restarts,
+                        "sklearn_s": sk_time, "sklearn_inertia": sk_inertia, "ours_1t_s": ours[1][0],
+                        "ours_2t_s": ours[2][0], "ours_inertia": ours[2][1]})  # fmt: skip
+    return emit(args, {"machine": machine(), "repeats": args.repeats, "rows": results}, "\n".join(lines))
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

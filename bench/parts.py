@@ -17,16 +17,23 @@ A part directory is ``results/<ds>/<scene>/<part>`` of a finished run: fit reads
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import Column, bench_parser, emit, machine, table, timed  # noqa: E402
+
+COLUMNS = [
+    Column("part", "part", "<24"), Column("config", "config", "<10"), Column("cpu_s", "CPU-s", ">7.1f"),
+    Column("wall_s", "wall-s", ">7.1f"), Column("peak_mib", "peak MiB", ">9.0f"), Column("quality", " quality"),
+]  # fmt: skip
 
 
 def stage_command(stage: str, part: Path, out: Path, config: str, threads: int) -> list[str]:
@@ -54,17 +61,16 @@ def quality(stage: str, out: Path) -> str:
 
 def measure(command: list[str]) -> tuple[float, float, float]:
     """CPU seconds (user + system), wall seconds and peak RSS in MiB of one child process."""
-    start = time.perf_counter()
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(process.pid, 0)
-    wall = time.perf_counter() - start
+    with timed() as run:
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _, status, usage = os.wait4(process.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         sys.exit(f"{' '.join(command[:3])} failed:\n{process.stderr.read().decode()[-3000:]}")
-    return usage.ru_utime + usage.ru_stime, wall, usage.ru_maxrss / 1024
+    return usage.ru_utime + usage.ru_stime, run.wall, usage.ru_maxrss / 1024
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("stage", choices=["fit", "distill"])
     parser.add_argument("--parts", nargs="+", type=Path, required=True, help="part directories of a finished run")
     parser.add_argument("--configs", nargs="+", required=True, help="NAME=JSON stage config overrides")
@@ -82,15 +88,14 @@ def main() -> int:
                 out = Path(tmp) / f"{part.parent.name}_{part.name}_{name}"
                 out.mkdir()
                 cpu, wall, rss = measure(stage_command(args.stage, part, out, text, args.threads))
-                rows.append((f"{part.parent.name}/{part.name}", name, cpu, wall, rss, quality(args.stage, out)))
-                print(f"{rows[-1][0]} {name}: {cpu:.1f} CPU-s", file=sys.stderr, flush=True)
-    print(f"\n{args.stage} on real parts, {args.threads} thread(s), one process at a time; load average now "
-          f"{os.getloadavg()[0]:.1f}")
-    print(f"{'part':<24} {'config':<10} {'CPU-s':>7} {'wall-s':>7} {'peak MiB':>9}  quality")
-    for part, name, cpu, wall, rss, what in rows:
-        print(f"{part:<24} {name:<10} {cpu:>7.1f} {wall:>7.1f} {rss:>9.0f}  {what}")
-    return 0
+                rows.append({"part": f"{part.parent.name}/{part.name}", "config": name, "cpu_s": cpu, "wall_s": wall,
+                             "peak_mib": rss, "quality": " " + quality(args.stage, out)})  # fmt: skip
+                print(f"{rows[-1]['part']} {name}: {cpu:.1f} CPU-s", file=sys.stderr, flush=True)
+    title = (f"\n{args.stage} on real parts, {args.threads} thread(s), one process at a time; load average now "
+             f"{machine()['load_average']:.1f}")  # fmt: skip
+    result = {"stage": args.stage, "threads": args.threads, "machine": machine(), "rows": rows}
+    return emit(args, result, lambda: title + "\n" + table(COLUMNS, rows))
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

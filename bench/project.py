@@ -14,18 +14,28 @@ compare on a shared machine, where wall time mostly measures the other jobs.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from pointgs_stages import partition as partition_stage
-from pointgs_stages import project as project_stage
-from pointgs_stages.cli import set_threads
-from pointgs_stages.io import write_h5
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import Column, bench_parser, emit, machine, table, timed  # noqa: E402
+
+from pointgs_stages import partition as partition_stage  # noqa: E402
+from pointgs_stages import project as project_stage  # noqa: E402
+from pointgs_stages.cli import set_threads  # noqa: E402
+from pointgs_stages.io import write_h5  # noqa: E402
+
+COLUMNS = [
+    Column("scene", "scene", "36s"), Column("setting", "setting", "8s"), Column("points", "points", ">7d"),
+    Column("parts", "parts", ">5d"), Column("wall_s", "render s", ">8.1f"), Column("cpu_s", "cpu s", ">6.1f"),
+    Column("views_per_s", "views/s", ">7.1f"), Column("run_s", "run s", ">6.1f"),
+    Column("run_cpu_s", "run cpu", ">7.1f"), Column("coverage", "cover %", ">7.1f"), Column("per_part", " per part %"),
+]  # fmt: skip
 
 SHARED_ROOM = Path(__file__).resolve().parents[2] / "shared" / "data" / "s3dis_sample"
 
@@ -64,11 +74,11 @@ def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
         point_index = np.nonzero(part_of_point == number)[0]
         part_xyz = xyz[point_index].astype(np.float64)
         K, world_to_camera, _ = project_stage.trajectory_for_part(part_xyz, config, description)
-        start_wall, start_cpu = time.perf_counter(), time.process_time()
-        rendered = project_stage.render_views(part_xyz, rgb[point_index], K, world_to_camera, config,
-                                              np.asarray(description["interior_point"]), threads)  # fmt: skip
-        wall += time.perf_counter() - start_wall
-        cpu += time.process_time() - start_cpu
+        with timed() as t:
+            rendered = project_stage.render_views(part_xyz, rgb[point_index], K, world_to_camera, config,
+                                                  np.asarray(description["interior_point"]), threads)  # fmt: skip
+        wall += t.wall
+        cpu += t.cpu
         seen = rendered.views_per_point >= config.coverage_min_views
         covered[point_index[seen]] = True
         per_part.append(f"{description['name']}:{description['role'][0]}={100 * seen.mean():.1f}")
@@ -78,13 +88,13 @@ def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
         parts_path = workdir / "parts.h5"
         write_h5(points_path, "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"dataset": "bench", "scene": name})
         partition_stage.run(partition_stage.PartitionConfig(), threads, points=points_path, parts=parts_path)
-        start, start_cpu = time.perf_counter(), time.process_time()
-        for description in parts:
-            part = description["name"]
-            project_stage.run(config, threads, points=points_path, parts=parts_path, part=part,
-                              views=workdir / part / "views.h5",
-                              contact_sheet=workdir / part / "views.png")  # fmt: skip
-        run_s, run_cpu_s = time.perf_counter() - start, time.process_time() - start_cpu
+        with timed() as t:
+            for description in parts:
+                part = description["name"]
+                project_stage.run(config, threads, points=points_path, parts=parts_path, part=part,
+                                  views=workdir / part / "views.h5",
+                                  contact_sheet=workdir / part / "views.png")  # fmt: skip
+        run_s, run_cpu_s = t.wall, t.cpu
     views = config.num_views * len(parts)
     return {
         "scene": name, "points": len(xyz), "parts": len(parts), "wall_s": wall, "cpu_s": cpu,
@@ -93,8 +103,8 @@ def bench_scene(name, xyz, rgb, config, threads, workdir: Path, full_run: bool):
     }  # fmt: skip
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    parser = bench_parser(__doc__)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--width", type=int, default=256, help="image width = height")
     parser.add_argument("--synthetic", type=int, default=3, help="synthetic rooms (default preset)")
@@ -114,21 +124,17 @@ def main() -> None:
                                *project_stage.make_trajectory(np.random.default_rng(0).random((50, 3)), warm)[:2],
                                warm)  # fmt: skip
     scenes = load_scenes(args.synthetic, args.synthetic_points)
-    header = (f"{'scene':36s} {'setting':8s} {'points':>7s} {'parts':>5s} {'render s':>8s} {'cpu s':>6s} "
-              f"{'views/s':>7s} {'run s':>6s} {'run cpu':>7s} {'cover %':>7s}  per part %")  # fmt: skip
-    print(f"V = {base.num_views}, {base.width}x{base.height}, threads = {args.threads}")
-    print(header)
-    print("-" * len(header))
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, xyz, rgb in scenes:
             for setting, config in settings:
                 full = not args.no_full_run and setting == "default"
                 row = bench_scene(name, xyz, rgb, config, args.threads, Path(tmp) / f"{len(xyz)}", full)
-                print(f"{row['scene']:36s} {setting:8s} {row['points']:7d} {row['parts']:5d} {row['wall_s']:8.1f} "
-                      f"{row['cpu_s']:6.1f} {row['views_per_s']:7.1f} {row['run_s']:6.1f} {row['run_cpu_s']:7.1f} "
-                      f"{row['coverage']:7.1f}  "
-                      f"{row['per_part']}", flush=True)  # fmt: skip
+                rows.append({**row, "setting": setting})
+    title = f"V = {base.num_views}, {base.width}x{base.height}, threads = {args.threads}"
+    result = {"views": base.num_views, "width": base.width, "threads": args.threads, "rows": rows, "machine": machine()}
+    return emit(args, result, lambda: title + "\n" + table(COLUMNS, rows))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -14,13 +14,16 @@ autograd; cpu: the numba projection kernels).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import bench_parser, emit, machine, timed  # noqa: E402
 
 ROOM = Path(__file__).resolve().parents[2] / "shared" / "data" / "s3dis_sample" / "Area_5" / "conferenceRoom_1"
 
@@ -109,15 +112,15 @@ def measure(step, min_seconds: float, min_iterations: int, warmup: int = 2) -> t
     walls, cpus = [], []
     start = time.perf_counter()
     while len(walls) < min_iterations or time.perf_counter() - start < min_seconds:
-        wall, cpu = time.perf_counter(), time.process_time()
-        step()
-        walls.append(time.perf_counter() - wall)
-        cpus.append(time.process_time() - cpu)
+        with timed() as t:
+            step()
+        walls.append(t.wall)
+        cpus.append(t.cpu)
     return float(np.median(walls)), float(np.median(cpus)), float(np.mean(walls))
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = bench_parser(__doc__)
     parser.add_argument("--threads", type=int, default=2, help="numba threads (the rasteriser kernels)")
     parser.add_argument(
         "--torch-threads", type=int, default=1,
@@ -183,14 +186,13 @@ def main(argv=None) -> int:
     def find(size, n, channels, backend):
         return next((r for r in rows if (r["size"], r["n"], r["channels"], r["backend"]) == (size, n, channels, backend)), None)
 
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} numba threads, {args.torch_threads} torch threads, {os.cpu_count()} cores visible, "
+    load = machine()["load_average"]
+    lines = [f"\nRasterizer benchmark: {scenes[30_000][2]}; {args.threads} numba threads, {args.torch_threads} torch threads, {os.cpu_count()} cores visible, "
           f"load average {load:.1f} at the end. Median times per image; 'CPU' = process CPU time summed over threads "
-          f"(what an idle machine's threads would spend), it/s from wall time.")  # fmt: skip
+          f"(what an idle machine's threads would spend), it/s from wall time."]  # fmt: skip
     header = ("| image | Gaussians | D | backend | fwd ms | fwd CPU ms | fwd+bwd ms | fwd+bwd CPU ms | fwd+bwd it/s (median / mean) "
               "| vs reference (wall / CPU) | vs D=3 (wall / CPU) | pairs/pixel | mean alpha |")
-    print(header)
-    print("|" + "---|" * (header.count("|") - 1))
+    lines += [header, "|" + "---|" * (header.count("|") - 1)]
     for r in rows:
         ref = find(r["size"], r["n"], r["channels"], "reference")
         rgb_row = find(r["size"], r["n"], 3, r["backend"])
@@ -200,10 +202,12 @@ def main(argv=None) -> int:
         vs_rgb = ""
         if r["channels"] != 3 and rgb_row is not None:
             vs_rgb = f"{r['both'] / rgb_row['both']:.2f}x / {r['both_cpu'] / rgb_row['both_cpu']:.2f}x"
-        print(f"| {r['size']}x{r['size']} | {r['n']:,} | {r['channels']} | {r['backend']} | {r['fwd'] * 1e3:.1f} | "
+        lines.append(f"| {r['size']}x{r['size']} | {r['n']:,} | {r['channels']} | {r['backend']} | {r['fwd'] * 1e3:.1f} | "
               f"{r['fwd_cpu'] * 1e3:.1f} | {r['both'] * 1e3:.1f} | {r['both_cpu'] * 1e3:.1f} | {1 / r['both']:.1f} / {1 / r['both_mean']:.1f} | "
               f"{speedup} | {vs_rgb} | {r['visited']:.1f} | {r['coverage']:.2f} |")  # fmt: skip
-    return 0
+    result = {"scene": scenes[30_000][2], "threads": args.threads, "torch_threads": args.torch_threads,
+              "machine": machine(), "rows": rows}  # fmt: skip
+    return emit(args, result, "\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ Run: ``.venv/bin/python bench/segment.py [--views 8] [--sizes 128 256 512]``
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import tempfile
@@ -19,6 +18,7 @@ from pathlib import Path
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
@@ -26,6 +26,7 @@ from pointgs_stages.segment import graph_masker as graph  # noqa: E402
 from pointgs_stages.segment import stage  # noqa: E402
 from pointgs_stages.segment.config import SegmentConfig, valid_pixels  # noqa: E402
 from helpers import BOX_ROOM, look_camera, raycast, write_renders  # noqa: E402
+from _timing import bench_parser, emit, machine, timed  # noqa: E402
 
 
 def make_views(size: int, n_views: int) -> list[dict]:
@@ -37,13 +38,13 @@ def make_views(size: int, n_views: int) -> list[dict]:
 def time_views(views: list[dict], config: SegmentConfig) -> tuple[float, float, float]:
     walls, cpus, counts = [], [], []
     for view in views:
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = graph.graph_view_masks(
-            view["rgb"], view["depth"], view["alpha"], view["K"].astype(np.float64),
-            view["world_to_camera"].astype(np.float64), config,
-        )  # fmt: skip
-        walls.append(time.perf_counter() - wall0)
-        cpus.append(time.process_time() - cpu0)
+        with timed() as t:
+            result = graph.graph_view_masks(
+                view["rgb"], view["depth"], view["alpha"], view["K"].astype(np.float64),
+                view["world_to_camera"].astype(np.float64), config,
+            )  # fmt: skip
+        walls.append(t.wall)
+        cpus.append(t.cpu)
         counts.append(len(result.masks))
     return float(np.median(walls)), float(np.median(cpus)), float(np.mean(counts))
 
@@ -68,8 +69,8 @@ def phase_breakdown(view: dict, config: SegmentConfig, repeats: int = 5) -> dict
     return {k: float(np.median(v)) for k, v in phases.items()}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+def main() -> int:
+    parser = bench_parser(__doc__)
     parser.add_argument("--views", type=int, default=8)
     parser.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 512])
     args = parser.parse_args()
@@ -78,31 +79,37 @@ def main() -> None:
     warm = make_views(64, 1)[0]
     graph.graph_view_masks(warm["rgb"], warm["depth"], warm["alpha"], warm["K"].astype(np.float64),
                            warm["world_to_camera"].astype(np.float64), config)  # fmt: skip  (compile / load cache)
-    load = os.getloadavg()[0]
-    print(f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load average {load:.1f}")
-    print(f"{'size':>9} | {'masks/view':>10} | {'wall s/view':>11} | {'cpu s/view':>10} | goal")
-    print("-" * 62)
+    load = machine()["load_average"]
+    lines = [f"graph masker, levels k={config.levels}, {args.views} views per size, one core, load average {load:.1f}",
+             f"{'size':>9} | {'masks/view':>10} | {'wall s/view':>11} | {'cpu s/view':>10} | goal", "-" * 62]
+    sizes = []
     for size in args.sizes:
         views = make_views(size, args.views)
         wall, cpu, masks = time_views(views, config)
-        goal = f"<= {0.2 * size * size / 65536:.3f} s (0.2 s at 256^2, scaled by area)"
-        print(f"{size:>4}x{size:<4} | {masks:>10.1f} | {wall:>11.3f} | {cpu:>10.3f} | {goal}")
-    view = make_views(256, 1)[0]
-    print("\nphase breakdown at 256x256 (CPU s, median of 5):")
-    for phase, seconds in phase_breakdown(view, config).items():
-        print(f"  {phase:<34} {seconds:.4f}")
+        goal = 0.2 * size * size / 65536
+        sizes.append({"size": size, "masks_per_view": masks, "wall_s_per_view": wall, "cpu_s_per_view": cpu,
+                      "goal_s": goal})  # fmt: skip
+        lines.append(f"{size:>4}x{size:<4} | {masks:>10.1f} | {wall:>11.3f} | {cpu:>10.3f} | "
+                     f"<= {goal:.3f} s (0.2 s at 256^2, scaled by area)")  # fmt: skip
+    phases = phase_breakdown(make_views(256, 1)[0], config)
+    lines.append("\nphase breakdown at 256x256 (CPU s, median of 5):")
+    lines += [f"  {phase:<34} {seconds:.4f}" for phase, seconds in phases.items()]
     # The stage end to end (h5 read, RLE, h5 write, contact sheet) with 1 and 2 worker processes.
     views = make_views(256, args.views)
+    stage_walls = {}
     with tempfile.TemporaryDirectory() as tmp:
         renders = write_renders(Path(tmp) / "renders.h5", views)
-        print(f"\nstage end to end, {args.views} views of 256x256:")
+        lines.append(f"\nstage end to end, {args.views} views of 256x256:")
         for threads in (1, 2):
-            start = time.perf_counter()
-            stage.run(config, threads=threads, renders=renders, masks=Path(tmp) / "masks.h5",
-                      contact_sheet=Path(tmp) / "masks.png")  # fmt: skip
-            print(f"  threads={threads}: {time.perf_counter() - start:.2f} s wall "
-                  f"({(time.perf_counter() - start) / args.views:.3f} s/view)")  # fmt: skip
+            with timed() as t:
+                stage.run(config, threads=threads, renders=renders, masks=Path(tmp) / "masks.h5",
+                          contact_sheet=Path(tmp) / "masks.png")  # fmt: skip
+            stage_walls[threads] = t.wall
+            lines.append(f"  threads={threads}: {t.wall:.2f} s wall ({t.wall / args.views:.3f} s/view)")
+    result = {"views": args.views, "machine": machine(), "sizes": sizes, "phases_cpu_s": phases,
+              "stage_wall_s": stage_walls}  # fmt: skip
+    return emit(args, result, "\n".join(lines))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
