@@ -117,7 +117,7 @@ def test_plain_strings_are_written_bare_others_quoted():
         ("tiny~clusterx", r"'clusterx' is not <stage>\.<key>=<value> with a known stage"),
         ("tiny~cluster.seed", r"'cluster\.seed' is not <stage>\.<key>=<value>"),
         ("tiny~ingest.root=x", r"'ingest\.root=x' is not <stage>\.<key>=<value> with a known stage"),
-        ("tiny~cluster.no_such_key=1", r"variant 'tiny~cluster\.no_such_key=1': unknown config key cluster\.no_such_key"),
+        ("tiny~cluster.no_such_key=1", r"'tiny~cluster\.no_such_key=1': unknown config key cluster\.no_such_key"),
         ("tiny~cluster.scale_gate=abc", r"invalid config cluster\.scale_gate: 'abc' is not of type 'number'"),
         ("tiny~segment.levels=[1, x]", r"invalid config segment\.levels\[1\]: 'x' is not of type 'number'"),
         ("tiny~segment.levels=[1, 2", r"unclosed '\]'"),
