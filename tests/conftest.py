@@ -23,6 +23,7 @@ from helpers import (
     free_port,
     run_snakemake,
     snakemake_command,
+    stop,
     wait_for,
 )
 
@@ -142,13 +143,7 @@ PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP
         wait_for(node_idle, 60, "the Slurm node to become idle", logs)
         yield {"env": env, "root": root}
     finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop(reversed(procs), timeout=20)
         SLURM_CONF.unlink(missing_ok=True)
         GRES_CONF.unlink(missing_ok=True)
         shutil.rmtree(root, ignore_errors=True)
@@ -169,12 +164,7 @@ def slurm_run(slurm_cluster, tmp_path_factory):
     finally:
         if process.poll() is None:
             # the session ended early (-x, Ctrl-C): snakemake cancels its Slurm jobs on SIGTERM
-            process.terminate()
-            try:
-                process.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            stop([process], timeout=60)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -313,6 +313,19 @@ def wait_for(predicate, timeout: float, what: str, log_files=()):
     raise RuntimeError(f"timed out waiting for {what}\n{logs}")
 
 
+def stop(processes, timeout: float) -> None:
+    """Asks each process to end (SIGTERM), then waits up to ``timeout`` s for each, killing one that is still up."""
+    processes = list(processes)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        try:
+            process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
 def cluster_profile(root: Path) -> Path:
     """The shipped slurm profile with its placeholders filled in for the test cluster."""
     with open(SHIPPED_PROFILE) as fh:
