@@ -47,6 +47,13 @@ def _schema():
         return yaml.safe_load(fh)
 
 
+def test_every_stage_section_has_its_dataclass_here():
+    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.workflow.stages) and figures."""
+    from pointgs_stages.workflow.stages import VARIANT_STAGES
+
+    assert set(STAGE_CONFIGS) == set(VARIANT_STAGES) | {"figures"}
+
+
 @pytest.mark.parametrize("section", sorted(STAGE_CONFIGS))
 def test_schema_defaults_match_stage_dataclasses(section):
     """The schema's defaults and keys are the stage dataclass's: one source of truth, checked."""
