@@ -76,8 +76,8 @@ def sweep_rows(variants: Variants, ds: str, spec: dict, where: str) -> list[dict
 
 
 def ablation_rows(variants: Variants, ds: str, spec: dict, where: str) -> list[dict]:
-    """Per row of the ablation (a file checked by :func:`load_spec`) its label, the metrics file, and one value per override
-    key (the same columns for every row; '' where the key is no part of the row's path)."""
+    """Per row of the ablation (a file checked by :func:`load_spec`) its label, the metrics file, and one value per
+    override key (the same columns for every row; '' where the key is no part of the row's path)."""
     parsed = []
     for row in spec["rows"]:
         overrides = {variants.split_key(k, where): v for k, v in (row.get("overrides") or {}).items()}
@@ -88,7 +88,7 @@ def ablation_rows(variants: Variants, ds: str, spec: dict, where: str) -> list[d
     rows = []
     for label, kind, overrides in parsed:
         variant = variants.variant_of(ds, overrides)
-        metrics = f"results/{variant}/projection/miou.json" if kind == "projection" else f"results/{variant}/miou.json"
+        metrics = f"results/{variant}/{'projection/' if kind == 'projection' else ''}miou.json"
         values = {"path": kind}
         for section, name in keys:
             relevant = kind == "gaussians" or section in PROJECTION_CHAIN

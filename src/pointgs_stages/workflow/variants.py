@@ -222,7 +222,7 @@ class Variants:
         so the row that repeats the default reuses the default run."""
         base, current = self.parse(ds)
         merged = {**current, **overrides}
-        effective = {key: value for key, value in merged.items() if value != self.stage_config(base, key[0]).get(key[1])}
+        effective = {k: value for k, value in merged.items() if value != self.stage_config(base, k[0]).get(k[1])}
         return variant_name(base, effective)
 
     # ------------------------------------------------------------ the dataset and the stage sections
