@@ -136,7 +136,8 @@ def _room(seed: int = 0):
 def test_whole_surfaces_keep_the_floor_whole_and_the_objects_apart():
     xyz, rgb, segments, truth = _room()
     geometry = scene_superpoints(xyz, rgb, SuperpointParams())
-    units, count = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(enabled=True))
+    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(enabled=True, boundaries=list(surfaces.BOUNDARY_ROLES)))
+    count = len(roles)
     assert units.min() == 0 and units.max() == count - 1 and len(np.unique(units)) == count
 
     def largest_share(cls):
@@ -152,6 +153,14 @@ def test_whole_surfaces_keep_the_floor_whole_and_the_objects_apart():
     # every unit is pure
     for unit in range(count):
         assert np.bincount(truth[units == unit]).max() / (units == unit).sum() > 0.97
+    # the floor and the wall bound the room (nothing of the scan below or behind them); the picture and the box not
+    assert roles[floor_unit] == surfaces.BOUNDARY_ROLES.index("floor")
+    assert roles[np.bincount(units[truth == 1]).argmax()] == surfaces.BOUNDARY_ROLES.index("wall")
+    assert roles[np.bincount(units[truth == 3]).argmax()] == -1
+    assert roles[np.bincount(units[truth == 2]).argmax()] == -1
+    # the default names floors and ceilings only
+    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(enabled=True))
+    assert sorted(set(roles.tolist())) == [-1, surfaces.BOUNDARY_ROLES.index("floor")]
 
 
 def test_whole_surfaces_without_structural_planes_keep_the_segments():
@@ -160,16 +169,57 @@ def test_whole_surfaces_without_structural_planes_keep_the_segments():
     rgb = rng.integers(0, 255, (3000, 3)).astype(np.uint8)
     segments = rng.integers(0, 5, 3000)
     geometry = scene_superpoints(xyz, rgb, SuperpointParams())
-    units, count = surfaces.whole_surfaces(segments, 5, geometry, 0.05, SurfaceParams(enabled=True))
+    units, roles = surfaces.whole_surfaces(segments, 5, geometry, 0.05, SurfaceParams(enabled=True))
     np.testing.assert_array_equal(units, segments)
-    assert count == 5
+    assert roles.tolist() == [-1] * 5
 
 
 @pytest.mark.parametrize(
     "key, value",
-    [("enabled", 1), ("min_area", 0), ("max_angle_deg", 90), ("max_offset", -1), ("max_thickness", 0),
+    [("enabled", 1), ("boundaries", ["floor", "roof"]), ("boundaries", "floor"), ("boundary_leak", 1.0),
+     ("boundary_margin", 0), ("boundary_cell", -1), ("min_area", 0), ("max_angle_deg", 90), ("max_offset", -1), ("max_thickness", 0),
      ("colour_sigmas", -0.1), ("colour_slack", -1), ("min_voxels", 2), ("min_voxels", 3.5)],
 )  # fmt: skip
 def test_bad_surface_parameters_name_their_key(key, value):
     with pytest.raises(ConfigError, match=f"group.surfaces.{key}"):
         SurfaceParams(**{key: value})
+
+
+def _box_room(with_table: bool):
+    """Voxels of a 4 x 3 x 2.5 m box room (floor, ceiling, four walls) and optionally a table top 0.7 m up."""
+    step = 0.05
+    a, b = np.meshgrid(np.arange(0, 4, step), np.arange(0, 3, step), indexing="ij")
+    floor = np.column_stack([a.ravel(), b.ravel(), np.zeros(a.size)])
+    ceiling = floor + [0, 0, 2.5]
+    x, z = np.meshgrid(np.arange(0, 4, step), np.arange(0, 2.5, step), indexing="ij")
+    y, z2 = np.meshgrid(np.arange(0, 3, step), np.arange(0, 2.5, step), indexing="ij")
+    walls = [np.column_stack([x.ravel(), np.full(x.size, side), z.ravel()]) for side in (0.0, 3.0)]
+    walls += [np.column_stack([np.full(y.size, side), y.ravel(), z2.ravel()]) for side in (0.0, 4.0)]
+    parts = [floor, ceiling, *walls]
+    if with_table:
+        t, u = np.meshgrid(np.arange(1.5, 2.5, step), np.arange(1.0, 2.0, step), indexing="ij")
+        parts.append(np.column_stack([t.ravel(), u.ravel(), np.full(t.size, 0.7)]))
+    xyz = np.concatenate(parts) + step / 2
+    plane = np.concatenate([np.full(len(p), i) for i, p in enumerate(parts)])
+    normals = [(0, 0, 1), (0, 0, 1), (0, 1, 0), (0, 1, 0), (1, 0, 0), (1, 0, 0)] + ([(0, 0, 1)] if with_table else [])
+    centroids = np.array([xyz[plane == i].mean(axis=0) for i in range(len(parts))])
+    planes = _planes(normals, centroids, np.bincount(plane), np.zeros((len(parts), 3)))
+    return xyz, plane, planes
+
+
+def test_boundary_roles_name_the_room_and_not_what_stands_in_it():
+    xyz, plane, planes = _box_room(with_table=True)
+    roles = surfaces.boundary_roles(xyz, np.ones(len(xyz)), plane, planes, 2, SurfaceParams())
+    floor, wall, ceiling = (surfaces.BOUNDARY_ROLES.index(r) for r in ("floor", "wall", "ceiling"))
+    assert roles.tolist() == [floor, ceiling, wall, wall, wall, wall, -1]  # the table top has the floor below it
+
+
+def test_boundary_roles_tolerate_a_leak_up_to_boundary_leak():
+    xyz, plane, planes = _box_room(with_table=False)
+    # a few points seen through the floor (1 % of its voxels) do not stop it bounding the room; 10 % do
+    floor_voxels = int((plane == 0).sum())
+    for share, bounds in ((0.01, True), (0.10, False)):
+        leak = xyz[plane == 0][: int(share * floor_voxels)] - [0, 0, 0.5]
+        roles = surfaces.boundary_roles(np.concatenate([xyz, leak]), np.ones(len(xyz) + len(leak)),
+                                        np.r_[plane, np.full(len(leak), -1)], planes, 2, SurfaceParams())  # fmt: skip
+        assert (roles[0] == surfaces.BOUNDARY_ROLES.index("floor")) == bounds

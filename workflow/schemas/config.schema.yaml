@@ -893,6 +893,10 @@ properties:
           min_voxels: 10
           colour_sigmas: 2.0
           colour_slack: 10.0
+          boundaries: [floor, ceiling]
+          boundary_margin: 0.1
+          boundary_leak: 0.05
+          boundary_cell: 0.25
         properties:
           enabled:
             type: boolean
@@ -930,6 +934,26 @@ properties:
             type: number
             minimum: 0
             description: Lab units always allowed beyond that.
+          boundaries:
+            type: array
+            items: {type: string, enum: [floor, wall, ceiling]}
+            description: the roles whose structural planes, where they bound the room (nothing of the scan beyond
+              them), are named by that role, one class per role over the dataset, instead of by the k-means; empty
+              for none. Walls are left out by default (on real scans the vertical planes with nothing behind them
+              are as often doors, windows and curtains).
+          boundary_margin:
+            type: number
+            exclusiveMinimum: 0
+            description: how far (metres) beyond a plane a voxel must lie to count as beyond it.
+          boundary_leak:
+            type: number
+            minimum: 0
+            exclusiveMaximum: 1
+            description: the share of a plane's points that may lie beyond it with the plane still bounding the room.
+          boundary_cell:
+            type: number
+            exclusiveMinimum: 0
+            description: grid cell edge (metres) over a plane's own area that decides what lies beyond it.
       learned: &learned_grouping
         type: object
         additionalProperties: false
@@ -955,6 +979,7 @@ properties:
           train_on: superpoints
           ensemble_rounds: false
           networks: 1
+          outline_distance: false
         properties:
           rounds:
             type: integer
@@ -1043,6 +1068,11 @@ properties:
             description: independently trained grouping networks (own initialisation, samples and pseudo-labels)
               whose final features the last k-means clusters side by side, each block over the square root of
               their count; an ensemble against the training's seed-to-seed variance, at a cost linear in it.
+          outline_distance:
+            type: boolean
+            description: whether the network's inputs (and the segments' input statistics) carry each voxel's
+              distance from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance):
+              walls lie on it, what stands against them within a metre, the middle of the room far from it.
   evaluate:
     type: object
     additionalProperties: false

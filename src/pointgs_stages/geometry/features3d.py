@@ -86,7 +86,7 @@ def feature_group_matrix(
 
 def kmeans_of_feature_groups(
     features: np.ndarray, sizes: np.ndarray, groups: Sequence[str], group_weights: dict[str, float],
-    num_clusters: int, restarts: int, seed: int,
+    num_clusters: int, restarts: int, seed: int, fixed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:  # fmt: skip
     """k-means of segments described by feature groups, each segment weighted by its point count.
 
@@ -102,17 +102,23 @@ def kmeans_of_feature_groups(
         num_clusters: clusters (at most S are made).
         restarts: k-means restarts (the lowest inertia wins).
         seed: k-means random state.
+        fixed: given cluster per segment, -1 for free ones (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`);
+            None: every segment free. [S].
 
     Returns:
         ``(cluster per segment [S] int64, model)``: what classifies a new segment, ``descriptor_mean`` and
         ``descriptor_std`` [F], ``column_weight`` [F] (0 for dropped columns) and ``centroids`` over the kept
         columns [clusters, F_kept].
     """
-    from pointgs_stages.geometry.kmeans import kmeans
+    from pointgs_stages.geometry.kmeans import kmeans, kmeans_with_fixed
 
     sizes = np.asarray(sizes, np.float64)
     data, mean, std, column_weight = feature_group_matrix(features, sizes, groups, group_weights)
-    result = kmeans(data, sizes, num_clusters, restarts, seed)  # restarts on numba's threads (the stage's)
+    # restarts on numba's threads (the stage's)
+    if fixed is None:
+        result = kmeans(data, sizes, num_clusters, restarts, seed)
+    else:
+        result = kmeans_with_fixed(data, sizes, num_clusters, fixed, restarts, seed)
     model = {"descriptor_mean": mean, "descriptor_std": std, "column_weight": column_weight,
              "centroids": result.centers}  # fmt: skip
     return result.labels, model
@@ -521,3 +527,61 @@ def point_features(
     out["lab"] = rgb_to_lab(rgb)
     out["floor"], out["ceiling"] = np.asarray(floor), np.asarray(ceiling)
     return out
+
+
+def outline_distance(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> np.ndarray:
+    """Distance (metres) of every point from the outline of the scan seen from above (its floor plan).
+
+    The floor plan is the grid of ``cell``-sized plan cells that hold a point, closed over ``closing`` cells and with
+    its holes filled (the floor under a bed or a table the scanner did not see is still inside the room); a point's
+    distance is that of its cell from the nearest cell outside the plan (Euclidean, in cells, times ``cell``). Walls
+    lie on the outline, what stands against them within a metre of it, the middle of a room far from it: the room's
+    structure in any indoor scan, whatever its size or colours.
+
+    Args:
+        xyz: points (metres). [N, 3].
+        up_axis: index of the up coordinate.
+        cell: plan cell edge (metres).
+        closing: binary closing of the plan, in cells (bridges the scan's gaps between neighbouring cells).
+
+    Returns:
+        Distance per point (metres; 0 outside any plan cell). [N] float64.
+    """
+    from scipy import ndimage
+
+    xyz = np.asarray(xyz, np.float64)
+    if len(xyz) == 0:
+        return np.zeros(0)
+    plan_axes = [a for a in range(3) if a != up_axis]
+    # a margin of closing + 1 empty cells around the plan, so the closing cannot touch the border
+    margin = closing + 1
+    cells = np.floor((xyz[:, plan_axes] - xyz[:, plan_axes].min(axis=0)) / cell).astype(np.int64) + margin
+    shape = cells.max(axis=0) + margin + 1
+    plan = np.zeros(shape, bool)
+    plan[cells[:, 0], cells[:, 1]] = True
+    if closing > 0:
+        plan = ndimage.binary_closing(plan, structure=np.ones((3, 3), bool), iterations=closing)
+    plan = ndimage.binary_fill_holes(plan)
+    return ndimage.distance_transform_edt(plan)[cells[:, 0], cells[:, 1]] * cell
+
+
+def outline_distance_reference(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> np.ndarray:
+    """Obviously-correct :func:`outline_distance`: the same plan, each cell's distance to the nearest outside cell
+    by brute force."""
+    from scipy import ndimage
+
+    xyz = np.asarray(xyz, np.float64)
+    if len(xyz) == 0:
+        return np.zeros(0)
+    plan_axes = [a for a in range(3) if a != up_axis]
+    margin = closing + 1
+    cells = np.floor((xyz[:, plan_axes] - xyz[:, plan_axes].min(axis=0)) / cell).astype(np.int64) + margin
+    shape = cells.max(axis=0) + margin + 1
+    plan = np.zeros(shape, bool)
+    plan[cells[:, 0], cells[:, 1]] = True
+    if closing > 0:
+        plan = ndimage.binary_closing(plan, structure=np.ones((3, 3), bool), iterations=closing)
+    plan = ndimage.binary_fill_holes(plan)
+    outside = np.argwhere(~plan)
+    distance = np.array([np.sqrt(((outside - c) ** 2).sum(axis=1).min()) if plan[c[0], c[1]] else 0.0 for c in cells])
+    return distance * cell

@@ -346,3 +346,51 @@ def kmeans(
         data, weights, clusters, local_trials(clusters), draws, int(max_iter), _tolerance(data, tol), slots
     )
     return KMeansResult(labels, centers, float(inertia), int(restart))
+
+
+def kmeans_with_fixed(
+    data: np.ndarray, weights: np.ndarray | None, clusters: int, fixed: np.ndarray | None, restarts: int, seed: int
+) -> KMeansResult:
+    """k-means in which some rows come with their cluster: the rest fill the other clusters, or join a given one.
+
+    The rows with a given cluster (``fixed >= 0``; its distinct values, R of them, become clusters ``0..R-1`` in
+    increasing order) make R clusters whose centres are their weighted means. The other rows are clustered by
+    :func:`kmeans` into the ``clusters - R`` left (clusters ``R..``), and then each of them takes the nearest of all
+    the centres, so a row like the given ones joins them. With no given row, or too few clusters left (R >=
+    ``clusters``), this is plain :func:`kmeans` of every row.
+
+    Args:
+        data: rows to cluster. [N, D].
+        weights: weight of each row (> 0); None weighs every row 1. [N].
+        clusters: K.
+        fixed: given cluster id per row (any non-negative ints), -1 for a free row; None: none given. [N].
+        restarts: k-means restarts of the free rows.
+        seed: seeds every restart's random numbers.
+
+    Returns:
+        Labels [N] in ``0..K-1``, the K centres (the given clusters' first) and the inertia of those labels.
+    """
+    data = np.ascontiguousarray(data, dtype=np.float64)
+    weights = np.ones(len(data)) if weights is None else np.asarray(weights, np.float64)
+    fixed = np.full(len(data), -1, np.int64) if fixed is None else np.asarray(fixed, np.int64).reshape(-1)
+    if len(fixed) != len(data):
+        raise ValueError(f"fixed has {len(fixed)} entries for {len(data)} rows")
+    given, given_cluster = np.unique(fixed[fixed >= 0], return_inverse=True)
+    free = fixed < 0
+    if len(given) == 0 or len(given) >= clusters:
+        return kmeans(data, weights, clusters, restarts, seed)
+    labels = np.empty(len(data), np.int64)
+    labels[~free] = given_cluster
+    given_weights = weights[~free]
+    centers = np.array([
+        np.average(data[~free][given_cluster == r], axis=0, weights=given_weights[given_cluster == r])
+        for r in range(len(given))
+    ])  # fmt: skip
+    restart = 0
+    if free.any():
+        result = kmeans(data[free], weights[free], clusters - len(given), restarts, seed)
+        centers, restart = np.concatenate([centers, result.centers]), result.restart
+        distance = ((data[free][:, None, :] - centers[None, :, :]) ** 2).sum(axis=2)
+        labels[free] = np.argmin(distance, axis=1)
+    inertia = float(weights @ ((data - centers[labels]) ** 2).sum(axis=1))
+    return KMeansResult(labels, centers, inertia, restart)

@@ -26,7 +26,7 @@ The group stage gives every point of a structural plane that plane's surface id 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -41,6 +41,10 @@ _HALF_NEIGHBOURHOOD = np.array(
     [(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1) if (dx, dy, dz) > (0, 0, 0)],
     np.int64,
 )
+
+
+#: What a plane that bounds the room is, by its orientation and side (:func:`boundary_roles`); -1: none.
+BOUNDARY_ROLES = ("floor", "wall", "ceiling")
 
 
 @dataclass
@@ -60,6 +64,17 @@ class SurfaceParams:
         colour_sigmas: a superpoint joins a plane only while its mean colour is within this many of the plane's
             colour standard deviations (Lab distance), so a picture or a board on a wall stays its own.
         colour_slack: Lab units always allowed beyond that (a plane of one even colour has a spread near 0).
+        boundaries: the roles (of :data:`BOUNDARY_ROLES`) whose structural planes, where they bound the room
+            (nothing of the scan beyond them, :func:`boundary_roles`), are named by that role, one class per role
+            over the dataset, instead of by the grouping's k-means; empty: none. Walls are left out by default: on
+            real scans the vertical planes with nothing behind them are as often doors, windows and curtains as
+            walls.
+        boundary_margin: how far (metres) beyond a plane a voxel must lie to count as beyond it: above the noise of
+            a wall, below the depth of the furniture behind a cabinet front or under a table top.
+        boundary_leak: the share of a plane's points that may lie beyond it (a reflection, a doorway, the scan's
+            noise) with the plane still bounding the room.
+        boundary_cell: edge (metres) of the grid over a plane's own area that decides what lies beyond it: only
+            what lies behind the plane itself counts, not behind its infinite extension.
     """
 
     enabled: bool = False
@@ -70,15 +85,25 @@ class SurfaceParams:
     min_voxels: int = 10
     colour_sigmas: float = 2.0
     colour_slack: float = 10.0
+    boundaries: list = field(default_factory=lambda: ["floor", "ceiling"])
+    boundary_margin: float = 0.1
+    boundary_leak: float = 0.05
+    boundary_cell: float = 0.25
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"config key group.surfaces.enabled must be true or false, got {self.enabled!r}")
+        if not isinstance(self.boundaries, list) or any(role not in BOUNDARY_ROLES for role in self.boundaries):
+            raise ConfigError(
+                f"config key group.surfaces.boundaries must be a list of {list(BOUNDARY_ROLES)}, got {self.boundaries!r}"
+            )
         if not 0 < self.max_angle_deg < 90:
             raise ConfigError(f"config key group.surfaces.max_angle_deg must be in (0, 90), got {self.max_angle_deg}")
-        for name in ("min_area", "max_offset", "max_thickness"):
+        for name in ("min_area", "max_offset", "max_thickness", "boundary_margin", "boundary_cell"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"config key group.surfaces.{name} must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.boundary_leak < 1:
+            raise ConfigError(f"config key group.surfaces.boundary_leak must be in [0, 1), got {self.boundary_leak}")
         for name in ("colour_sigmas", "colour_slack"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key group.surfaces.{name} must be >= 0, got {getattr(self, name)}")
@@ -292,9 +317,79 @@ def grow_planes(
     return out
 
 
+def boundary_roles(
+    voxel_xyz: np.ndarray, voxel_points: np.ndarray, voxel_plane: np.ndarray, planes: SegmentPlanes, up_axis: int,
+    params: SurfaceParams,
+) -> np.ndarray:  # fmt: skip
+    """Which structural planes bound the room, and as what.
+
+    A plane bounds the room when, over its own area (the cells of a ``boundary_cell`` grid in the plane that hold
+    its voxels), at most ``boundary_leak`` of its points' worth of the scan lies more than ``boundary_margin``
+    beyond it. Beyond a horizontal plane (normal within ``max_angle_deg`` of up) is below it (then it is a
+    ``floor``) or above it (a ``ceiling``; a plane with nothing on either side is a floor when it lies in the lower
+    half of the scan's heights). Beyond a vertical plane (normal within ``max_angle_deg`` of horizontal) is the
+    side away from most of the scan (a ``wall``). A table top has the floor below it and a cabinet front the wall
+    behind it, so neither bounds the room; a room's walls, floor and ceiling do in any indoor scan.
+
+    Args:
+        voxel_xyz: voxel centroids. [V, 3].
+        voxel_points: points per voxel. [V].
+        voxel_plane: structural plane of each voxel, or -1. [V].
+        planes: the structural planes' fits. [P].
+        up_axis: index of the up coordinate.
+        params: the thresholds.
+
+    Returns:
+        Role of every plane: an index into :data:`BOUNDARY_ROLES`, or -1. [P] int64.
+    """
+    xyz = np.asarray(voxel_xyz, np.float64)
+    weight = np.asarray(voxel_points, np.float64)
+    num_planes = len(planes.voxels)
+    roles = np.full(num_planes, -1, np.int64)
+    up = np.eye(3)[up_axis]
+    sin_limit = np.sin(np.deg2rad(params.max_angle_deg))
+    heights = xyz[:, up_axis]
+    middle = 0.5 * (heights.min() + heights.max()) if len(heights) else 0.0
+    for p in range(num_planes):
+        normal = planes.normal[p] / np.linalg.norm(planes.normal[p])
+        up_component = abs(float(normal @ up))
+        horizontal = up_component >= np.sqrt(1 - sin_limit**2)
+        if not horizontal and up_component > sin_limit:
+            continue  # sloped: neither a floor nor a wall
+        if horizontal:
+            normal = normal if normal @ up > 0 else -normal
+        distance = (xyz - planes.centroid[p]) @ normal
+        if not horizontal and weight @ np.sign(distance) < 0:
+            normal, distance = -normal, -distance  # the scan in front: the normal points into the room
+        # the plane's own area: grid cells in its (u, v) coordinates that hold its voxels
+        u = np.cross(normal, up if not horizontal else np.eye(3)[(up_axis + 1) % 3])
+        u /= np.linalg.norm(u)
+        v = np.cross(normal, u)
+        cell = np.floor(np.column_stack([xyz @ u, xyz @ v]) / params.boundary_cell).astype(np.int64)
+        key = cell[:, 0] * 1_000_003 + cell[:, 1]
+        over_plane = np.isin(key, np.unique(key[voxel_plane == p]))
+        own = float(weight[voxel_plane == p].sum())
+        beyond = float(weight[over_plane & (distance < -params.boundary_margin)].sum())
+        if not horizontal:
+            if beyond <= params.boundary_leak * own:
+                roles[p] = BOUNDARY_ROLES.index("wall")
+            continue
+        above = float(weight[over_plane & (distance > params.boundary_margin)].sum())
+        lower, upper = beyond <= params.boundary_leak * own, above <= params.boundary_leak * own
+        if lower and upper:
+            lower = planes.centroid[p][up_axis] <= middle
+            upper = not lower
+        if lower:
+            roles[p] = BOUNDARY_ROLES.index("floor")
+        elif upper:
+            roles[p] = BOUNDARY_ROLES.index("ceiling")
+    return roles
+
+
 def whole_surfaces(
-    segments: np.ndarray, num_segments: int, geometry: SceneGeometry, voxel_size: float, params: SurfaceParams
-) -> tuple[np.ndarray, int]:
+    segments: np.ndarray, num_segments: int, geometry: SceneGeometry, voxel_size: float, params: SurfaceParams,
+    up_axis: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
     """The grouping's units of one scene: its structural planes whole, its PointGS segments elsewhere.
 
     Args:
@@ -304,10 +399,13 @@ def whole_surfaces(
             on the ``voxel_size`` grid).
         voxel_size: the grid's voxel edge (metres).
         params: the thresholds.
+        up_axis: index of the up coordinate.
 
     Returns:
-        ``(unit per point [N] int64, number of units)``: the units are compact, the segments that keep points first
-        (in segment order), then the structural planes (by decreasing area).
+        ``(unit per point [N] int64, boundary role per unit [U] int64)``: the units are compact, the segments that
+        keep points first (in segment order), then the structural planes (by decreasing area); a unit's role is an
+        index into :data:`BOUNDARY_ROLES` for a plane that bounds the room in one of the ``boundaries`` roles, else
+        -1.
     """
     segments = np.asarray(segments, np.int64).reshape(-1)
     voxel_points = np.bincount(geometry.voxel_of_point, minlength=len(geometry.voxel_xyz))
@@ -324,9 +422,17 @@ def whole_surfaces(
         voxel_plane = grow_planes(geometry.voxel_xyz, geometry.voxel_normals, geometry.voxel_lab, seed_plane,
                                   adjacency, planes, params)  # fmt: skip
         plane_of_point = voxel_plane[geometry.voxel_of_point]
+        plane_roles = np.full(num_planes, -1, np.int64)
+        if params.boundaries:
+            plane_roles = boundary_roles(geometry.voxel_xyz, voxel_points, voxel_plane, planes, up_axis, params)
+            named = np.isin(plane_roles, [BOUNDARY_ROLES.index(role) for role in params.boundaries])
+            plane_roles = np.where(named, plane_roles, -1)
     else:
         plane_of_point = np.full(len(segments), -1, np.int64)
+        plane_roles = np.zeros(0, np.int64)
     units = np.where(plane_of_point >= 0, num_segments + plane_of_point, segments)
-    _, compact = np.unique(units, return_inverse=True)
-    compact = compact.reshape(-1).astype(np.int64)
-    return compact, int(compact.max()) + 1 if compact.size else 0
+    present, compact = np.unique(units, return_inverse=True)
+    roles = np.full(len(present), -1, np.int64)
+    is_plane = present >= num_segments
+    roles[is_plane] = plane_roles[present[is_plane] - num_segments]
+    return compact.reshape(-1).astype(np.int64), roles

@@ -64,6 +64,10 @@ class LearnedConfig:
             seed-to-seed variance. The cost grows linearly with it. Three networks of 10000 voxels came within 0.4
             mIoU of one on the demo and the ScanNet sample, with about the same spread, at three times the time,
             so the default is one.
+        outline_distance: whether the network's inputs (and so the segments' input statistics) carry each voxel's
+            distance from the outline of the scan's floor plan (:func:`pointgs_stages.geometry.features3d.
+            outline_distance`): walls lie on it, what stands against them within a metre, the middle of a room far
+            from it; the network's pooling cells (1 m at most) cannot see that far.
     """
 
     rounds: int = 3
@@ -85,6 +89,7 @@ class LearnedConfig:
     train_on: Literal["superpoints", "segments"] = "superpoints"
     ensemble_rounds: bool = False
     networks: int = 1
+    outline_distance: bool = False
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
@@ -101,10 +106,9 @@ class LearnedConfig:
         for name in ("input_weight", "descriptor_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
-        if not isinstance(self.ensemble_rounds, bool):
-            raise ConfigError(
-                f"config key group.learned.ensemble_rounds must be true or false, got {self.ensemble_rounds!r}"
-            )
+        for name in ("ensemble_rounds", "outline_distance"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"config key group.learned.{name} must be true or false, got {getattr(self, name)!r}")
         if self.train_on not in ("superpoints", "segments"):
             raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 

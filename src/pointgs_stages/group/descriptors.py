@@ -75,7 +75,8 @@ def segment_descriptors(
 
 
 def group_segments(
-    descriptors: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: GroupConfig
+    descriptors: np.ndarray, sizes: np.ndarray, groups: Sequence[str], config: GroupConfig,
+    fixed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """k-means of the pooled segment descriptors into ``num_classes`` classes, weighted by point count.
 
@@ -84,11 +85,13 @@ def group_segments(
         sizes: points per segment (k-means sample weight). [S].
         groups: feature group of each column. [F].
         config: the stage parameters.
+        fixed: given class per segment (its boundary role), -1 for the k-means to name; None: none given
+            (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`). [S].
 
     Returns:
         ``(class per segment in 0..num_classes-1 [S] int64, checkpoint)``
         (:func:`pointgs_stages.geometry.features3d.kmeans_of_feature_groups`).
     """
     return features3d.kmeans_of_feature_groups(
-        descriptors, sizes, groups, config.weights, config.num_classes, config.kmeans_init, config.seed
+        descriptors, sizes, groups, config.weights, config.num_classes, config.kmeans_init, config.seed, fixed
     )

@@ -72,7 +72,7 @@ from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.features3d import majority, majority_reference  # noqa: F401 (re-exported)
-from pointgs_stages.geometry.kmeans import kmeans
+from pointgs_stages.geometry.kmeans import kmeans, kmeans_with_fixed
 from pointgs_stages.group.config import LearnedConfig
 from pointgs_stages.optim import Adam
 
@@ -126,7 +126,7 @@ COLOUR_VALUES = ("L", "a", "b")
 def input_columns(config: LearnedConfig) -> list[str]:
     """Name of every column of :attr:`SceneVoxels.inputs`: ``height`` (above the floor, m), ``height_norm``
     (between floor and ceiling), ``n_up``, ``L``, ``a``, ``b``, then ``{mean|std}_{value}@{scale}`` per input scale."""
-    names = ["height", "height_norm", "n_up", "L", "a", "b"]
+    names = ["height", "height_norm", "n_up", "L", "a", "b"] + (["outline"] if config.outline_distance else [])
     for scale in config.input_scales:
         names += [f"{stat}_{value}@{scale:g}" for stat in ("mean", "std") for value in SURROUNDING_VALUES]
     return names
@@ -172,8 +172,9 @@ def scene_voxels(
     up = voxel_xyz[:, up_axis]
     floor, ceiling = features3d.estimate_floor_ceiling(up, n_up)
     surroundings = np.column_stack([up - floor, n_up, lab])
+    outline = [features3d.outline_distance(voxel_xyz, up_axis)] if config.outline_distance else []
     inputs = np.column_stack([
-        up - floor, features3d.normalised_height(up, floor, ceiling), n_up, lab,
+        up - floor, features3d.normalised_height(up, floor, ceiling), n_up, lab, *outline,
         features3d.neighbourhood_context(voxel_xyz, surroundings, config.input_scales),
     ])  # fmt: skip
     segments = np.asarray(segments, np.int64).reshape(-1)
@@ -321,7 +322,7 @@ def worker_count(threads: int, n_scenes: int, scenes_per_step: int) -> int:
 
 def learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig,
-    descriptors: np.ndarray | None = None,
+    descriptors: np.ndarray | None = None, fixed: np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
     """Trains the grouping network on every scene and clusters the segments' features into K classes.
 
@@ -333,6 +334,9 @@ def learned_grouping(
             weighted as the descriptors grouping clusters them, joined to the final k-means' features with weight
             ``descriptor_weight``. [S, F].
         config: the learned grouping's parameters.
+        fixed: given class of every segment of every scene in order (the group stage's boundary roles), -1 for
+            those the final k-means names (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`); None: none
+            given. [S].
 
     Returns:
         ``(class per segment [S_s] int64 per scene, checkpoint)``; the checkpoint maps names to arrays: the network's
@@ -343,14 +347,14 @@ def learned_grouping(
     torch.set_num_threads(1)  # bit-reproducible whatever else loads the cores (module docstring)
     try:
         with ThreadPoolExecutor(max_workers=worker_count(threads, len(scenes), config.scenes_per_step)) as pool:
-            return _learned_grouping(scenes, num_classes, seed, config, descriptors, pool)
+            return _learned_grouping(scenes, num_classes, seed, config, descriptors, fixed, pool)
     finally:
         torch.set_num_threads(threads)
 
 
 def _learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None,
-    pool: ThreadPoolExecutor,
+    fixed: np.ndarray | None, pool: ThreadPoolExecutor,
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
     input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
     network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
@@ -394,7 +398,11 @@ def _learned_grouping(
         final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
     if descriptors is not None and config.descriptor_weight > 0:
         final = np.column_stack([final, config.descriptor_weight * descriptors / np.sqrt(np.sum(descriptors.var(axis=0)))])
-    classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
+    if fixed is None:
+        classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
+    else:
+        result = kmeans_with_fixed(final, weights, num_classes, fixed, config.kmeans_init, seed)
+        classes, centroids = result.labels, result.centers
     log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
     checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
                       final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip

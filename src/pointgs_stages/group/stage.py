@@ -14,7 +14,7 @@ from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
-from pointgs_stages.geometry.surfaces import whole_surfaces
+from pointgs_stages.geometry.surfaces import BOUNDARY_ROLES, whole_surfaces
 from pointgs_stages.group.config import GroupConfig
 from pointgs_stages.group.descriptors import group_segments, segment_descriptors
 from pointgs_stages.group.learned import SceneVoxels, learned_grouping, scene_voxels
@@ -34,9 +34,9 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 def prepare_scene(
     xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig
-) -> tuple[np.ndarray, int, SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
+) -> tuple[np.ndarray, np.ndarray, SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
     """What the grouping keeps of one scene: the units it names (the segments, with the room's large planes
-    whole when ``surfaces.enabled``), their voxels (``learned``; with the FH superpoints the network trains on when
+    whole when ``surfaces.enabled``) and their boundary roles, their voxels (``learned``; with the FH superpoints the network trains on when
     ``learned.train_on`` is ``superpoints``) and their handcrafted descriptors (``descriptors``, or ``learned``
     with ``descriptor_weight`` above 0).
 
@@ -48,8 +48,9 @@ def prepare_scene(
         config: the stage parameters.
 
     Returns:
-        ``(unit per point [N] int64, units U, voxels or None, (descriptors [U, F], point counts [U], group of each
-        column [F]) or None)``.
+        ``(unit per point [N] int64, boundary role per unit [U] int64 (an index into
+        :data:`pointgs_stages.geometry.surfaces.BOUNDARY_ROLES`, -1 for none), voxels or None, (descriptors [U, F],
+        point counts [U], group of each column [F]) or None)``.
     """
     learned = config.method == "learned"
     train_on_superpoints = learned and config.learned.train_on == "superpoints"
@@ -57,9 +58,10 @@ def prepare_scene(
     if config.surfaces.enabled or train_on_superpoints:
         params = SuperpointParams(voxel_size=config.voxel_size, normal_k=config.normal_k, up_axis=config.up_axis)
         geometry = scene_superpoints(xyz, rgb, params)
-    units, num_units = compact, count
+    units, roles = compact, np.full(count, -1, np.int64)
     if config.surfaces.enabled and count:
-        units, num_units = whole_surfaces(compact, count, geometry, config.voxel_size, config.surfaces)
+        units, roles = whole_surfaces(compact, count, geometry, config.voxel_size, config.surfaces, config.up_axis)
+    num_units = len(roles)
     voxels = descriptors = None
     if learned:
         train_segments = geometry.superpoint_of_point if train_on_superpoints else None
@@ -67,7 +69,7 @@ def prepare_scene(
                               config.learned, train_segments)  # fmt: skip
     if not learned or config.learned.descriptor_weight > 0:
         descriptors = segment_descriptors(xyz, rgb, units, config)
-    return units, num_units, voxels, descriptors
+    return units, roles, voxels, descriptors
 
 
 def group_dataset(
@@ -88,12 +90,13 @@ def group_dataset(
         (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
-    units_per_scene, counts, descriptors, sizes, voxels, groups = [], [], [], [], [], []
+    units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
     for xyz, rgb, segments in scenes:
         compact, count = compact_segments(segments)
-        units, num_units, prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
+        units, scene_roles, prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
         units_per_scene.append(units.astype(np.int32))
-        counts.append(num_units)
+        counts.append(len(scene_roles))
+        roles.append(scene_roles)
         if prepared_voxels is not None:
             voxels.append(prepared_voxels)
         if scene_descriptors is not None:
@@ -102,14 +105,19 @@ def group_dataset(
             groups = scene_descriptors[2]
     if not units_per_scene:
         raise InputError("no scene given to group")
-    log.info("%d scene(s), %d units, K = %d", len(units_per_scene), sum(counts), config.num_classes)
+    roles = np.concatenate(roles)
+    log.info("%d scene(s), %d units (%s bound the room), K = %d", len(units_per_scene), sum(counts),
+             ", ".join(f"{np.sum(roles == r)} {name}" for r, name in enumerate(BOUNDARY_ROLES)), config.num_classes)  # fmt: skip
+    # a boundary role is one class over the dataset: the k-means names the other units (geometry.kmeans_with_fixed)
+    fixed = roles if (roles >= 0).any() else None
     if config.method == "learned":
         matrix = None
         if descriptors:
             matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
-        per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
+        per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix,
+                                                         fixed)  # fmt: skip
     else:
-        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config)
+        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config, fixed)
         per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
     predictions = [scene_classes[units].astype(np.int32) for scene_classes, units in zip(per_scene_classes, units_per_scene)]
     return predictions, units_per_scene, checkpoint
