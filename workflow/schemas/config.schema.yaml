@@ -1071,7 +1071,7 @@ properties:
           outline_distance:
             type: boolean
             description: whether the network's inputs (and the segments' input statistics) carry each voxel's
-              distance from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance):
+              distance from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance);
               walls lie on it, what stands against them within a metre, the middle of the room far from it.
   evaluate:
     type: object
