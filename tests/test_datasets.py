@@ -64,11 +64,13 @@ def _s3dis_room(root: Path, area: str, room: str, files: dict[str, str]) -> Path
 
 @pytest.mark.shared
 def test_read_shared_real_scannet_scans(scannet_sample):
-    """The three real ScanNet v2 scans in the raw layout, listed by scenes.txt (config/datasets/scannet_sample.yaml)."""
+    """The four real ScanNet v2 scans of two rooms in the raw layout, listed by scenes.txt
+    (config/datasets/scannet_sample.yaml)."""
     scans = scannet_sample / "scans"
     ids = discover_scenes("scannet", scans, str(scannet_sample / "scenes.txt"))
-    assert ids == ["scene0000_00", "scene0000_01", "scene0000_02"]
-    for scene_id, points in zip(ids, (81_369, 80_583, 86_001)):
+    assert ids == ["scene0000_00", "scene0000_01", "scene0000_02", "scene0451_01"]
+    classes_present = {"scene0000_00": (14, 15), "scene0000_01": (14, 15), "scene0000_02": (14, 15), "scene0451_01": (11,)}
+    for scene_id, points in zip(ids, (81_369, 80_583, 86_001, 107_046)):
         scene = read_scene("scannet", scans, scene_id, SCANNET20_CLASSES)
         assert len(scene) == points and scene.xyz.shape == (points, 3) and scene.rgb.shape == (points, 3)
         assert scene.xyz.dtype == np.float32 and scene.rgb.dtype == np.uint8 and scene.labels.dtype == np.int32
@@ -76,7 +78,7 @@ def test_read_shared_real_scannet_scans(scannet_sample):
         assert scene.labels.min() == -1 and scene.labels.max() <= 19
         annotated = float((scene.labels >= 0).mean())
         assert 0.72 < annotated < 0.79, annotated
-        assert len(np.unique(scene.labels[scene.labels >= 0])) in (14, 15)
+        assert len(np.unique(scene.labels[scene.labels >= 0])) in classes_present[scene_id]
         # a room of metres, z up from the floor
         extent = scene.xyz.max(0) - scene.xyz.min(0)
         assert (extent > 2.5).all() and (extent < 10).all() and abs(float(scene.xyz[:, 2].min())) < 0.2

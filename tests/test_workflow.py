@@ -234,10 +234,10 @@ def test_dry_run_learned_grouping_params_reach_only_the_stages_that_learn(tmp_pa
 
 
 @pytest.mark.shared
-def test_dry_run_scannet_sample_plans_its_three_scans(tmp_path, shared_data):
+def test_dry_run_scannet_sample_plans_its_four_scans(tmp_path, shared_data):
     targets = ["results/scannet_sample/miou.json", "results/scannet_sample/baseline/miou.json"]
     proc = snakemake(tmp_path, "-n", "-p", *targets, "--config", f"scannet_sample_root={shared_data / 'scannet_sample'}")
-    assert planned_rules(proc)["ingest"] == 3
+    assert planned_rules(proc)["ingest"] == 4
     assert planned_num_classes(proc) == {("group", "scannet_sample"): 20, ("baseline", "scannet_sample"): 20}
 
 
