@@ -30,15 +30,20 @@ def test_k_classes_identical_segments_share_a_class_and_deterministic(tmp_path):
     with h5py.File(out) as f:
         pred_a, pred_b = f["scenes/room_a/pred"][()], f["scenes/room_b/pred"][()]
         seg_b = f["scenes/room_b/segments"][()]
+        units_a = f["scenes/room_a/units"][()]
     np.testing.assert_array_equal(seg_b, segments + 100)
     assert pred_a.dtype == np.int32 and pred_a.min() >= 0 and pred_a.max() < 3
     assert len(np.unique(np.concatenate([pred_a, pred_b]))) == 3
     np.testing.assert_array_equal(pred_a, pred_b)  # identical segments, same class
-    for s in np.unique(segments):  # one class per segment
-        assert len(np.unique(pred_a[segments == s])) == 1
+    for unit in np.unique(units_a):  # one class per unit the grouping named (a segment, or a whole floor)
+        assert len(np.unique(pred_a[units_a == unit])) == 1
+
+    def majority(segment):
+        return np.bincount(pred_a[segments == segment]).argmax()
+
     # floor and ceiling are horizontal but at opposite heights: different classes; the two walls alike: same
-    assert pred_a[segments == 0][0] != pred_a[segments == 1][0]
-    assert pred_a[segments == 2][0] == pred_a[segments == 3][0]
+    assert majority(0) != majority(1)
+    assert majority(2) == majority(3)
     out2 = tmp_path / "classes2.h5"
     assert run_group([a, b], out2, num_classes=3, method="descriptors") == 0
     with h5py.File(out2) as f:

@@ -71,7 +71,7 @@ def test_room_planes_join_separate_pieces_of_one_plane_and_keep_the_rest_apart()
         lab=[[60, 0, 0], [66, 2, 0], [55, 0, 3], [40, 0, 0], [80, 0, 0], [78, 0, 0], [20, 30, 0], [60, 0, 0]],
         thickness=[0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.2],
     )  # fmt: skip
-    plane = surfaces.room_planes(planes, 0.05, SurfaceParams(min_area=1.0))
+    plane = surfaces.room_planes(planes, 0.05, SurfaceParams(min_area=1.0, vertical=True))
     floor, wall = plane[0], plane[4]
     assert floor >= 0 and wall >= 0 and floor != wall
     assert plane[1] == floor and plane[2] == floor  # apart, of another shade, tilted by 3 degrees: one floor
@@ -136,7 +136,7 @@ def _room(seed: int = 0):
 def test_whole_surfaces_keep_the_floor_whole_and_the_objects_apart():
     xyz, rgb, segments, truth = _room()
     geometry = scene_superpoints(xyz, rgb, SuperpointParams())
-    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(enabled=True, boundaries=list(surfaces.BOUNDARY_ROLES)))
+    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(vertical=True, boundaries=list(surfaces.BOUNDARY_ROLES)))
     count = len(roles)
     assert units.min() == 0 and units.max() == count - 1 and len(np.unique(units)) == count
 
@@ -158,9 +158,14 @@ def test_whole_surfaces_keep_the_floor_whole_and_the_objects_apart():
     assert roles[np.bincount(units[truth == 1]).argmax()] == surfaces.BOUNDARY_ROLES.index("wall")
     assert roles[np.bincount(units[truth == 3]).argmax()] == -1
     assert roles[np.bincount(units[truth == 2]).argmax()] == -1
-    # the default names floors and ceilings only
-    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams(enabled=True))
+    # the default keeps horizontal planes only, and names floors and ceilings only: the wall keeps its segment
+    units, roles = surfaces.whole_surfaces(segments, 7, geometry, 0.05, SurfaceParams())
     assert sorted(set(roles.tolist())) == [-1, surfaces.BOUNDARY_ROLES.index("floor")]
+    assert np.bincount(units[truth == 0]).max() / (truth == 0).sum() > 0.95
+    wall_unit, picture_unit = (np.bincount(units[truth == c]).argmax() for c in (1, 2))
+    assert wall_unit != picture_unit and wall_unit != np.bincount(units[truth == 0]).argmax()
+    assert np.mean(units[truth == 1] == wall_unit) > 0.97  # but for its foot, in the floor's voxel layer
+    assert np.all(units[truth == 2] == picture_unit)
 
 
 def test_whole_surfaces_without_structural_planes_keep_the_segments():
@@ -176,7 +181,7 @@ def test_whole_surfaces_without_structural_planes_keep_the_segments():
 
 @pytest.mark.parametrize(
     "key, value",
-    [("enabled", 1), ("boundaries", ["floor", "roof"]), ("boundaries", "floor"), ("boundary_leak", 1.0),
+    [("enabled", 1), ("vertical", "no"), ("boundaries", ["floor", "roof"]), ("boundaries", "floor"), ("boundary_leak", 1.0),
      ("boundary_margin", 0), ("boundary_cell", -1), ("min_area", 0), ("max_angle_deg", 90), ("max_offset", -1), ("max_thickness", 0),
      ("colour_sigmas", -0.1), ("colour_slack", -1), ("min_voxels", 2), ("min_voxels", 3.5)],
 )  # fmt: skip
@@ -223,3 +228,10 @@ def test_boundary_roles_tolerate_a_leak_up_to_boundary_leak():
         roles = surfaces.boundary_roles(np.concatenate([xyz, leak]), np.ones(len(xyz) + len(leak)),
                                         np.r_[plane, np.full(len(leak), -1)], planes, 2, SurfaceParams())  # fmt: skip
         assert (roles[0] == surfaces.BOUNDARY_ROLES.index("floor")) == bounds
+
+
+def test_room_planes_without_vertical_keep_only_horizontal_planes():
+    up, side = [0, 0, 1], [1, 0, 0]
+    planes = _planes(normals=[up, side], centroids=[[1, 1, 0], [0, 1, 1]], voxels=[800, 800], lab=[[60, 0, 0]] * 2)
+    assert surfaces.room_planes(planes, 0.05, SurfaceParams()).tolist() == [0, -1]
+    assert surfaces.room_planes(planes, 0.05, SurfaceParams(vertical=True)).tolist() == [0, 1]

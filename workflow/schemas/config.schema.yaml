@@ -882,10 +882,11 @@ properties:
         type: object
         additionalProperties: false
         description: Whole surfaces (pointgs_stages.geometry.surfaces.SurfaceParams). Before the grouping, each
-          scene's large planes (floor, walls, ceiling), found from its flat geometric superpoints and grown over the
-          voxels on them, replace the PointGS segments they cut through, so a floor or a wall is named as one unit.
+          scene's large horizontal planes (floor, ceiling; walls too with vertical), found from its flat geometric
+          superpoints and grown over the voxels on them, replace the PointGS segments they cut through, so a floor
+          is named as one unit; those that bound the room are named by their role.
         default:
-          enabled: false
+          enabled: true
           min_area: 1.5
           max_angle_deg: 10.0
           max_offset: 0.05
@@ -893,6 +894,7 @@ properties:
           min_voxels: 10
           colour_sigmas: 2.0
           colour_slack: 10.0
+          vertical: false
           boundaries: [floor, ceiling]
           boundary_margin: 0.1
           boundary_leak: 0.05
@@ -934,6 +936,11 @@ properties:
             type: number
             minimum: 0
             description: Lab units always allowed beyond that.
+          vertical:
+            type: boolean
+            description: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones
+              (floors, ceilings, table tops). Off by default, since a wall's plane also holds what hangs flat on it
+              (a board or a door of the wall's own colour and texture joins it).
           boundaries:
             type: array
             items: {type: string, enum: [floor, wall, ceiling]}

@@ -64,6 +64,10 @@ class SurfaceParams:
         colour_sigmas: a superpoint joins a plane only while its mean colour is within this many of the plane's
             colour standard deviations (Lab distance), so a picture or a board on a wall stays its own.
         colour_slack: Lab units always allowed beyond that (a plane of one even colour has a spread near 0).
+        vertical: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
+            ceilings, table tops). Off by default: a wall's plane also holds what hangs flat on it, and a board or a
+            door of the wall's own colour and texture joins it (the shared S3DIS room's board and wall became one
+            plane, its oracle bound fell from 87.9 to 75.5 mIoU), while a floor's plane holds only floor and rugs.
         boundaries: the roles (of :data:`BOUNDARY_ROLES`) whose structural planes, where they bound the room
             (nothing of the scan beyond them, :func:`boundary_roles`), are named by that role, one class per role
             over the dataset, instead of by the grouping's k-means; empty: none. Walls are left out by default: on
@@ -77,7 +81,7 @@ class SurfaceParams:
             what lies behind the plane itself counts, not behind its infinite extension.
     """
 
-    enabled: bool = False
+    enabled: bool = True
     min_area: float = 1.5
     max_angle_deg: float = 10.0
     max_offset: float = 0.05
@@ -85,14 +89,16 @@ class SurfaceParams:
     min_voxels: int = 10
     colour_sigmas: float = 2.0
     colour_slack: float = 10.0
+    vertical: bool = False
     boundaries: list = field(default_factory=lambda: ["floor", "ceiling"])
     boundary_margin: float = 0.1
     boundary_leak: float = 0.05
     boundary_cell: float = 0.25
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(f"config key group.surfaces.enabled must be true or false, got {self.enabled!r}")
+        for name in ("enabled", "vertical"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"config key group.surfaces.{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.boundaries, list) or any(role not in BOUNDARY_ROLES for role in self.boundaries):
             raise ConfigError(
                 f"config key group.surfaces.boundaries must be a list of {list(BOUNDARY_ROLES)}, got {self.boundaries!r}"
@@ -178,7 +184,7 @@ def segment_planes(
                          points=points, lab=mean_lab, lab_var=lab_var)  # fmt: skip
 
 
-def room_planes(planes: SegmentPlanes, voxel_size: float, params: SurfaceParams) -> np.ndarray:
+def room_planes(planes: SegmentPlanes, voxel_size: float, params: SurfaceParams, up_axis: int = 2) -> np.ndarray:
     """Greedy grouping of flat segments into the room's structural planes (module docstring, steps 2 and 3).
 
     A plane keeps the normal and offset of the segment that started it (the largest of its segments), and its colour
@@ -188,6 +194,8 @@ def room_planes(planes: SegmentPlanes, voxel_size: float, params: SurfaceParams)
         planes: the segments' planes (:func:`segment_planes`).
         voxel_size: voxel edge (metres): a voxel stands for ``voxel_size ** 2`` square metres of surface.
         params: the thresholds.
+        up_axis: index of the up coordinate (for ``vertical`` off: only segments whose normal is within
+            ``max_angle_deg`` of it take part).
 
     Returns:
         Structural plane of every segment, ``0..P-1`` numbered by decreasing area, or -1 (not flat, or on a plane
@@ -195,6 +203,8 @@ def room_planes(planes: SegmentPlanes, voxel_size: float, params: SurfaceParams)
     """
     num_segments = len(planes.voxels)
     flat = (planes.voxels >= params.min_voxels) & (planes.thickness <= params.max_thickness)
+    if not params.vertical:
+        flat &= np.abs(planes.normal[:, up_axis]) >= np.cos(np.deg2rad(params.max_angle_deg))
     order = np.flatnonzero(flat)[np.argsort(-planes.voxels[flat], kind="stable")]
     cos_limit = np.cos(np.deg2rad(params.max_angle_deg))
     normals, anchors, voxels, weights, lab_sums, lab_squares = [], [], [], [], [], []
@@ -409,18 +419,19 @@ def whole_surfaces(
     """
     segments = np.asarray(segments, np.int64).reshape(-1)
     voxel_points = np.bincount(geometry.voxel_of_point, minlength=len(geometry.voxel_xyz))
+    voxel_lab = geometry.voxel_lab
     superpoint_planes = segment_planes(
-        geometry.voxel_xyz, voxel_points, geometry.voxel_lab, geometry.voxel_superpoint, geometry.num_superpoints
+        geometry.voxel_xyz, voxel_points, voxel_lab, geometry.voxel_superpoint, geometry.num_superpoints
     )
-    seed_plane = room_planes(superpoint_planes, voxel_size, params)[geometry.voxel_superpoint]
+    seed_plane = room_planes(superpoint_planes, voxel_size, params, up_axis)[geometry.voxel_superpoint]
     num_planes = int(seed_plane.max()) + 1 if seed_plane.size else 0
     if num_planes:
         seeds = seed_plane >= 0
-        planes = segment_planes(geometry.voxel_xyz[seeds], voxel_points[seeds], geometry.voxel_lab[seeds],
-                                seed_plane[seeds], num_planes)  # fmt: skip
+        planes = segment_planes(geometry.voxel_xyz[seeds], voxel_points[seeds], voxel_lab[seeds], seed_plane[seeds],
+                                num_planes)  # fmt: skip
         adjacency = voxel_adjacency(geometry.voxel_cells)
-        voxel_plane = grow_planes(geometry.voxel_xyz, geometry.voxel_normals, geometry.voxel_lab, seed_plane,
-                                  adjacency, planes, params)  # fmt: skip
+        voxel_plane = grow_planes(geometry.voxel_xyz, geometry.voxel_normals, voxel_lab, seed_plane, adjacency, planes,
+                                  params)  # fmt: skip
         plane_of_point = voxel_plane[geometry.voxel_of_point]
         plane_roles = np.full(num_planes, -1, np.int64)
         if params.boundaries:

@@ -151,8 +151,8 @@ class GroupConfig:
             and 50.6 +- 0.0 with the descriptors.
         learned: parameters of the learned grouping.
         surfaces: the merge of each scene's touching coplanar segments into whole surfaces before the grouping
-            (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names surfaces, and ``segments`` in
-            ``classes.h5`` are those surfaces.
+            (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names those units, which ``classes.h5``
+            keeps as ``units`` beside the PointGS ``segments``.
     """
 
     num_classes: int = 13

@@ -158,8 +158,10 @@ def run(
     datasets = {}
     for scene, pred, scene_units, segments in zip(names, predictions, units, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred
-        # what the grouping named: the segments, or with surfaces enabled the segments with the room's planes whole
-        datasets[f"scenes/{scene}/segments"] = scene_units if config.surfaces.enabled else segments
+        datasets[f"scenes/{scene}/segments"] = segments
+        if config.surfaces.enabled:
+            # what the grouping named: the segments, with the room's planes whole (evaluate reads the segments)
+            datasets[f"scenes/{scene}/units"] = scene_units
         log.info("scene %s: %d points, %d segments, %d units -> %d classes", scene, len(pred),
                  compact_segments(segments)[1], compact_segments(scene_units)[1], len(np.unique(pred)))  # fmt: skip
     write_h5(
