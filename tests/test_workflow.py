@@ -154,7 +154,7 @@ def test_benchmark_sampling_interval_takes_effect(monkeypatch):
 def test_dry_run_plans_the_whole_dag(tmp_path):
     proc = snakemake(tmp_path, "-n", "results/tiny/miou.json", "results/tiny/baseline/miou.json")
     rules = planned_rules(proc)
-    # partition is a checkpoint: the per-part jobs are planned once it has run
+    # the per-part jobs are planned once the partitions checkpoint has run
     for rule in ("synthesize", "ingest", "partition", "baseline", "evaluate_baseline", "group", "evaluate"):
         assert rule in rules, (rule, rules)
 
@@ -250,6 +250,46 @@ def test_dry_run_seed_sweeps_reuse_what_they_may(tmp_path):
     # three seeds of both methods: three transfers (fit onwards is per seed), one ingest, three baselines
     assert whole["transfer"] == 3 and whole["baseline"] == 3 and whole["evaluate_baseline"] == 3
     assert whole["ingest"] == 1 and whole["sweep"] == 1
+
+
+def _two_rooms(tmp_path: Path) -> Path:
+    """A config file declaring `two_rooms`: the tiny dataset's budgets, two tiny rooms of 3000 points (seed 0: 4.27 and
+    4.51 m long), cut at 4.4 m, so that the first room is only halved (2 parts) and the second cut in two pieces,
+    each halved (4 parts)."""
+    tiny = yaml.safe_load((REPO / "config" / "datasets" / "tiny.yaml").read_text())["tiny"]
+    tiny["synthetic"].update(rooms=2, points_per_room=3000)
+    tiny["overrides"]["partition"] = {"mode": "auto", "max_length_m": 4.4, "min_piece_m": 2.0, "max_piece_m": 4.4}
+    path = tmp_path / "two_rooms.yaml"
+    path.write_text(yaml.safe_dump({"datasets": {"two_rooms": tiny}}))
+    return path
+
+
+def test_partitions_checkpoint_plans_every_rooms_own_parts(tmp_path):
+    """One partitions checkpoint per dataset: once it has run, the per-part jobs of every room are planned from that
+    room's parts.h5: several parts for a room too long for one piece, one part per room for the `none` variant
+    (a room that needs no cut); the rooms' partitions are not replanned."""
+    import h5py
+
+    config = _two_rooms(tmp_path)
+    uncut = "two_rooms~partition.mode=none"
+    cold = planned_rules(snakemake(tmp_path, "-n", f"--configfile={config}", "results/two_rooms/miou.json"))
+    # before the checkpoint has run: the rooms' partitions and the one checkpoint, no per-part job yet
+    assert cold["ingest"] == 2 and cold["partition"] == 2 and cold["partitions"] == 1, cold
+    assert "project" not in cold and "align" not in cold, cold
+    proc = snakemake(tmp_path, "-j2", f"--configfile={config}", "results/two_rooms/partitions.done",
+                     f"results/{uncut}/partitions.done")  # fmt: skip
+    # the variant reuses the base dataset's points (ingest once per room) and cuts its own partitions
+    assert planned_rules(proc) == {"synthesize": 1, "ingest": 2, "partition": 4, "partitions": 2}, planned_rules(proc)
+    counts = {}
+    for ds in ("two_rooms", uncut):
+        for parts in sorted((tmp_path / "results" / ds).glob("*/parts.h5")):
+            with h5py.File(parts, "r") as fh:
+                counts.setdefault(ds, []).append(len(json.loads(fh.attrs["parts"])))
+    assert counts == {"two_rooms": [2, 4], uncut: [1, 1]}, counts
+    for ds, parts in (("two_rooms", 6), (uncut, 2)):
+        warm = planned_rules(snakemake(tmp_path, "-n", f"--configfile={config}", f"results/{ds}/miou.json"))
+        assert not {"synthesize", "ingest", "partition", "partitions"} & set(warm), (ds, warm)
+        assert warm["project"] == warm["fit"] == warm["align"] == parts and warm["transfer"] == 2, (ds, warm)
 
 
 @pytest.mark.shared

@@ -104,7 +104,7 @@ rule project_labels:
     resources:
         mem_mb=memory_mb("project_labels"),
         runtime=20,
-    # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
+    # the part list comes from the partitions checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
         "{PY}.ablation.project_labels {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
 

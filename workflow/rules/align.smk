@@ -63,6 +63,6 @@ rule transfer:
     resources:
         mem_mb=memory_mb("transfer"),
         runtime=20,
-    # the part list comes from the partition checkpoint: the flags are built by cli_flags (see common.smk)
+    # the part list comes from the partitions checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
         "{PY}.transfer {params.files} --config {params.cfg:q} --threads {threads} --log {log}"

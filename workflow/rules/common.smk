@@ -149,11 +149,18 @@ def part_path(ds, stage, sc, p, name):
     return f"{stage_dir(ds, stage)}/{sc}/{p}/{name}"
 
 
+_PART_NAMES = {}
+
+
 def parts(ds, sc):
-    """Part names of a scene, read from the partition checkpoint's output."""
-    path = checkpoints.partition.get(ds=stage_dir(ds, "partition").split("/", 1)[1], sc=sc).output.parts
-    with h5py.File(path, "r") as fh:
-        return [p["name"] for p in json.loads(fh.attrs["parts"])]
+    """Part names of a scene, read from its parts.h5 once the dataset's partitions checkpoint has run."""
+    checkpoints.partitions.get(ds=stage_dir(ds, "partition").split("/", 1)[1])
+    path = scene_path(ds, "partition", sc, "parts.h5")
+    key = (path, os.stat(path).st_mtime_ns)  # input functions ask again and again: each file read once
+    if key not in _PART_NAMES:
+        with h5py.File(path, "r") as fh:
+            _PART_NAMES[key] = [p["name"] for p in json.loads(fh.attrs["parts"])]
+    return _PART_NAMES[key]
 
 
 def fitted_gaussians_ply(ds, sc, p):
@@ -223,7 +230,7 @@ def memory_mb(rule):
 def cli_flags(files, names):
     """' --name PATH [PATH ...]' for each of `names` present in a job's input or output (a params function's value).
 
-    For rules whose input names depend on the config or on the partition checkpoint: a shell: command cannot name
+    For rules whose input names depend on the config or on the partitions checkpoint: a shell: command cannot name
     absent inputs, and run: is no way out, because Snakemake runs a run: job in a child process that re-parses the
     job's wildcards split at commas, which variant names (`demo~a.b=1,c.d=2`) contain.
     """

@@ -1,5 +1,13 @@
-# points.h5 -> parts.h5 (checkpoint: how many parts a room has is known only once its points are read)
+# points.h5 -> parts.h5 per room -> partitions.done per dataset (the checkpoint: how many parts a room has is known
+#                                    only once its points are read)
 #           -> {p}/views.h5 per part: the paper's multi-view projection with occlusion.
+#
+# One checkpoint for the dataset, not one per room: Snakemake re-evaluates its whole DAG each time a checkpoint
+# finishes, so a checkpoint per room cost the scheduler O(rooms) per job and O(rooms^2) in all (snakemake issues
+# 292, 3003, 3981: 64 "Updating checkpoint dependencies" in a 64-room run, the head process's CPU per job growing
+# ~10x from 8 rooms to 64). The rooms' partition jobs are ordinary jobs; `partitions` waits for all of them and is
+# the one re-evaluation. A room's parts.h5 is what it was (same rule, same stage): only the order changes, every
+# room's ingest and partition before the first projection.
 
 
 def partition_config(w):
@@ -9,7 +17,7 @@ def partition_config(w):
     return stage_json(w.ds, "partition")
 
 
-checkpoint partition:
+rule partition:
     input:
         points=lambda w: scene_path(w.ds, "ingest", w.sc, "points.h5"),
     output:
@@ -27,6 +35,17 @@ checkpoint partition:
         runtime=10,
     shell:
         "{PY}.partition --points {input.points} --parts {output.parts} --config {params.cfg:q} --log {log}"
+
+
+checkpoint partitions:
+    input:
+        parts=lambda w: [scene_path(w.ds, "partition", sc, "parts.h5") for sc in scenes(w.ds)],
+    output:
+        done="results/{ds}/partitions.done",
+    localrule: True
+    threads: 1
+    shell:
+        "touch {output.done}"
 
 
 rule project:
