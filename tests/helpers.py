@@ -335,8 +335,9 @@ def cluster_profile(root: Path) -> Path:
     assert "cpus_per_task" not in profile["default-resources"], "cpus_per_task would override every rule's threads"
     # no accounting here, so no account either
     profile["default-resources"] = {"slurm_partition": "debug", "mem_mb": 3000, "runtime": 30}
+    for rule in ("fit", "render", "distill"):
+        assert profile["set-resources"][rule]["gpu"] == 1, f"{rule} should ask for a GPU"
     for rule, resources in profile["set-resources"].items():
-        assert resources["gpu"] == 1, f"{rule} should ask for a GPU"
         resources["slurm_partition"] = "debug"
     profile["slurm-no-account"] = True
     profile["jobs"] = 4

@@ -45,27 +45,39 @@ def test_tiny_dag_through_slurm_matches_local_run(slurm_run, tiny_run):
     # jobs really went through Slurm: the controller saw them, GPU stages with a GPU allocated
     jobs = subprocess.run(["scontrol", "show", "job", "-o"], env=cluster["env"], capture_output=True,
                           text=True, check=True).stdout.splitlines()  # fmt: skip
-    assert len(jobs) >= 10, jobs
     assert all("JobState=COMPLETED" in job for job in jobs), [j for j in jobs if "COMPLETED" not in j]
-    # the plugin names the rule in the job comment; fit's job must carry the GPU request (gres/gpu) of set-resources
-    fit_jobs = [job for job in jobs if "rule_fit" in job]
-    assert fit_jobs, jobs
-    assert all("gpu" in job.split("Comment=")[0] + job.split("Comment=")[-1].split(" ", 1)[-1] for job in fit_jobs), (
-        fit_jobs
-    )
-    # each job asked for its rule's threads as CPUs (the profile sets no cpus_per_task, which would override them) and
-    # for its rule's memory: MEM_MB, or the profile's set-resources for the GPU jobs
     shipped = yaml.safe_load(SHIPPED_PROFILE.read_text())
-    gpu_memory = {rule: res["mem_mb"] for rule, res in shipped["set-resources"].items()}
-    memory, seen = rule_memory_mb(), set()
+    members = {}  # the profile's job groups: group -> its rules
+    for rule, group in shipped["groups"].items():
+        members.setdefault(group, []).append(rule)
+    # one sbatch per job or job group: the tiny dataset (one room of one part) is synthesize, its room's group
+    # (ingest, partition), its scene's group (project, fit, render, segment, distill, cluster, align, transfer),
+    # and group, evaluate, baseline, evaluate_baseline; the partitions checkpoint runs in snakemake's own process.
+    # Ungrouped it was 15 submissions.
+    submitted = re.findall(r"has been submitted with SLURM jobid", proc.stdout + proc.stderr)
+    assert len(jobs) == len(submitted) == 7, (len(jobs), len(submitted), jobs)
+    # the plugin names the rule in the job comment, a group job by the group and its rules (`rule_room_ingest_...`)
+    names = {}
     for job in jobs:
-        rule = re.search(r"\brule_(\w+?)_wildcards", job) or re.search(r"\brule_(\w+)", job)
-        assert rule, job
-        rule = rule.group(1)
-        seen.add(rule)
-        assert _field(job, "NumCPUs") == ("2" if rule == "group" else "1"), job
-        assert _field(job, "MinMemoryNode") == f"{gpu_memory.get(rule, memory[rule])}M", job
-    assert {"fit", "distill", "cluster", "group"} <= seen, seen
+        name = re.search(r"\brule_(\w+?)_wildcards", job) or re.search(r"\brule_(\w+)", job)
+        assert name, job
+        name = name.group(1)
+        group = name.split("_", 1)[0]
+        names[group if group in members else name] = job
+    assert set(names) == {"synthesize", "room", "scene", "group", "evaluate", "baseline", "evaluate_baseline"}, names
+    # the scene's job runs fit, render and distill, so it carries the GPU request (gres/gpu) of set-resources
+    scene_job = names["scene"]
+    assert "gpu" in scene_job.split("Comment=")[0] + scene_job.split("Comment=")[-1].split(" ", 1)[-1], scene_job
+    # each job asked for its rule's threads as CPUs (the profile sets no cpus_per_task, which would override them) and
+    # for its rule's memory: MEM_MB, or the profile's set-resources for the GPU jobs; a group job of one part's chain
+    # runs its jobs one after the other, so it asks for the most of them, except that align (which needs render's
+    # Gaussians, not the labels) can run beside segment, distill and cluster: the scene's job asks for two CPUs
+    memory = rule_memory_mb()
+    memory.update({rule: res["mem_mb"] for rule, res in shipped["set-resources"].items() if "mem_mb" in res})
+    for name, job in names.items():
+        assert _field(job, "NumCPUs") == ("2" if name in ("group", "scene") else "1"), job
+        expected = max(memory[rule] for rule in members.get(name, [name]))
+        assert _field(job, "MinMemoryNode") == f"{expected}M", job
     for target in TINY_TARGETS:
         local = json.loads((tiny_run / target).read_text())
         remote = json.loads((workdir / target).read_text())
