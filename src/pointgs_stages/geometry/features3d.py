@@ -529,59 +529,62 @@ def point_features(
     return out
 
 
-def outline_distance(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> np.ndarray:
-    """Distance (metres) of every point from the outline of the scan seen from above (its floor plan).
-
-    The floor plan is the grid of ``cell``-sized plan cells that hold a point, closed over ``closing`` cells and with
-    its holes filled (the floor under a bed or a table the scanner did not see is still inside the room); a point's
-    distance is that of its cell from the nearest cell outside the plan (Euclidean, in cells, times ``cell``). Walls
-    lie on the outline, what stands against them within a metre of it, the middle of a room far from it: the room's
-    structure in any indoor scan, whatever its size or colours.
+def floor_plan(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The scan seen from above: the grid of ``cell``-sized plan cells that hold a point, closed over ``closing``
+    cells and with its holes filled (the floor under a bed the scanner did not see is still inside the room).
 
     Args:
-        xyz: points (metres). [N, 3].
+        xyz: points (metres), at least one. [N, 3].
         up_axis: index of the up coordinate.
         cell: plan cell edge (metres).
         closing: binary closing of the plan, in cells (bridges the scan's gaps between neighbouring cells).
 
     Returns:
-        Distance per point (metres; 0 outside any plan cell). [N] float64.
+        ``(plan [H, W] bool, plan cell of every point [N, 2] int64)``; the plan has ``closing + 1`` empty cells
+        around it, so the closing cannot touch its border.
     """
     from scipy import ndimage
 
     xyz = np.asarray(xyz, np.float64)
-    if len(xyz) == 0:
-        return np.zeros(0)
     plan_axes = [a for a in range(3) if a != up_axis]
-    # a margin of closing + 1 empty cells around the plan, so the closing cannot touch the border
     margin = closing + 1
     cells = np.floor((xyz[:, plan_axes] - xyz[:, plan_axes].min(axis=0)) / cell).astype(np.int64) + margin
-    shape = cells.max(axis=0) + margin + 1
-    plan = np.zeros(shape, bool)
+    plan = np.zeros(cells.max(axis=0) + margin + 1, bool)
     plan[cells[:, 0], cells[:, 1]] = True
     if closing > 0:
         plan = ndimage.binary_closing(plan, structure=np.ones((3, 3), bool), iterations=closing)
-    plan = ndimage.binary_fill_holes(plan)
+    return ndimage.binary_fill_holes(plan), cells
+
+
+def outline_distance(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> np.ndarray:
+    """Distance (metres) of every point from the outline of its scan's :func:`floor_plan`.
+
+    A point's distance is that of its plan cell from the nearest cell outside the plan (Euclidean, in cells, times
+    ``cell``). Walls lie on the outline, what stands against them within a metre of it, the middle of a room far
+    from it: the room's structure in any indoor scan, whatever its size or colours.
+
+    Args:
+        xyz: points (metres). [N, 3].
+        up_axis: index of the up coordinate.
+        cell: plan cell edge (metres).
+        closing: binary closing of the plan, in cells.
+
+    Returns:
+        Distance per point (metres). [N] float64.
+    """
+    from scipy import ndimage
+
+    if len(xyz) == 0:
+        return np.zeros(0)
+    plan, cells = floor_plan(xyz, up_axis, cell, closing)
     return ndimage.distance_transform_edt(plan)[cells[:, 0], cells[:, 1]] * cell
 
 
 def outline_distance_reference(xyz: np.ndarray, up_axis: int = 2, cell: float = 0.1, closing: int = 2) -> np.ndarray:
-    """Obviously-correct :func:`outline_distance`: the same plan, each cell's distance to the nearest outside cell
-    by brute force."""
-    from scipy import ndimage
-
-    xyz = np.asarray(xyz, np.float64)
+    """Obviously-correct :func:`outline_distance`: each point's cell's distance to the nearest outside cell by brute
+    force."""
     if len(xyz) == 0:
         return np.zeros(0)
-    plan_axes = [a for a in range(3) if a != up_axis]
-    margin = closing + 1
-    cells = np.floor((xyz[:, plan_axes] - xyz[:, plan_axes].min(axis=0)) / cell).astype(np.int64) + margin
-    shape = cells.max(axis=0) + margin + 1
-    plan = np.zeros(shape, bool)
-    plan[cells[:, 0], cells[:, 1]] = True
-    if closing > 0:
-        plan = ndimage.binary_closing(plan, structure=np.ones((3, 3), bool), iterations=closing)
-    plan = ndimage.binary_fill_holes(plan)
+    plan, cells = floor_plan(xyz, up_axis, cell, closing)
     outside = np.argwhere(~plan)
-    distance = np.array([np.sqrt(((outside - c) ** 2).sum(axis=1).min()) if plan[c[0], c[1]] else 0.0 for c in cells])
-    return distance * cell
+    return np.array([np.sqrt(((outside - c) ** 2).sum(axis=1).min()) for c in cells]) * cell

@@ -66,8 +66,8 @@ class SurfaceParams:
         colour_slack: Lab units always allowed beyond that (a plane of one even colour has a spread near 0).
         vertical: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
             ceilings, table tops). Off by default: a wall's plane also holds what hangs flat on it, and a board or a
-            door of the wall's own colour and texture joins it (the shared S3DIS room's board and wall became one
-            plane, its oracle bound fell from 87.9 to 75.5 mIoU), while a floor's plane holds only floor and rugs.
+            door of the wall's own colour and texture joins it (docs/RESULTS.md: the shared S3DIS room's board and
+            wall become one plane), while a floor's plane holds only floor and rugs.
         boundaries: the roles (of :data:`BOUNDARY_ROLES`) whose structural planes, where they bound the room
             (nothing of the scan beyond them, :func:`boundary_roles`), are named by that role, one class per role
             over the dataset, instead of by the grouping's k-means; empty: none. Walls are left out by default: on

@@ -1,37 +1,46 @@
 """Stage group (beyond the paper): per-scene PointGS segments -> K dataset-level classes, without ground truth.
 
 HDBSCAN ids are per scene and their number varies, while the standard unsupervised protocol (GrowSP, LogoSP,
-PointDC) Hungarian-matches K dataset-level classes. This stage pools the segments of every scene of a dataset,
-describes each by handcrafted statistics of its points, and clusters the descriptors into K = ``num_classes``
-classes with k-means weighted by each segment's point count (so k-means optimises what the point-level metric
-counts). Every point takes its segment's class.
+PointDC) Hungarian-matches K dataset-level classes. This stage pools the scenes of a dataset and names every
+scene's *units* with one of K = ``num_classes`` classes; every point takes its unit's class.
 
-That is ``method: descriptors``, the default. ``method: learned`` instead trains a small network across the
-dataset's scenes on k-means pseudo-labels of the segments and clusters the segments' learned features
-(:mod:`pointgs_stages.group.learned`). On the shared data (mean over 3 seeds) it wins on the ScanNet sample
-(26.6 against 19.2 mIoU) and loses on the synthetic demo (42.4 against 50.6) and the S3DIS room (71.2 against
-74.4), so it is not the default.
+Units (``surfaces``, :mod:`pointgs_stages.geometry.surfaces`): PointGS's segments are pure but a large surface
+arrives in pieces (a real ScanNet floor in 17-28 segments of one part, cut where the 2D masks were cut, some of it
+riding in the segments of the furniture on it), and the pieces of one floor would be named apart. So each scene's
+large horizontal planes (floors, ceilings, large table tops), found from its flat geometric superpoints
+(:mod:`pointgs_stages.geometry.superpoints`) and grown over the voxels that lie on them, replace the segments they
+cut through; every other point keeps its segment. Vertical planes stay off by default (``surfaces.vertical``): a
+wall's plane also holds the board or door that hangs flat on it. The planes that bound the room (nothing of the scan
+below a floor, above a ceiling) are named by that role, one class per role over the dataset
+(``surfaces.boundaries``), and the k-means names the rest, each free unit then taking the nearest of all the
+classes' centres (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`).
 
-Descriptor of a segment (feature groups, each standardised over the dataset under point-count weights, a group's
+Naming the units (``method``):
+
+* ``learned`` (the default, :mod:`pointgs_stages.group.learned`): a small network trained across the dataset's
+  scenes on k-means pseudo-labels of their geometric superpoints (GrowSP-style), then k-means of the units' learned
+  features beside their own input statistics;
+* ``descriptors``: k-means of handcrafted unit descriptors (below), weighted by point count.
+
+Descriptor of a unit (feature groups, each standardised over the dataset under point-count weights, a group's
 columns sharing its weight; geometry from :mod:`pointgs_stages.geometry.features3d`, as the geometric baseline uses):
 
-* ``verticality``: ``|n_up|`` of the segment's own PCA normal and the mean ``|n_up|`` of its points' normals;
-* ``normals``: normal-orientation histogram, the fraction of the segment's points whose normal is horizontal-
+* ``verticality``: ``|n_up|`` of the unit's own PCA normal and the mean ``|n_up|`` of its points' normals;
+* ``normals``: normal-orientation histogram, the fraction of the unit's points whose normal is horizontal-
   surface-like (``|n_up| > 0.8``), oblique, or wall-like (``|n_up| < 0.3``);
 * ``height``: centroid height normalised between the scene's floor (0) and ceiling (1);
-* ``extent_up``: normalised bottom and top of the segment;
+* ``extent_up``: normalised bottom and top of the unit;
 * ``colour``: mean CIE Lab and the standard deviation of L;
-* ``planarity``: of the segment's point covariance;
-* ``size``: log of the segment's two largest extents;
-* ``context``: what surrounds the segment's points: the mean over its points of the mean and standard deviation,
+* ``planarity``: of the unit's point covariance;
+* ``size``: log of the unit's two largest extents;
+* ``context``: what surrounds the unit's points: the mean over its points of the mean and standard deviation,
   in the grid cell around each point at every scale of ``context_scales``, of height above the floor (metres),
-  ``|n_up|`` and Lab colour (:func:`pointgs_stages.geometry.features3d.neighbourhood_context`). A segment's own statistics
-  cannot tell a cabinet front from the wall beside it, or a bed from a table top; what stands around it can.
+  ``|n_up|`` and Lab colour (:func:`pointgs_stages.geometry.features3d.neighbourhood_context`).
 
 Per-point normals are voxel normals (PCA of the ``normal_k`` nearest voxel centroids of a ``voxel_size`` grid),
 floor and ceiling come from the histogram of heights weighted by ``|n_up|`` (both as in the baseline). Points with a
 negative segment id (unassigned by transfer, if any) are grouped as one extra segment of their scene; their
-``segments`` output keeps the raw id.
+``segments`` output keeps the raw id, and ``units`` holds what was named.
 
 CLI (``--points`` and ``--point-labels`` repeated, one pair per scene in the same order)::
 
@@ -43,7 +52,8 @@ CLI (``--points`` and ``--point-labels`` repeated, one pair per scene in the sam
 
 Modules:
 
-- :mod:`~pointgs_stages.group.config`: :class:`GroupConfig`, the feature groups and their default weights.
+- :mod:`~pointgs_stages.group.config`: :class:`GroupConfig` (with ``surfaces``, ``learned``), the feature groups and
+  their default weights.
 - :mod:`~pointgs_stages.group.descriptors`: ``method: descriptors``, the segment descriptors and their k-means.
 - :mod:`~pointgs_stages.group.learned`: ``method: learned``, the network trained across the dataset (also used by
   the geometric baseline's ``grouping: learned``).

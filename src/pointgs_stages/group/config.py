@@ -31,11 +31,8 @@ class LearnedConfig:
         learning_rate: Adam step size.
         temperature: of the cosine classifier's logits.
         max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
-            embedded for the clustering. 10000 (about a fifth of a 100k-point room's 5 cm voxels) trains in a third
-            of the time of 30000 and varied less from seed to seed: over group seeds 0-4 on the same segments,
-            demo 59.46 +- 0.74 mIoU against 58.74 +- 1.64 with 30000, ScanNet sample 28.51 +- 0.66 against
-            29.47 +- 1.69; over the whole pipeline's seeds 0-2, demo 57.23 +- 1.23 against 56.91 +- 3.73 and
-            ScanNet sample 29.20 +- 1.39 against 28.72 +- 3.97.
+            embedded for the clustering. 10000, about a fifth of a 100k-point room's 5 cm voxels, trains in a third
+            of the time of 30000 and varies less from seed to seed (docs/RESULTS.md).
         scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
         input_weight: weight of the standardised input statistics beside the learned features in the final
             k-means (0 clusters the learned features alone).
@@ -54,16 +51,12 @@ class LearnedConfig:
         ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
             side (each round's network after its training, the blocks over the square root of the rounds, so
             together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
-            False (the default) clusters the last round's alone. Measured on the same segments over group seeds
-            0-2, it helped on the demo (60.15 +- 0.14 mIoU against 58.31 +- 2.16) and hurt on the real ScanNet
-            sample (30.89 / 27.40 / 23.18 against 30.58 / 30.46 / 26.82 with the last round alone), so it stays
-            off: a change of the grouping must hold on real scans.
+            False (the default) clusters the last round's alone: the ensemble helped on the synthetic demo and hurt
+            on the real ScanNet sample (docs/RESULTS.md).
         networks: independently trained networks (each its own initialisation, training samples and pseudo-label
             k-means; the first seeded as a single network is) whose final features the last k-means clusters side
-            by side, each block over the square root of their count: an ensemble that averages out the training's
-            seed-to-seed variance. The cost grows linearly with it. Three networks of 10000 voxels came within 0.4
-            mIoU of one on the demo and the ScanNet sample, with about the same spread, at three times the time,
-            so the default is one.
+            by side, each block over the square root of their count: an ensemble against the training's
+            seed-to-seed variance, at a cost linear in it. One: three came out no better (docs/RESULTS.md).
         outline_distance: whether the network's inputs (and so the segments' input statistics) carry each voxel's
             distance from the outline of the scan's floor plan (:func:`pointgs_stages.geometry.features3d.
             outline_distance`): walls lie on it, what stands against them within a metre, the middle of a room far
@@ -133,22 +126,17 @@ class GroupConfig:
         feature_weights: Multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``); 0 drops a
             group; groups not named keep their default weight.
         kmeans_init: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of
-            near-equal inertia but very different classes: with 10 restarts the group seed alone moved the demo's
-            mIoU by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2. With context columns
-            and the finer, steadier segments of ``cluster.min_samples_count`` 12000, 100 restarts still end in
-            different optima (demo: 49.7 / 50.6 / 46.4 over group seeds 0-2) and 1000 reach the same one from every
-            seed (50.6 three times); on the ScanNet sample's ~800 segments and K = 20 they do not quite (std 0.4-1.2
-            over group seeds). A restart costs ms.
+            near-equal inertia but very different classes, so the group seed alone moves the result with few
+            restarts; 1000 reach the same optimum from most seeds, and a restart costs milliseconds.
         voxel_size: Voxel edge (metres) of the grid the point normals are estimated on.
         normal_k: Voxels in each voxel normal's PCA neighbourhood.
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
         context_scales: Grid cell edges (metres) of the ``context`` feature group, from part of an object to a
             piece of furniture.
-        method: ``learned`` (a network trained across the dataset's scenes, :mod:`pointgs_stages.group.learned`;
-            it uses ``voxel_size``, ``normal_k``, ``up_axis`` and ``seed`` from here) or ``descriptors`` (k-means of
-            the handcrafted descriptors above). ``learned`` is the default: over group seeds 0-2 on the same
-            segments it gave 30.5 +- 0.7 mIoU on the ScanNet sample and 57.1 +- 1.8 on the demo, against 19.2 +- 1.2
-            and 50.6 +- 0.0 with the descriptors.
+        method: ``learned`` (the default: a network trained across the dataset's scenes,
+            :mod:`pointgs_stages.group.learned`; it uses ``voxel_size``, ``normal_k``, ``up_axis`` and ``seed`` from
+            here) or ``descriptors`` (k-means of the handcrafted descriptors above), which loses to it on real and
+            synthetic scans alike (docs/RESULTS.md).
         learned: parameters of the learned grouping.
         surfaces: the merge of each scene's touching coplanar segments into whole surfaces before the grouping
             (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names those units, which ``classes.h5``

@@ -1,8 +1,8 @@
 """Learned dataset-level grouping: a small network trained across every scene of a dataset, no labels.
 
 The ``group`` stage's ``method: learned`` (and the geometric baseline's ``grouping: learned``). Handcrafted segment
-descriptors clustered by k-means lose most of what good segments allow (ScanNet sample: 17 mIoU as run against a
-60 mIoU oracle), because a segment's own statistics cannot tell a cabinet front from the wall beside it. This
+descriptors clustered by k-means lose most of what good segments allow, because a segment's own statistics
+cannot tell a cabinet front from the wall beside it. This
 module learns, across the dataset, per-voxel features that see each voxel's surroundings, in the way of GrowSP
 (Zhang et al., CVPR 2023): superpoint features from a 3D network, k-means pseudo-labels over the superpoints of the
 whole dataset, the network retrained on them for a few rounds. What differs, to run on a CPU in minutes:
@@ -14,29 +14,28 @@ whole dataset, the network retrained on them for a few rounds. What differs, to 
   (:func:`pointgs_stages.geometry.features3d.neighbourhood_context`);
 * colour (CIE Lab and its cell statistics) is left out of the network's inputs (``network_colour``) and enters
   the final clustering through the segments' input statistics only. Rooms differ as a whole in colour (paint,
-  light), and a network fed with colour learns to tell the rooms apart: on the three synthetic demo rooms 73 % of
-  the round-0 primitives' weight fell in one room (37 % by chance), 85 % after two rounds, and the demo's mIoU
-  fell from 48 on one room to 28 on three; without colour in the network, 45 on three;
+  light), and a network fed with colour learns to tell the rooms apart (its round-0 primitives fall mostly in one
+  room) rather than what is alike across them;
 * the network trains on the scenes' FH superpoints (:mod:`pointgs_stages.geometry.superpoints`, the geometric
   baseline's), not on the segments it then groups (``train_on``). PointGS gives 33-82 segments per scene, objects
   already; a few hundred superpoints per scene give the rounds' k-means many more targets to tell apart, as
-  GrowSP's superpoints do. Trained on PointGS's own segments the grouping was 26.6 +- 2.8 mIoU on the ScanNet
-  sample and 42.4 +- 5.1 on the demo; trained on superpoints and then grouping the same PointGS segments, 29.4 and
-  48.5 (group seeds 0-2, final k-means as before). The superpoints stay fixed (GrowSP grows its superpoints over
-  rounds because its initial ones are tiny);
+  GrowSP's superpoints do, and the grouping of the same segments is better for it on real and synthetic scans
+  (docs/RESULTS.md). The superpoints stay fixed (GrowSP grows its superpoints over rounds because its initial ones
+  are tiny);
 * pseudo-labels: ``primitives_per_class * K`` k-means primitives of the training superpoints' features (round 0:
   their mean and std of the input features; later rounds: the learned features), every voxel taking its
   superpoint's primitive; cross-entropy with a cosine classifier and inverse-frequency class weights. The classifier's
   ``temperature`` is 1, not the 0.1 usual in contrastive work: at 0.1 the features collapse onto P equidistant
-  primitive directions, so the final k-means can no longer tell which primitives are alike (demo 24, ScanNet
-  sample 25 mIoU, against 28 and 29 at 1, each with colour in the network);
+  primitive directions, so the final k-means can no longer tell which primitives are alike;
 * finally the grouped segments' learned features (each the mean over its voxels; with ``ensemble_rounds``, every
   round's network's side by side), beside the segments' standardised
   input statistics (``input_weight``) and the calling stage's handcrafted descriptors (``descriptor_weight``), are
   clustered into the dataset's K classes. Each block is scaled to a total variance of about 1 (the features are
   unit vectors; the statistics and descriptors standardised columns over the square root of their count), so a
   weight of 1 gives each source of evidence the same say: the network's learned context, the segment's own
-  colour and shape statistics, the descriptors' floor-to-ceiling geometry.
+  colour and shape statistics, the descriptors' floor-to-ceiling geometry. Segments with a given class (the group
+  stage's planes that bound the room) keep it, and the k-means names the rest
+  (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`).
 
 Every k-means here weights a segment by the square root of its point count. With point-count weights k-means
 spends most of its K on the few classes that hold most points (walls and floors, split by position and colour)
@@ -46,11 +45,8 @@ counts as much as a wall. The square root sits between.
 Deterministic for a fixed seed, whatever the stage's thread count: every torch op runs on one thread, and the
 stage's threads take the scenes of a step instead (each scene's forward and backward on one worker, one worker per
 scene of a step when the stage has two or more threads, :func:`worker_count`; torch ops release the GIL; the
-gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own
-two-thread matmuls were not bit-reproducible when other processes loaded the cores (S3DIS room, seed 1: round-2
-loss 2.7222 on an idle machine, 2.7273 and 2.7275 beside two busy loops), and a rerun must give the same classes.
-On the demo's three rooms the grouping took 81 s on two threads and 113 s on one with 30000 training voxels
-per scene, with the same bits; with the default 10000 it takes about a third of that.
+gradients summed in batch order), and the embeddings of the scenes likewise. Torch's own two-thread matmuls are
+not bit-reproducible when other processes load the cores, and a rerun must give the same classes.
 
 Training reads a sample of at most ``max_train_voxels`` voxels per scene and ``scenes_per_step`` scenes per step,
 so its cost does not grow with the dataset beyond the per-scene preparation and one pass over all voxels per round
@@ -311,9 +307,8 @@ def worker_count(threads: int, n_scenes: int, scenes_per_step: int) -> int:
 
     With as many workers as cores, a step of 3 scenes on 2 cores runs 2 of them, then 1 alone (a core idle for a
     third of the step); with a worker per scene the OS shares the cores and the step takes 1.5 scene-times, not 2
-    (ScanNet sample's 3 scenes: the stage 30.2 / 33.0 -> 26.9 / 28.4 s wall, the same CPU-s and byte-identical
-    classes.h5 and group_model.h5, since the gradients are summed in batch order whatever the workers). One thread
-    stays one worker: time-sliced on one core they gain nothing.
+    (the same CPU-s and byte-identical classes.h5 and group_model.h5, since the gradients are summed in batch order
+    whatever the workers). One thread stays one worker: time-sliced on one core they gain nothing.
     """
     if threads <= 1:
         return 1
