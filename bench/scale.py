@@ -148,6 +148,9 @@ def dry_row(rooms: int, cores: int, root: Path, keep: bool) -> dict:
     (workdir / "scale.yaml").write_text(yaml.safe_dump(dataset_config(rooms)))
     ds = f"scale_{rooms}"
     parts = [f"results/{ds}/{sc}/parts.h5" for sc in scene_ids(rooms=rooms, preset="tiny")]
+    rules = subprocess.run(snakemake_cmd(workdir, "--list-rules"), capture_output=True, text=True).stdout.split()
+    if "partitions" in rules:  # the dataset's partitions checkpoint (since it replaced one checkpoint per room)
+        parts.append(f"results/{ds}/partitions.done")
     with timed() as t:
         proc = subprocess.run(snakemake_cmd(workdir, "-j", str(cores), *parts), capture_output=True, text=True)
     (workdir / "partition.log").write_text(proc.stdout + proc.stderr)
@@ -198,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.workdir is None and not args.keep:
             shutil.rmtree(root, ignore_errors=True)
     result = {"machine": machine(), "cores": args.cores, "runs": rows, "dry_runs": dry_rows}
-    text = table(SCALE_COLUMNS, rows) + ("\n\n" + table(DRY_COLUMNS, dry_rows) if dry_rows else "")
+    text = "\n\n".join(table(columns, found) for columns, found in ((SCALE_COLUMNS, rows), (DRY_COLUMNS, dry_rows))
+                         if found)  # fmt: skip
     return emit(args, result, text)
 
 
