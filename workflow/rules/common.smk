@@ -45,6 +45,40 @@ def _sample_benchmarks_every(seconds):
 
 _sample_benchmarks_every(BENCHMARK_SAMPLE_S)
 
+# One pending wake-up of Snakemake's scheduler at a time. After every scheduling round the scheduler arms a timer
+# that wakes it again after --max-jobs-per-timespan's timespan (default 1 s), on a counting semaphore: so every other
+# wake-up (each job's end) starts one more chain of wake-ups a second that never stops, and after K finished jobs the
+# head runs ~K rounds a second, each stat-ing every input of every ready job (JobScheduler.update_input_sizes; py-spy
+# on a 32-room run: 65 % of the head's CPU, 22 % starting the timer threads). Its CPU grows with jobs x ready jobs x
+# wall time (0.16 -> 0.56 CPU-s per job from 8 to 32 synthetic rooms, bench/scale.py). Arming a timer only when none
+# is pending keeps one chain: the rate limit is still checked every timespan, and a job's end still wakes it at once.
+def _one_pending_wakeup():
+    import threading
+
+    try:
+        from snakemake.scheduling import job_scheduler
+    except ImportError:
+        return
+    scheduler = getattr(job_scheduler, "JobScheduler", None)
+    if scheduler is None or not hasattr(scheduler, "_schedule_reevalutation"):
+        return
+
+    def schedule_reevaluation(self, delay):
+        if getattr(self, "_wakeup_pending", False):
+            return
+        self._wakeup_pending = True
+
+        def wake():
+            self._wakeup_pending = False
+            self._open_jobs.release()
+
+        threading.Timer(delay, wake).start()
+
+    scheduler._schedule_reevalutation = schedule_reevaluation
+
+
+_one_pending_wakeup()
+
 WORKFLOW_ROOT = Path(workflow.basedir) / "workflow"
 SCHEMAS = WORKFLOW_ROOT / "schemas"
 with open(SCHEMAS / "config.schema.yaml") as _fh:
