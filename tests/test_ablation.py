@@ -21,7 +21,7 @@ def test_ablation_dry_run_plans_every_row(tmp_path):
 @pytest.mark.slow
 def test_vote_rows_run_no_distill(tmp_path):
     """Once the parts are known: distill only for the two affinity rows, segment_views once per part."""
-    run_snakemake(tmp_path, "-j2", "results/tiny/Area_1_room_0/parts.h5")
+    run_snakemake(tmp_path, "-j2", "results/tiny/partitions.done")  # the dataset's partitions checkpoint
     with h5py.File(tmp_path / "results/tiny/Area_1_room_0/parts.h5", "r") as fh:
         n_parts = len(json.loads(fh.attrs["parts"]))
     counts = planned_rules(run_snakemake(tmp_path, "-n", "results/tiny/ablation.tsv"))
