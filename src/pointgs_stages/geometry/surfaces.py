@@ -17,11 +17,18 @@ finds those planes in 3D, on the geometric superpoints of one scene
    (plus ``colour_slack``); otherwise it starts a plane of its own. Pieces of one plane need not touch: a floor
    seen between the furniture, a wall behind a wardrobe are one plane each. A table top 0.7 m above the floor
    or a cabinet front 0.3 m before the wall is a plane of its own.
+   Only horizontal superpoints take part unless ``vertical`` is set (a wall's plane also holds the board that
+   hangs flat on it).
 3. A plane is part of the room's structure when its superpoints together cover at least ``min_area`` square
    metres (occupied voxels times a voxel face): a floor or a wall, not a shelf or a chair seat.
+4. Each structural plane grows from its superpoints' voxels over the voxels that lie on it and touch it
+   (:func:`grow_planes`, over :func:`voxel_adjacency`): the floor points that rode in a chair's segment come back.
+5. The planes that bound the room, with nothing of the scan beyond them, get their role (:func:`boundary_roles`:
+   floor, wall, ceiling).
 
-The group stage gives every point of a structural plane that plane's surface id in place of its PointGS segment
-(:func:`whole_surfaces`); every other point keeps its segment. All lengths are in metres, colour in CIE Lab.
+The group stage gives every point of a structural plane that plane's surface id in place of its PointGS segment,
+and each unit its role (:func:`whole_surfaces`); every other point keeps its segment. All lengths are in metres,
+colour in CIE Lab.
 """
 
 from __future__ import annotations
