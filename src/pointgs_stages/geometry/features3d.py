@@ -110,15 +110,12 @@ def kmeans_of_feature_groups(
         ``descriptor_std`` [F], ``column_weight`` [F] (0 for dropped columns) and ``centroids`` over the kept
         columns [clusters, F_kept].
     """
-    from pointgs_stages.geometry.kmeans import kmeans, kmeans_with_fixed
+    from pointgs_stages.geometry.kmeans import kmeans_with_fixed
 
     sizes = np.asarray(sizes, np.float64)
     data, mean, std, column_weight = feature_group_matrix(features, sizes, groups, group_weights)
-    # restarts on numba's threads (the stage's)
-    if fixed is None:
-        result = kmeans(data, sizes, num_clusters, restarts, seed)
-    else:
-        result = kmeans_with_fixed(data, sizes, num_clusters, fixed, restarts, seed)
+    # restarts on numba's threads (the stage's); with no given cluster, the plain k-means of every segment
+    result = kmeans_with_fixed(data, sizes, num_clusters, fixed, restarts, seed)
     model = {"descriptor_mean": mean, "descriptor_std": std, "column_weight": column_weight,
              "centroids": result.centers}  # fmt: skip
     return result.labels, model

@@ -393,11 +393,9 @@ def _learned_grouping(
         final = np.column_stack([final, config.input_weight * statistics / np.sqrt(statistics.shape[1])])
     if descriptors is not None and config.descriptor_weight > 0:
         final = np.column_stack([final, config.descriptor_weight * descriptors / np.sqrt(np.sum(descriptors.var(axis=0)))])
-    if fixed is None:
-        classes, centroids = _kmeans(final, weights, num_classes, config.kmeans_init, seed)
-    else:
-        result = kmeans_with_fixed(final, weights, num_classes, fixed, config.kmeans_init, seed)
-        classes, centroids = result.labels, result.centers
+    # with no given class this is the plain k-means of every segment (kmeans_with_fixed's own fallback)
+    result = kmeans_with_fixed(final, weights, num_classes, fixed, config.kmeans_init, seed)
+    classes, centroids = result.labels, result.centers
     log.info("learned grouping: %d segments -> %d classes", len(classes), len(np.unique(classes)))
     checkpoint.update(network_columns=network_columns, input_mean=input_mean, input_std=input_std,
                       final_mean=final_mean, final_std=final_std, centroids=centroids)  # fmt: skip

@@ -108,16 +108,16 @@ def group_dataset(
     roles = np.concatenate(roles)
     log.info("%d scene(s), %d units (%s bound the room), K = %d", len(units_per_scene), sum(counts),
              ", ".join(f"{np.sum(roles == r)} {name}" for r, name in enumerate(BOUNDARY_ROLES)), config.num_classes)  # fmt: skip
-    # a boundary role is one class over the dataset: the k-means names the other units (geometry.kmeans_with_fixed)
-    fixed = roles if (roles >= 0).any() else None
+    # a boundary role is one class over the dataset: the k-means names the other units (geometry.kmeans_with_fixed,
+    # the plain k-means when no unit has a role)
     if config.method == "learned":
         matrix = None
         if descriptors:
             matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
         per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix,
-                                                         fixed)  # fmt: skip
+                                                         roles)  # fmt: skip
     else:
-        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config, fixed)
+        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config, roles)
         per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
     predictions = [scene_classes[units].astype(np.int32) for scene_classes, units in zip(per_scene_classes, units_per_scene)]
     return predictions, units_per_scene, checkpoint
