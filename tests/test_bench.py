@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -91,3 +92,26 @@ def test_a_bench_prints_one_json_object(tmp_path):
     rows = {row["operation"]: row for row in result["rows"]}
     assert rows["parse 1M-line x y z r g b file"]["points"] == 1_000_000
     assert rows["generate default synthetic dataset (3 rooms)"]["seconds"] > 0
+
+
+def test_dataset_jobs_stand_in_segments_cut_each_class_by_the_plan_grid():
+    import dataset_jobs
+
+    # one class over 5 m in x (three 2 m cells), a second class in the first cell only
+    xyz = np.array([[0.1, 0, 0], [1.9, 0, 0], [2.3, 0, 0], [4.5, 0, 2], [0.5, 0.5, 1]], dtype=np.float32)
+    labels = np.array([0, 0, 0, 0, 1])
+    segments = dataset_jobs.fake_segments(xyz, labels)
+    assert segments[0] == segments[1] != segments[2] != segments[3] != segments[0]
+    assert segments[4] not in segments[:4] and len(np.unique(segments)) == 4
+
+
+@pytest.mark.slow
+def test_dataset_jobs_runs_every_dataset_level_job(tmp_path):
+    done = subprocess.run([sys.executable, str(BENCH / "dataset_jobs.py"), "--rooms", "2", "--points", "3000",
+                           "--keep", str(tmp_path), "--json"], capture_output=True, text=True, timeout=400)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout)
+    jobs = {row["job"]: row for row in result["jobs"]}
+    assert set(jobs) == {"group", "baseline", "evaluate", "evaluate_baseline", "metrics_table"}
+    assert all(row["peak_rss_mb"] > 0 and row["cpu_s"] > 0 for row in jobs.values())
+    assert jobs["group"]["prepare_s"] >= 0 and (tmp_path / "out" / "metrics.html").stat().st_size > 0
