@@ -119,6 +119,28 @@ def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     assert checkpoint["centroids"].shape[0] == 3 and any(k.startswith("model/") for k in checkpoint)
 
 
+def test_inputs_kept_on_disk_give_the_same_values_and_the_same_grouping(tmp_path):
+    rng = np.random.default_rng(1)
+    xyz, rgb, segments = box_room(rng, n=800)
+    config = LearnedConfig(**FAST)
+    compact, count = group_stage.compact_segments(segments)
+    in_memory = [learned_grouping.scene_voxels(xyz + np.float32(shift), rgb, compact, count, 0.05, 16, 2, config)
+                 for shift in (0.0, 10.0)]  # fmt: skip
+    on_disk = [learned_grouping.scene_voxels(xyz + np.float32(shift), rgb, compact, count, 0.05, 16, 2, config,
+                                             spill_dir=tmp_path) for shift in (0.0, 10.0)]  # fmt: skip
+    assert all(scene.inputs is None for scene in on_disk) and len({s.inputs_file for s in on_disk}) == 2
+    rows = np.array([3, 0, 7])
+    for memory, disk in zip(in_memory, on_disk):
+        np.testing.assert_array_equal(disk.load_inputs(), memory.inputs)
+        np.testing.assert_array_equal(disk.load_inputs(rows), memory.inputs[rows])
+        assert disk.num_voxels == len(memory.inputs)
+    torch.set_num_threads(1)
+    classes, checkpoint = learned_grouping.learned_grouping(in_memory, 3, 0, config)
+    spilled, spilled_checkpoint = learned_grouping.learned_grouping(on_disk, 3, 0, config)
+    assert [c.tolist() for c in classes] == [c.tolist() for c in spilled]
+    np.testing.assert_array_equal(checkpoint["centroids"], spilled_checkpoint["centroids"])
+
+
 def test_worker_count_one_per_scene_of_a_step_from_two_threads_on():
     assert learned_grouping.worker_count(1, 3, 8) == 1  # one core: extra threads would only time-slice it
     assert learned_grouping.worker_count(2, 3, 8) == 3  # a 3-scene step on 2 cores: 1.5 scene-times, not 2

@@ -56,9 +56,12 @@ so its cost does not grow with the dataset beyond the per-scene preparation and 
 from __future__ import annotations
 
 import logging
+import os
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -79,25 +82,33 @@ log = logging.getLogger("pointgs.group")
 class SceneVoxels:
     """One scene reduced to what the grouping needs: voxels, their inputs and segments.
 
+    The inputs are most of a scene's memory (36 float32 columns a voxel, ~7.7 MB for 50k voxels), so a dataset
+    of hundreds of scenes keeps them on disk (``inputs_file``, an ``.npy`` file: :func:`scene_voxels`'s
+    ``spill_dir``) and each use loads one scene's: the same values, so the same bits.
+
     Attributes:
-        inputs: raw input features per voxel. [V, D] float32.
+        inputs: raw input features per voxel, or None when they lie in ``inputs_file``. [V, D] float32.
         voxel_xyz: voxel centroids. [V, 3] float64.
         voxel_segment: compact segment of each voxel (its points' majority). [V] int64.
         voxel_points: points per voxel. [V] int64.
-        segment_of_point: compact segment id per point. [N] int64.
         segment_sizes: points per segment. [S] int64.
         train_segment: the segment each voxel trains on (its superpoint, or ``voxel_segment``). [V] int64.
         train_sizes: points per training segment. [T] int64.
+        inputs_file: where the inputs lie when ``inputs`` is None.
     """
 
-    inputs: np.ndarray
+    inputs: np.ndarray | None
     voxel_xyz: np.ndarray
     voxel_segment: np.ndarray
     voxel_points: np.ndarray
-    segment_of_point: np.ndarray
     segment_sizes: np.ndarray
     train_segment: np.ndarray
     train_sizes: np.ndarray
+    inputs_file: Path | None = None
+
+    @property
+    def num_voxels(self) -> int:
+        return len(self.voxel_points)
 
     @property
     def num_segments(self) -> int:
@@ -107,10 +118,32 @@ class SceneVoxels:
     def num_train(self) -> int:
         return len(self.train_sizes)
 
+    def load_inputs(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """The inputs of every voxel, or of the voxels ``rows`` (a copy when they lie on disk). [V or R, D]."""
+        if self.inputs is not None:
+            return self.inputs if rows is None else self.inputs[rows]
+        if rows is None:
+            return np.load(self.inputs_file)
+        # mapped, not read whole: the rows are copied out and the mapping closes with the array
+        return np.load(self.inputs_file, mmap_mode="r")[rows]
+
     def segmentation(self, train: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(segment per voxel [V], points per segment [S or T])`` of the training segments (``train``) or of
         the grouped ones."""
         return (self.train_segment, self.train_sizes) if train else (self.voxel_segment, self.segment_sizes)
+
+
+class _SceneInputs(Sequence):
+    """Every scene's inputs as a sequence, each loaded when it is taken (one scene's in memory at a time)."""
+
+    def __init__(self, scenes: Sequence[SceneVoxels]):
+        self.scenes = scenes
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        return self.scenes[index].load_inputs()
 
 
 #: The per-voxel values whose cell statistics the inputs carry, in order.
@@ -135,7 +168,7 @@ def is_colour(column: str) -> bool:
 
 def scene_voxels(
     xyz: np.ndarray, rgb: np.ndarray, segments: np.ndarray, num_segments: int, voxel_size: float, normal_k: int,
-    up_axis: int, config: LearnedConfig, train_segments: np.ndarray | None = None,
+    up_axis: int, config: LearnedConfig, train_segments: np.ndarray | None = None, spill_dir: Path | None = None,
 ) -> SceneVoxels:  # fmt: skip
     """Voxels of one scene with their input features.
 
@@ -150,6 +183,8 @@ def scene_voxels(
         config: the learned grouping's parameters.
         train_segments: compact id per point of the segments the network trains on (``0..T-1``; the scene's
             superpoints); None trains on ``segments``. [N].
+        spill_dir: a folder to keep the inputs in (one ``.npy`` file per scene, a new name each); None keeps
+            them in memory.
 
     Returns:
         The scene's :class:`SceneVoxels`; ``inputs`` columns: height above the floor (m), height between floor and
@@ -181,15 +216,23 @@ def scene_voxels(
         train_segments = np.asarray(train_segments, np.int64).reshape(-1)
         train_segment = majority(voxel_of_point, train_segments, num_voxels)
         train_sizes = np.bincount(train_segments, minlength=int(train_segments.max()) + 1 if len(train_segments) else 0)
+    inputs = inputs.astype(np.float32)
+    inputs_file = None
+    if spill_dir is not None:
+        handle, name = tempfile.mkstemp(prefix="inputs_", suffix=".npy", dir=spill_dir)
+        with os.fdopen(handle, "wb") as fh:
+            np.save(fh, inputs)
+        inputs_file = Path(name)
+        inputs = None
     return SceneVoxels(
-        inputs=inputs.astype(np.float32),
+        inputs=inputs,
         voxel_xyz=voxel_xyz,
         voxel_segment=voxel_segment,
         voxel_points=voxel_points,
-        segment_of_point=segments,
         segment_sizes=segment_sizes,
         train_segment=train_segment,
         train_sizes=train_sizes,
+        inputs_file=inputs_file,
     )
 
 
@@ -351,12 +394,12 @@ def _learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None,
     fixed: np.ndarray | None, pool: ThreadPoolExecutor,
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
-    input_mean, input_std = _column_mean_std([s.inputs for s in scenes])
+    input_mean, input_std = _column_mean_std(_SceneInputs(scenes))
     network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
 
-    def network_inputs(scene: SceneVoxels, rows: np.ndarray | slice = slice(None)) -> Tensor:
+    def network_inputs(scene: SceneVoxels, rows: np.ndarray | None = None) -> Tensor:
         # standardised when needed, so the dataset's voxels are held once (float32 inputs), not twice
-        inputs = (scene.inputs[rows][:, network_columns] - input_mean[network_columns]) / input_std[network_columns]
+        inputs = (scene.load_inputs(rows)[:, network_columns] - input_mean[network_columns]) / input_std[network_columns]
         return torch.from_numpy(inputs.astype(np.float32))
 
     def standardised_statistics(train: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -365,7 +408,7 @@ def _learned_grouping(
         segmentations = [s.segmentation(train) for s in scenes]
         weights = np.sqrt(np.concatenate([sizes for _, sizes in segmentations]).astype(np.float64))
         statistics = np.concatenate([
-            np.column_stack(features3d.segment_mean_std(voxel_segment, s.inputs.astype(np.float64), len(sizes)))
+            np.column_stack(features3d.segment_mean_std(voxel_segment, s.load_inputs().astype(np.float64), len(sizes)))
             for s, (voxel_segment, sizes) in zip(scenes, segmentations)
         ])  # fmt: skip
         mean, std = features3d.weighted_mean_std(statistics, weights)
@@ -427,7 +470,7 @@ def _train_network(
     rng = np.random.default_rng(seed)
     samples = []  # per scene, the training voxels and their pooling cells
     for scene in scenes:
-        rows = np.arange(len(scene.inputs))
+        rows = np.arange(scene.num_voxels)
         if len(rows) > config.max_train_voxels:
             rows = np.sort(rng.choice(rows, config.max_train_voxels, replace=False))
         cells = [cell_index(scene.voxel_xyz[rows], scale) for scale in config.pool_scales]

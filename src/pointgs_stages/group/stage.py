@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
@@ -33,7 +34,8 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def prepare_scene(
-    xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig
+    xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig,
+    spill_dir: Path | None = None,
 ) -> tuple[np.ndarray, np.ndarray, SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
     """What the grouping keeps of one scene: the units it names (the segments, with the room's large planes
     whole when ``surfaces.enabled``) and their boundary roles, their voxels (``learned``; with the FH superpoints the network trains on when
@@ -46,6 +48,8 @@ def prepare_scene(
         compact: compact segment id per point, ``0..count-1``. [N].
         count: segments S.
         config: the stage parameters.
+        spill_dir: where the voxels' inputs are kept (:func:`pointgs_stages.group.learned.scene_voxels`); None
+            keeps them in memory.
 
     Returns:
         ``(unit per point [N] int64, boundary role per unit [U] int64 (an index into
@@ -66,7 +70,7 @@ def prepare_scene(
     if learned:
         train_segments = geometry.superpoint_of_point if train_on_superpoints else None
         voxels = scene_voxels(xyz, rgb, units, num_units, config.voxel_size, config.normal_k, config.up_axis,
-                              config.learned, train_segments)  # fmt: skip
+                              config.learned, train_segments, spill_dir)  # fmt: skip
     if not learned or config.learned.descriptor_weight > 0:
         descriptors = segment_descriptors(xyz, rgb, units, config)
     return units, roles, voxels, descriptors
@@ -78,7 +82,8 @@ def group_dataset(
     """The stage on scenes given one after the other.
 
     Each scene is reduced to its units' descriptors (or, for ``learned``, to its voxels) before the next is
-    taken, so a generator that reads one scene at a time holds one scene's points at a time.
+    taken, so a generator that reads one scene at a time holds one scene's points at a time; the voxels' inputs
+    are kept in a temporary folder (``TMPDIR``) until the grouping ends.
 
     Args:
         scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int)`` per scene (any iterable).
@@ -90,35 +95,38 @@ def group_dataset(
         (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
-    units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
-    for xyz, rgb, segments in scenes:
-        compact, count = compact_segments(segments)
-        units, scene_roles, prepared_voxels, scene_descriptors = prepare_scene(xyz, rgb, compact, count, config)
-        units_per_scene.append(units.astype(np.int32))
-        counts.append(len(scene_roles))
-        roles.append(scene_roles)
-        if prepared_voxels is not None:
-            voxels.append(prepared_voxels)
-        if scene_descriptors is not None:
-            descriptors.append(scene_descriptors[0])
-            sizes.append(scene_descriptors[1])
-            groups = scene_descriptors[2]
-    if not units_per_scene:
-        raise InputError("no scene given to group")
-    roles = np.concatenate(roles)
-    log.info("%d scene(s), %d units (%s bound the room), K = %d", len(units_per_scene), sum(counts),
-             ", ".join(f"{np.sum(roles == r)} {name}" for r, name in enumerate(BOUNDARY_ROLES)), config.num_classes)  # fmt: skip
-    # a boundary role is one class over the dataset: the k-means names the other units (geometry.kmeans_with_fixed,
-    # the plain k-means when no unit has a role)
-    if config.method == "learned":
-        matrix = None
-        if descriptors:
-            matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
-        per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix,
-                                                         roles)  # fmt: skip
-    else:
-        classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config, roles)
-        per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
+    # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs
+    with tempfile.TemporaryDirectory(prefix="pointgs-group-") as spill_dir:
+        units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
+        for xyz, rgb, segments in scenes:
+            compact, count = compact_segments(segments)
+            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir))
+            units, scene_roles, prepared_voxels, scene_descriptors = prepared
+            units_per_scene.append(units.astype(np.int32))
+            counts.append(len(scene_roles))
+            roles.append(scene_roles)
+            if prepared_voxels is not None:
+                voxels.append(prepared_voxels)
+            if scene_descriptors is not None:
+                descriptors.append(scene_descriptors[0])
+                sizes.append(scene_descriptors[1])
+                groups = scene_descriptors[2]
+        if not units_per_scene:
+            raise InputError("no scene given to group")
+        roles = np.concatenate(roles)
+        log.info("%d scene(s), %d units (%s bound the room), K = %d", len(units_per_scene), sum(counts),
+                 ", ".join(f"{np.sum(roles == r)} {name}" for r, name in enumerate(BOUNDARY_ROLES)), config.num_classes)  # fmt: skip
+        # a boundary role is one class over the dataset: the k-means names the other units (geometry.kmeans_with_fixed,
+        # the plain k-means when no unit has a role)
+        if config.method == "learned":
+            matrix = None
+            if descriptors:
+                matrix = features3d.feature_group_matrix(np.concatenate(descriptors), np.concatenate(sizes), groups, config.weights)[0]
+            per_scene_classes, checkpoint = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix,
+                                                             roles)  # fmt: skip
+        else:
+            classes, checkpoint = group_segments(np.concatenate(descriptors), np.concatenate(sizes), groups, config, roles)
+            per_scene_classes = np.split(classes, np.cumsum(counts)[:-1])
     predictions = [scene_classes[units].astype(np.int32) for scene_classes, units in zip(per_scene_classes, units_per_scene)]
     return predictions, units_per_scene, checkpoint
 
