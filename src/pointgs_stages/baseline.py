@@ -34,10 +34,11 @@ CLI::
 from __future__ import annotations
 
 import logging
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Iterable, Iterator, Literal, Sequence
 
 import numpy as np
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
@@ -173,12 +174,13 @@ def cluster_superpoints(
 
 
 def segment_dataset(
-    scenes: Sequence[tuple[np.ndarray, np.ndarray]], config: BaselineConfig, threads: int = 1
+    scenes: Iterable[tuple[np.ndarray, np.ndarray]], config: BaselineConfig, threads: int = 1
 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict[str, np.ndarray]]:
-    """The whole baseline on in-memory scenes.
+    """The whole baseline on scenes given one after the other (a generator that reads one scene at a time holds
+    one scene's points at a time).
 
     Args:
-        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8)`` per scene.
+        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8)`` per scene (any iterable).
         config: the baseline parameters.
         threads: kd-tree threads.
 
@@ -186,39 +188,44 @@ def segment_dataset(
         ``(per scene (pred [N_s] int32 in 0..K-1, superpoints [N_s] int32), model)``: the model is the grouping's
         (:func:`cluster_superpoints` or :func:`pointgs_stages.group.learned.learned_grouping`).
     """
-    if not scenes:
-        raise ValueError("no scene given")
     learned = config.grouping == "learned"
     if learned:  # torch only for the learned grouping (the default descriptors grouping runs without it)
         from pointgs_stages.group.learned import learned_grouping, scene_voxels
     with_features = not learned or config.learned.descriptor_weight > 0
-    geometries, features, sizes, voxels = [], [], [], []
-    groups: list[str] = []
-    for index, (xyz, rgb) in enumerate(scenes):
-        if len(xyz) == 0:
-            raise ValueError(f"scene {index} has no points")
-        geometry = scene_superpoints(xyz, rgb, config, threads)
-        geometries.append(geometry)
+    # the learned grouping's voxel inputs wait on disk, one scene's at a time in memory (group.learned.SceneVoxels)
+    with tempfile.TemporaryDirectory(prefix="pointgs-baseline-") as spill_dir:
+        # of each scene's geometry only its superpoints are kept: its voxels, normals and colours are GBs over
+        # ScanNet val's 312 rooms
+        superpoints_per_scene, counts, features, sizes, voxels = [], [], [], [], []
+        groups: list[str] = []
+        for index, (xyz, rgb) in enumerate(scenes):
+            if len(xyz) == 0:
+                raise ValueError(f"scene {index} has no points")
+            geometry = scene_superpoints(xyz, rgb, config, threads)
+            superpoints_per_scene.append(geometry.superpoint_of_point.astype(np.int32))
+            counts.append(geometry.num_superpoints)
+            if learned:
+                voxels.append(scene_voxels(xyz, rgb, geometry.superpoint_of_point, geometry.num_superpoints,
+                                           config.voxel_size, config.normal_k, config.up_axis, config.learned,
+                                           spill_dir=Path(spill_dir)))  # fmt: skip
+            if with_features:
+                scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
+                features.append(scene_features)
+                sizes.append(scene_sizes)
+        if not superpoints_per_scene:
+            raise ValueError("no scene given")
         if learned:
-            voxels.append(scene_voxels(xyz, rgb, geometry.superpoint_of_point, geometry.num_superpoints,
-                                       config.voxel_size, config.normal_k, config.up_axis, config.learned))  # fmt: skip
-        if with_features:
-            scene_features, scene_sizes, groups = superpoint_features(np.asarray(xyz, np.float64), geometry, config.up_axis)
-            features.append(scene_features)
-            sizes.append(scene_sizes)
-    if learned:
-        matrix = None
-        if with_features:
-            weights = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
-            matrix = features3d.feature_group_matrix(np.concatenate(features), np.concatenate(sizes), groups, weights)[0]
-        per_scene, model = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
-    else:
-        classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config)
-        per_scene = np.split(classes, np.cumsum([g.num_superpoints for g in geometries])[:-1])
+            matrix = None
+            if with_features:
+                weights = {**DEFAULT_FEATURE_WEIGHTS, **config.feature_weights}
+                matrix = features3d.feature_group_matrix(np.concatenate(features), np.concatenate(sizes), groups, weights)[0]
+            per_scene, model = learned_grouping(voxels, config.num_classes, config.seed, config.learned, matrix)
+        else:
+            classes, model = cluster_superpoints(np.concatenate(features), np.concatenate(sizes), groups, config)
+            per_scene = np.split(classes, np.cumsum(counts)[:-1])
     out = []
-    for geometry, scene_classes in zip(geometries, per_scene):
-        superpoints = geometry.superpoint_of_point
-        out.append((scene_classes[superpoints].astype(np.int32), superpoints.astype(np.int32)))
+    for superpoints, scene_classes in zip(superpoints_per_scene, per_scene):
+        out.append((scene_classes[superpoints].astype(np.int32), superpoints))
     return out, model
 
 
@@ -231,17 +238,20 @@ def run(config: BaselineConfig, threads: int, points: list[Path], classes: Path,
     start = time.perf_counter()
     if not points:
         raise InputError("no --points file given")
-    scenes, names, sources = [], [], {}
-    for path in points:
-        scene, xyz, rgb = read_points(path)
-        if scene in sources:
-            raise InputError(f"{path}: scene {scene!r} given twice (also in {sources[scene]})")
-        sources[scene] = path
-        names.append(scene)
-        scenes.append((xyz, rgb))
-    total = sum(len(xyz) for xyz, _ in scenes)
-    log.info("%d scene(s), %d points, K = %d", len(scenes), total, config.num_classes)
-    results, checkpoint = segment_dataset(scenes, config, threads)
+    names, sources = [], {}
+
+    def scenes() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        # one scene's points at a time: ScanNet val's 312 rooms hold ~45M points
+        for path in points:
+            scene, xyz, rgb = read_points(path)
+            if scene in sources:
+                raise InputError(f"{path}: scene {scene!r} given twice (also in {sources[scene]})")
+            sources[scene] = path
+            names.append(scene)
+            yield xyz, rgb
+
+    log.info("%d scene(s), K = %d", len(points), config.num_classes)
+    results, checkpoint = segment_dataset(scenes(), config, threads)
     datasets = {}
     for scene, (pred, superpoints) in zip(names, results):
         datasets[f"scenes/{scene}/pred"] = pred
