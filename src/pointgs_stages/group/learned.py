@@ -384,15 +384,18 @@ def learned_grouping(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # bit-reproducible whatever else loads the cores (module docstring)
     try:
-        with ThreadPoolExecutor(max_workers=worker_count(threads, len(scenes), config.scenes_per_step)) as pool:
-            return _learned_grouping(scenes, num_classes, seed, config, descriptors, fixed, pool)
+        # a step's scenes side by side (worker_count), but a whole scene's embedding on each of the stage's threads
+        # only: eight of them at once held ~1 GB of activations and, freed and reallocated over 312 scenes, more
+        with ThreadPoolExecutor(max_workers=worker_count(threads, len(scenes), config.scenes_per_step)) as pool, \
+                ThreadPoolExecutor(max_workers=max(1, threads)) as embed_pool:
+            return _learned_grouping(scenes, num_classes, seed, config, descriptors, fixed, (pool, embed_pool))
     finally:
         torch.set_num_threads(threads)
 
 
 def _learned_grouping(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, descriptors: np.ndarray | None,
-    fixed: np.ndarray | None, pool: ThreadPoolExecutor,
+    fixed: np.ndarray | None, pools: tuple[ThreadPoolExecutor, ThreadPoolExecutor],
 ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
     input_mean, input_std = _column_mean_std(_SceneInputs(scenes))
     network_columns = np.array([i for i, name in enumerate(input_columns(config)) if config.network_colour or not is_colour(name)])
@@ -422,7 +425,7 @@ def _learned_grouping(
         member_seed = seed + _MEMBER_SEED_STRIDE * member
         member_final, network = _train_network(
             scenes, num_classes, member_seed, config, train_statistics, train_weights, network_inputs,
-            len(network_columns), pool,
+            len(network_columns), pools,
         )  # fmt: skip
         member_finals.append(member_final)
         prefix = "model/" if config.networks == 1 else f"model/{member}/"
@@ -452,7 +455,7 @@ _MEMBER_SEED_STRIDE = 1_000_003
 
 def _train_network(
     scenes: Sequence[SceneVoxels], num_classes: int, seed: int, config: LearnedConfig, train_statistics: np.ndarray,
-    train_weights: np.ndarray, network_inputs, in_channels: int, pool: ThreadPoolExecutor,
+    train_weights: np.ndarray, network_inputs, in_channels: int, pools: tuple[ThreadPoolExecutor, ThreadPoolExecutor],
 ) -> tuple[np.ndarray, nn.Module]:  # fmt: skip
     """Trains one grouping network over its pseudo-label rounds.
 
@@ -466,6 +469,7 @@ def _train_network(
         ``ensemble_rounds``, every round's side by side over the square root of the rounds, [S, rounds * E]), and
         the trained network.
     """
+    pool, embed_pool = pools  # a training step's scenes; whole-scene embeddings
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     samples = []  # per scene, the training voxels and their pooling cells
@@ -519,9 +523,9 @@ def _train_network(
                 param.grad = sum((grads[k] for _, grads in results[1:]), results[0][1][k].clone())
             optimiser.step()
         if config.ensemble_rounds or round_index + 1 == config.rounds:
-            round_finals.append(np.concatenate(list(pool.map(lambda scene: embed(scene, train=False), scenes))))
+            round_finals.append(np.concatenate(list(embed_pool.map(lambda scene: embed(scene, train=False), scenes))))
         if round_index + 1 < config.rounds:
-            features = np.concatenate(list(pool.map(lambda scene: embed(scene, train=True), scenes)))
+            features = np.concatenate(list(embed_pool.map(lambda scene: embed(scene, train=True), scenes)))
         log.info("learned grouping round %d/%d: loss %.4f, %d primitives, %.1f s", round_index + 1, config.rounds,
                  float(loss.detach()), found, time.perf_counter() - start)  # fmt: skip
     if config.ensemble_rounds:
