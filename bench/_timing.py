@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -47,6 +48,19 @@ def best_of(repeats: int, function: Callable, *args, **kwargs) -> tuple[float, A
             result = function(*args, **kwargs)
         best = min(best, t.wall)
     return best, result
+
+
+def run_measured(command: Sequence[str]) -> tuple[float, float, float]:
+    """Runs ``command`` as one child process: its CPU seconds (user + system, from ``wait4``: it and what it waited
+    for), wall seconds and peak RSS in MiB. Raises RuntimeError with the end of its stderr when it fails."""
+    with timed() as run:
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _, status, usage = os.wait4(process.pid, 0)
+    stderr = process.stderr.read().decode(errors="replace")
+    process.stderr.close()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{' '.join(command[:3])} failed:\n{stderr[-3000:]}")
+    return usage.ru_utime + usage.ru_stime, run.wall, usage.ru_maxrss / 1024
 
 
 def machine() -> dict[str, float]:

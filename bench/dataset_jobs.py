@@ -21,20 +21,17 @@ is measured here; the accuracy on such segments says nothing about PointGS.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _timing import Column, bench_parser, emit, machine, progress, table, timed  # noqa: E402
+from _timing import Column, bench_parser, emit, machine, progress, run_measured, table, timed  # noqa: E402
 
 from pointgs_stages.datasets.scene import CLASS_SETS  # noqa: E402
 from pointgs_stages.datasets.synthetic.generate import generate_dataset  # noqa: E402
@@ -72,16 +69,8 @@ def prepare(work: Path, rooms: int, points: int) -> tuple[list[str], dict]:
 
 def run_job(name: str, args: list[str], log: Path) -> dict:
     """Runs one stage's command line; its wall, CPU (user + system of it and its children) and peak RSS."""
-    cmd = [sys.executable, "-m", f"pointgs_stages.{args[0]}", *args[1:], "--log", str(log)]
-    wall0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - wall0
-    stderr = proc.stderr.read()
-    proc.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{name} failed ({' '.join(cmd)}):\n{stderr[-3000:]}")
-    return {"job": name, "wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": usage.ru_maxrss / 1024}
+    cpu, wall, rss = run_measured([sys.executable, "-m", f"pointgs_stages.{args[0]}", *args[1:], "--log", str(log)])
+    return {"job": name, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss}
 
 
 def _seconds(line: str) -> int:

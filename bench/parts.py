@@ -18,8 +18,6 @@ A part directory is ``results/<ds>/<scene>/<part>`` of a finished run: fit reads
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -28,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _timing import Column, bench_parser, emit, machine, table, timed  # noqa: E402
+from _timing import Column, bench_parser, emit, machine, run_measured, table  # noqa: E402
 
 COLUMNS = [
     Column("part", "part", "<24"), Column("config", "config", "<10"), Column("cpu_s", "CPU-s", ">7.1f"),
@@ -59,16 +57,6 @@ def quality(stage: str, out: Path) -> str:
     return f"loss {loss[-50:].mean():.4f}"
 
 
-def measure(command: list[str]) -> tuple[float, float, float]:
-    """CPU seconds (user + system), wall seconds and peak RSS in MiB of one child process."""
-    with timed() as run:
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        _, status, usage = os.wait4(process.pid, 0)
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.exit(f"{' '.join(command[:3])} failed:\n{process.stderr.read().decode()[-3000:]}")
-    return usage.ru_utime + usage.ru_stime, run.wall, usage.ru_maxrss / 1024
-
-
 def main() -> int:
     parser = bench_parser(__doc__)
     parser.add_argument("stage", choices=["fit", "distill"])
@@ -87,7 +75,10 @@ def main() -> int:
             for name, text in configs:
                 out = Path(tmp) / f"{part.parent.name}_{part.name}_{name}"
                 out.mkdir()
-                cpu, wall, rss = measure(stage_command(args.stage, part, out, text, args.threads))
+                try:
+                    cpu, wall, rss = run_measured(stage_command(args.stage, part, out, text, args.threads))
+                except RuntimeError as failure:
+                    sys.exit(str(failure))
                 rows.append({"part": f"{part.parent.name}/{part.name}", "config": name, "cpu_s": cpu, "wall_s": wall,
                              "peak_mib": rss, "quality": " " + quality(args.stage, out)})  # fmt: skip
                 print(f"{rows[-1]['part']} {name}: {cpu:.1f} CPU-s", file=sys.stderr, flush=True)

@@ -94,6 +94,14 @@ def test_a_bench_prints_one_json_object(tmp_path):
     assert rows["generate default synthetic dataset (3 rooms)"]["seconds"] > 0
 
 
+def test_run_measured_reads_the_childs_cpu_and_memory_and_raises_on_failure():
+    busy = "import numpy as np; a = np.ones(64 * 2**20 // 8); s = 0\nfor _ in range(2_000_000): s += 1"
+    cpu, wall, rss = _timing.run_measured([sys.executable, "-c", busy])
+    assert cpu > 0.05 and wall >= cpu * 0.5 and rss > 64  # the 64 MiB array is resident in the child
+    with pytest.raises(RuntimeError, match="boom"):
+        _timing.run_measured([sys.executable, "-c", "import sys; sys.exit('boom')"])
+
+
 def test_dataset_jobs_stand_in_segments_cut_each_class_by_the_plan_grid():
     import dataset_jobs
 
