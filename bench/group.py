@@ -41,7 +41,7 @@ def make_scenes(rooms: int, points: int) -> list[tuple[np.ndarray, np.ndarray, n
         instance = np.concatenate([np.full(len(t), i) for i, (_, t) in enumerate(files)])
         cells = np.floor(table[:, :3] / 0.5).astype(np.int64)
         _, segments = np.unique(np.column_stack([instance, cells]), axis=0, return_inverse=True)
-        scenes.append((table[:, :3].astype(np.float32), table[:, 3:6].astype(np.uint8), segments.reshape(-1)))
+        scenes.append((table[:, :3].astype(np.float32), table[:, 3:6].astype(np.uint8), segments.reshape(-1), None))
     return scenes
 
 
@@ -54,7 +54,7 @@ def child(method: str, rooms: int, points: int) -> dict:
     scenes = make_scenes(rooms, points)
     config = group_config.GroupConfig(num_classes=13, method=method)
     with timed() as preparation:
-        for xyz, rgb, segments in scenes:
+        for xyz, rgb, segments, _ in scenes:
             stage.prepare_scene(xyz, rgb, *stage.compact_segments(segments), config)
     with timed() as grouping:
         stage.group_dataset(scenes, config)

@@ -93,12 +93,16 @@ def box_room(rng: np.random.Generator, shift: float = 0.0, n: int = 1500):
     return xyz.astype(np.float32), rgb, segments
 
 
-def write_segment_scene(tmp_path, name, xyz, rgb, segments):
-    """A scene's points.h5 and point_labels.h5 (one segment id per point), as ingest and transfer write them."""
+def write_segment_scene(tmp_path, name, xyz, rgb, segments, part_offsets=None):
+    """A scene's points.h5 and point_labels.h5 (one segment id per point), as ingest and transfer write them;
+    ``part_offsets``: the first segment id of each part (transfer's ``parts`` attribute), None for none."""
     points = tmp_path / name / "points.h5"
     labels = tmp_path / name / "point_labels.h5"
     write_h5(points, "ingest", {"xyz": xyz, "rgb": rgb}, attrs={"dataset": "t", "scene": name, "source": "test"})
-    write_h5(labels, "transfer", {"segments": segments}, attrs={"n_segments": int(segments.max()) + 1})
+    attrs = {"n_segments": int(segments.max()) + 1}
+    if part_offsets is not None:
+        attrs["parts"] = {f"p{i}": {"offset": int(offset)} for i, offset in enumerate(part_offsets)}
+    write_h5(labels, "transfer", {"segments": segments}, attrs=attrs)
     return points, labels
 
 

@@ -81,6 +81,33 @@ def test_bad_inputs(tmp_path, capsys):
         GroupConfig(feature_weights={"nope": 1.0})
 
 
+def test_segments_cut_by_the_seam_between_parts_are_named_as_one_unit(tmp_path, capsys):
+    import h5py
+
+    rng = np.random.default_rng(3)
+    xyz, rgb, segments = box_room(rng)
+    # the room cut at 1.5 m into a lower part (ids 0..4) and an upper part (ids 5..9), as partition and transfer
+    # number them: every wall is two segments, one each side of the seam
+    upper = xyz[:, 2] > 1.5
+    segments = np.where(upper, segments + 5, segments).astype(np.int32)
+    wall_x = np.isin(segments, [2, 7])
+    for name, offsets in (("parts", [0, 5]), ("no_parts", None)):
+        paths = write_segment_scene(tmp_path, name, xyz, rgb, segments, offsets)
+        out = tmp_path / f"{name}.h5"
+        assert run_group([paths], out, num_classes=3, method="descriptors", surfaces={"enabled": False}) == 0
+        with h5py.File(out) as f:
+            units = f[f"scenes/{name}/units"][()]
+            np.testing.assert_array_equal(f[f"scenes/{name}/segments"][()], segments)  # the raw ids stay
+        merged = len(np.unique(units[wall_x])) == 1
+        assert merged == (offsets is not None), name
+    assert "names no parts" in capsys.readouterr().err
+    paths = write_segment_scene(tmp_path, "bad", xyz, rgb, segments, [0, 5])
+    with h5py.File(paths[1], "r+") as f:
+        f.attrs["parts"] = '{"p0": {"points": 3}}'
+    assert run_group([paths], tmp_path / "bad.h5", num_classes=3, method="descriptors") == 2
+    assert "no integer 'offset'" in capsys.readouterr().err
+
+
 def test_context_columns_tell_identical_segments_by_their_surroundings():
     """Two identical white panels, one with a red box beside it: only the context columns differ."""
     rng = np.random.default_rng(4)

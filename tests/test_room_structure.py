@@ -103,7 +103,7 @@ def test_group_names_every_scene_s_whole_floor_as_one_class(method):
         "num_classes": 4, "method": method, "kmeans_init": 20, "surfaces": {"enabled": True},
         "learned": {"rounds": 1, "steps_per_round": 5, "kmeans_init": 20, "max_train_voxels": 2000},
     }, "group")  # fmt: skip
-    predictions, units, checkpoint = group_dataset([(x, c, s) for x, c, s, _ in scenes], config)
+    predictions, units, checkpoint = group_dataset([(x, c, s, None) for x, c, s, _ in scenes], config)
     floor_classes = {int(np.bincount(pred[truth == 0]).argmax()) for pred, (_, _, _, truth) in zip(predictions, scenes)}
     assert len(floor_classes) == 1  # three shades of floor, cut in three segments each: one class
     for pred, scene_units, (_, _, _, truth) in zip(predictions, units, scenes):

@@ -878,6 +878,40 @@ properties:
           trained across all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style;
           group.learned), then k-means of the segments' learned features beside their own input statistics;
           ``descriptors``, k-means of handcrafted segment descriptors (the feature groups above).
+      seams:
+        type: object
+        additionalProperties: false
+        description: The merge across the seams between a room's parts (pointgs_stages.geometry.seams.SeamParams).
+          Each part is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it
+          runs through into two segments; before the grouping, two segments of different parts merge again where
+          the cut is the only thing between them (their touching voxels across the seam continue one surface and
+          are most of each one's contacts there).
+        default:
+          enabled: true
+          max_angle_deg: 30.0
+          min_share: 0.5
+          min_contacts: 3
+        properties:
+          enabled:
+            type: boolean
+            description: whether segments cut in two by the seam between two parts are merged before the grouping.
+          max_angle_deg:
+            type: number
+            exclusiveMinimum: 0
+            exclusiveMaximum: 90
+            description: largest angle between two touching voxels' normals across the seam for the contact to
+              continue one surface (a real scan's voxel normals are noisy by 10-20 degrees; a corner is 60-90).
+          min_share:
+            type: number
+            exclusiveMinimum: 0
+            maximum: 1
+            description: least share of each segment's seam contacts, the larger segment's included, that must
+              continue into the other for the two to merge; what merely touches across the seam (a chair under a
+              table top, a board on a wall) is a small share of the larger one's.
+          min_contacts:
+            type: integer
+            minimum: 1
+            description: fewest continuous contacts for a merge.
       surfaces:
         type: object
         additionalProperties: false

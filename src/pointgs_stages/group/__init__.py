@@ -4,6 +4,11 @@ HDBSCAN ids are per scene and their number varies, while the standard unsupervis
 PointDC) Hungarian-matches K dataset-level classes. This stage pools the scenes of a dataset and names every
 scene's *units* with one of K = ``num_classes`` classes; every point takes its unit's class.
 
+Units (``seams``, :mod:`pointgs_stages.geometry.seams`): every room is cut into parts before it is projected (a
+lower and an upper half at least) and each part is segmented on its own, so a wall, a door or a wardrobe the cut
+runs through arrives as two segments, which the grouping would name apart. Two segments of different parts that
+continue one surface across the seam, and meet mostly each other there, are merged back into one unit first.
+
 Units (``surfaces``, :mod:`pointgs_stages.geometry.surfaces`): PointGS's segments are pure but a large surface
 arrives in pieces (a real ScanNet floor in 17-28 segments of one part, cut where the 2D masks were cut, some of it
 riding in the segments of the furniture on it), and the pieces of one floor would be named apart. So each scene's

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from pointgs_stages.errors import ConfigError
+from pointgs_stages.geometry.seams import SeamParams
 from pointgs_stages.geometry.surfaces import SurfaceParams
 
 
@@ -138,6 +139,9 @@ class GroupConfig:
             here) or ``descriptors`` (k-means of the handcrafted descriptors above), which loses to it on real and
             synthetic scans alike (docs/RESULTS.md).
         learned: parameters of the learned grouping.
+        seams: the merge of each scene's segments that the cut between two of its parts split in two
+            (:mod:`pointgs_stages.geometry.seams`), before the whole surfaces; ``classes.h5`` keeps what was named
+            as ``units``.
         surfaces: the merge of each scene's touching coplanar segments into whole surfaces before the grouping
             (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names those units, which ``classes.h5``
             keeps as ``units`` beside the PointGS ``segments``.
@@ -153,6 +157,7 @@ class GroupConfig:
     context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
     method: Literal["descriptors", "learned"] = "learned"
     learned: LearnedConfig = field(default_factory=LearnedConfig)
+    seams: SeamParams = field(default_factory=SeamParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
 
     @property

@@ -14,6 +14,7 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.seams import merge_across_seams, part_of_segments
 from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
 from pointgs_stages.geometry.surfaces import BOUNDARY_ROLES, whole_surfaces
 from pointgs_stages.group.config import GroupConfig
@@ -35,12 +36,13 @@ def compact_segments(segments: np.ndarray) -> tuple[np.ndarray, int]:
 
 def prepare_scene(
     xyz: np.ndarray, rgb: np.ndarray, compact: np.ndarray, count: int, config: GroupConfig,
-    spill_dir: Path | None = None,
+    spill_dir: Path | None = None, point_part: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, SceneVoxels | None, tuple[np.ndarray, np.ndarray, list[str]] | None]:
-    """What the grouping keeps of one scene: the units it names (the segments, with the room's large planes
-    whole when ``surfaces.enabled``) and their boundary roles, their voxels (``learned``; with the FH superpoints the network trains on when
-    ``learned.train_on`` is ``superpoints``) and their handcrafted descriptors (``descriptors``, or ``learned``
-    with ``descriptor_weight`` above 0).
+    """What the grouping keeps of one scene: the units it names (the segments, those the seams between the
+    scene's parts cut in two merged again when ``seams.enabled``, with the room's large planes whole when
+    ``surfaces.enabled``) and their boundary roles, their voxels (``learned``; with the FH superpoints the network
+    trains on when ``learned.train_on`` is ``superpoints``) and their handcrafted descriptors (``descriptors``, or
+    ``learned`` with ``descriptor_weight`` above 0).
 
     Args:
         xyz: points. [N, 3].
@@ -50,6 +52,8 @@ def prepare_scene(
         config: the stage parameters.
         spill_dir: where the voxels' inputs are kept (:func:`pointgs_stages.group.learned.scene_voxels`); None
             keeps them in memory.
+        point_part: the part of each point's segment (:func:`pointgs_stages.geometry.seams.part_of_segments`; -1
+            for none); None: the scene's parts are not known, and nothing is merged across seams. [N] int.
 
     Returns:
         ``(unit per point [N] int64, boundary role per unit [U] int64 (an index into
@@ -58,10 +62,16 @@ def prepare_scene(
     """
     learned = config.method == "learned"
     train_on_superpoints = learned and config.learned.train_on == "superpoints"
+    merge_seams = config.seams.enabled and point_part is not None and count > 0
     geometry = None
-    if config.surfaces.enabled or train_on_superpoints:
+    if config.surfaces.enabled or train_on_superpoints or merge_seams:
         params = SuperpointParams(voxel_size=config.voxel_size, normal_k=config.normal_k, up_axis=config.up_axis)
         geometry = scene_superpoints(xyz, rgb, params)
+    if merge_seams:
+        segment_part = np.full(count, -1, np.int64)
+        segment_part[compact] = np.asarray(point_part, np.int64).reshape(-1)
+        compact, count = merge_across_seams(compact, count, segment_part, geometry.voxel_of_point, geometry.voxel_cells,
+                                            geometry.voxel_normals, config.seams)  # fmt: skip
     units, roles = compact, np.full(count, -1, np.int64)
     if config.surfaces.enabled and count:
         units, roles = whole_surfaces(compact, count, geometry, config.voxel_size, config.surfaces, config.up_axis)
@@ -77,7 +87,7 @@ def prepare_scene(
 
 
 def group_dataset(
-    scenes: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], config: GroupConfig
+    scenes: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]], config: GroupConfig
 ) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, np.ndarray]]:
     """The stage on scenes given one after the other.
 
@@ -86,21 +96,23 @@ def group_dataset(
     are kept in a temporary folder (``TMPDIR``) until the grouping ends.
 
     Args:
-        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int)`` per scene (any iterable).
+        scenes: ``(xyz [N_s, 3], rgb [N_s, 3] uint8, segments [N_s] int, part of each point's segment [N_s] int or
+            None)`` per scene (any iterable; :func:`read_scenes`).
         config: the stage parameters.
 
     Returns:
         ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, the unit the grouping named per
-        point per scene [N_s] int32 each, checkpoint)``: a unit is a segment or one of the scene's whole surfaces
-        (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
+        point per scene [N_s] int32 each, checkpoint)``: a unit is a segment (merged with its other half where a
+        seam between the scene's parts cut it, :mod:`pointgs_stages.geometry.seams`) or one of the scene's whole
+        surfaces (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
         :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
     # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs
     with tempfile.TemporaryDirectory(prefix="pointgs-group-") as spill_dir:
         units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
-        for xyz, rgb, segments in scenes:
+        for xyz, rgb, segments, point_part in scenes:
             compact, count = compact_segments(segments)
-            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir))
+            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir), point_part)
             units, scene_roles, prepared_voxels, scene_descriptors = prepared
             units_per_scene.append(units.astype(np.int32))
             counts.append(len(scene_roles))
@@ -133,22 +145,31 @@ def group_dataset(
 
 def read_scenes(
     points: list[Path], point_labels: list[Path], names: list[str], raw_segments: list[np.ndarray]
-) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Reads ``(xyz, rgb, segments)`` one scene at a time, checking each pair; appends each scene's name and raw
-    segment ids (int32, as the output keeps them) to ``names`` and ``raw_segments``."""
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]:
+    """Reads ``(xyz, rgb, segments, part of each point's segment)`` one scene at a time, checking each pair;
+    appends each scene's name and raw segment ids (int32, as the output keeps them) to ``names`` and
+    ``raw_segments``. The parts come from the first segment id of each part in the labels' ``parts`` attribute
+    (transfer's, and the projection ablation's); None where it is absent."""
     seen: dict[str, Path] = {}
     for points_path, labels_path in zip(points, point_labels):
         scene, xyz, rgb = read_points(points_path)
         if scene in seen:
             raise InputError(f"{points_path}: scene {scene!r} given twice (also in {seen[scene]})")
         seen[scene] = points_path
-        data, _ = read_h5(labels_path, "transfer", ["segments"])
+        data, attrs = read_h5(labels_path, "transfer", ["segments"])
         segments = np.asarray(data["segments"]).reshape(-1)
         if len(segments) != len(xyz):
             raise InputError(f"{labels_path}: {len(segments)} segment ids but {points_path} holds {len(xyz)} points")
+        parts = attrs.get("parts")
+        try:
+            offsets = [int(part["offset"]) for part in parts.values()] if isinstance(parts, dict) and parts else None
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{labels_path}: attribute 'parts' gives no integer 'offset' for every part") from None
+        if offsets is None:
+            log.warning("%s names no parts: nothing of %s is merged across the seams between parts", labels_path, scene)
         names.append(scene)
         raw_segments.append(segments.astype(np.int32))
-        yield xyz, rgb, segments
+        yield xyz, rgb, segments, None if offsets is None else part_of_segments(segments, offsets)
 
 
 def run(
@@ -167,8 +188,9 @@ def run(
     for scene, pred, scene_units, segments in zip(names, predictions, units, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred
         datasets[f"scenes/{scene}/segments"] = segments
-        if config.surfaces.enabled:
-            # what the grouping named: the segments, with the room's planes whole (evaluate reads the segments)
+        if config.surfaces.enabled or config.seams.enabled:
+            # what the grouping named: the segments merged across seams, with the room's planes whole (evaluate
+            # reads the segments)
             datasets[f"scenes/{scene}/units"] = scene_units
         log.info("scene %s: %d points, %d segments, %d units -> %d classes", scene, len(pred),
                  compact_segments(segments)[1], compact_segments(scene_units)[1], len(np.unique(pred)))  # fmt: skip
