@@ -83,7 +83,9 @@ def part_of_segments(raw_segments: np.ndarray, part_offsets: np.ndarray) -> np.n
     return np.where(raw < 0, -1, part)
 
 
-def _segment_voxels(voxel_of_point: np.ndarray, segments: np.ndarray, num_segments: int) -> tuple[np.ndarray, np.ndarray]:
+def _segment_voxels(
+    voxel_of_point: np.ndarray, segments: np.ndarray, num_segments: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Every (voxel, segment) pair that holds a point: ``(voxel [W], segment [W])``, sorted by voxel then segment."""
     key = np.unique(np.asarray(voxel_of_point, np.int64) * num_segments + np.asarray(segments, np.int64))
     return key // num_segments, key % num_segments

@@ -104,8 +104,8 @@ def group_dataset(
         ``(dataset-level class per point in 0..K-1 per scene [N_s] int32 each, the unit the grouping named per
         point per scene [N_s] int32 each, checkpoint)``: a unit is a segment (merged with its other half where a
         seam between the scene's parts cut it, :mod:`pointgs_stages.geometry.seams`) or one of the scene's whole
-        surfaces (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments` (``descriptors``) or of
-        :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
+        surfaces (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments`
+        (``descriptors``) or of :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
     # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs
     with tempfile.TemporaryDirectory(prefix="pointgs-group-") as spill_dir:
