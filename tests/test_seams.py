@@ -29,26 +29,30 @@ def _plane(origin, u, v, size_u, size_v, step=0.03):
 
 def _scene():
     """A wall (x = 0) cut at 1.2 m into a lower and an upper part's segment, a board hanging on the upper half
-    (its own segment, 2 cm before the wall), and a table top (lower part, horizontal) touching the upper part's
-    chair back (vertical) at the seam."""
+    (its own segment, 2 cm before the wall), a table top (lower part, horizontal) touching the upper part's
+    chair back (vertical) at the seam, and a panel flush on the lower half up to the seam (its own segment of the
+    lower part): all its seam contacts continue into the upper wall, but they are a small share of the wall's."""
     seam = 1.2
     wall = _plane((0.0, 0.0, 0.0), (0, 1, 0), (0, 0, 1), 3.0, 2.5)
     board = _plane((0.02, 1.0, 1.5), (0, 1, 0), (0, 0, 1), 0.6, 0.6)
     board = board[board[:, 2] > seam + 0.1]
     table = _plane((1.5, 0.5, seam - 0.02), (1, 0, 0), (0, 1, 0), 1.0, 1.0)
     chair = _plane((2.0, 0.5, seam + 0.01), (0, 1, 0), (0, 0, 1), 0.5, 0.5)
-    xyz = np.concatenate([wall, board, table, chair])
+    panel = _plane((0.02, 2.0, seam - 0.3), (0, 1, 0), (0, 0, 1), 0.4, 0.29)
+    xyz = np.concatenate([wall, board, table, chair, panel])
     lower_wall = np.arange(len(wall))[wall[:, 2] <= seam]
     segments = np.full(len(xyz), 1, np.int64)  # upper wall
     segments[lower_wall] = 0
     n = len(wall)
     segments[n : n + len(board)] = 2
     segments[n + len(board) : n + len(board) + len(table)] = 3
-    segments[n + len(board) + len(table) :] = 4
-    part = np.array([0, 1, 1, 0, 1])
+    segments[n + len(board) + len(table) : n + len(board) + len(table) + len(chair)] = 4
+    segments[n + len(board) + len(table) + len(chair) :] = 5
+    part = np.array([0, 1, 1, 0, 1, 0])
     normals_of_point = np.concatenate([
         np.tile([1.0, 0, 0], (len(wall), 1)), np.tile([1.0, 0, 0], (len(board), 1)),
         np.tile([0, 0, 1.0], (len(table), 1)), np.tile([0, 1.0, 0], (len(chair), 1)),
+        np.tile([1.0, 0, 0], (len(panel), 1)),
     ])  # fmt: skip
     voxel_of_point, cells = _voxelise(xyz)
     voxel_normals = np.zeros((len(cells), 3))
@@ -58,20 +62,25 @@ def _scene():
 
 def test_a_wall_cut_by_the_seam_is_one_segment_again_and_what_touches_across_stays_apart():
     segments, part, voxel_of_point, cells, normals = _scene()
-    merged, count = merge_across_seams(segments, 5, part, voxel_of_point, cells, normals, SeamParams())
-    assert count == 4
+    merged, count = merge_across_seams(segments, 6, part, voxel_of_point, cells, normals, SeamParams())
+    assert count == 5
     assert len(set(merged[segments == 0]) | set(merged[segments == 1])) == 1  # the wall's halves
-    for other in (2, 3, 4):  # the board, the table top, the chair back
+    for other in (2, 3, 4, 5):  # the board, the table top, the chair back, the panel
         assert set(merged[segments == other]).isdisjoint(merged[segments == 0])
     assert set(merged[segments == 3]).isdisjoint(merged[segments == 4])
     np.testing.assert_array_equal(np.unique(merged), np.arange(count))
+    # measured against the smaller one's contacts alone, the panel would join the wall
+    pairs, continuous, contacts = seam_contacts(cells, normals, voxel_of_point, segments, 6, part, 30.0)
+    panel_wall = np.flatnonzero((pairs[:, 0] == 1) & (pairs[:, 1] == 5))
+    assert len(panel_wall) == 1 and continuous[panel_wall[0]] >= 0.5 * contacts[5]
+    assert continuous[panel_wall[0]] < 0.5 * contacts[1]
 
 
 def test_nothing_merges_within_one_part_or_without_parts():
     segments, _, voxel_of_point, cells, normals = _scene()
-    for part in (np.zeros(5, np.int64), np.full(5, -1)):
-        merged, count = merge_across_seams(segments, 5, part, voxel_of_point, cells, normals, SeamParams())
-        assert count == 5
+    for part in (np.zeros(6, np.int64), np.full(6, -1)):
+        merged, count = merge_across_seams(segments, 6, part, voxel_of_point, cells, normals, SeamParams())
+        assert count == 6
         np.testing.assert_array_equal(merged, segments)
 
 
