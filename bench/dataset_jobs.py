@@ -62,7 +62,9 @@ def prepare(work: Path, rooms: int, points: int) -> tuple[list[str], dict]:
             ingest(config, 1, work / scene / "points.h5", work / scene / "gt.h5", scene)
             xyz = read_h5(work / scene / "points.h5", "ingest")[0]["xyz"]
             labels = read_h5(work / scene / "gt.h5", "ingest_gt")[0]["labels"]
-            write_h5(work / scene / "point_labels.h5", "transfer", {"segments": fake_segments(xyz, labels)})
+            # one part, as transfer names a room's parts: nothing to merge across seams, and no warning per room
+            write_h5(work / scene / "point_labels.h5", "transfer", {"segments": fake_segments(xyz, labels)},
+                     attrs={"parts": {"p0": {"offset": 0}}})  # fmt: skip
     seconds["ingest_and_segments"] = t.wall
     return scenes, seconds
 
