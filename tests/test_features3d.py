@@ -185,3 +185,23 @@ def test_neighbourhood_context_moves_with_the_scene():
     # a cell holding one point has its own value as mean and no spread
     single = features3d.neighbourhood_context(np.array([[0.0, 0, 0], [5.0, 5, 5]]), np.array([[1.0], [3.0]]), [1.0])
     np.testing.assert_allclose(single, [[1.0, 0.0], [3.0, 0.0]])
+
+
+@pytest.mark.parametrize("rows", [1, 2, 7, 200])
+@pytest.mark.parametrize("columns", [1, 3])
+def test_weighted_median_matches_reference(rows, columns):
+    rng = np.random.default_rng(rows * 10 + columns)
+    values = rng.normal(size=(rows, columns))
+    values[rng.random((rows, columns)) < 0.2] = 0.5  # ties
+    weights = rng.integers(0, 5, rows)
+    weights[0] = max(weights[0], 1)
+    np.testing.assert_array_equal(
+        features3d.weighted_median(values, weights), features3d.weighted_median_reference(values, weights)
+    )
+
+
+def test_weighted_median_follows_the_weight_not_the_count():
+    values = np.array([[0.0], [1.0], [2.0]])
+    assert features3d.weighted_median(values, np.array([1, 1, 10]))[0] == 2.0
+    assert features3d.weighted_median(values, np.array([10, 1, 1]))[0] == 0.0
+    assert features3d.weighted_median(values, np.array([1, 1, 1]))[0] == 1.0

@@ -105,6 +105,26 @@ def test_scene_voxels_inputs_are_translation_invariant_and_segments_majority():
     assert a.voxel_points.sum() == len(xyz) and a.voxel_segment.min() >= 0
 
 
+def test_scene_colour_reference_measures_colour_from_the_scenes_median():
+    rng = np.random.default_rng(4)
+    xyz, rgb, segments = box_room(rng, n=600)
+    relative = _voxels(xyz, rgb, segments, LearnedConfig(**FAST))
+    absolute = _voxels(xyz, rgb, segments, LearnedConfig(**FAST, colour_reference="absolute"))
+    columns = learned_grouping.input_columns(LearnedConfig(**FAST))
+    lab = [columns.index(name) for name in ("L", "a", "b")]
+    # the scene's median voxel (by points) sits at colour 0; every colour value and cell mean moves by one constant
+    median = features3d.weighted_median(relative.inputs[:, lab], relative.voxel_points)
+    np.testing.assert_allclose(median, 0.0, atol=1e-6)
+    shift = absolute.inputs - relative.inputs
+    for i, name in enumerate(columns):
+        value = name.split("@")[0].split("_")[-1]
+        if name in ("L", "a", "b") or (name.startswith("mean_") and value in ("L", "a", "b")):
+            np.testing.assert_allclose(shift[:, i], shift[0, lab[("L", "a", "b").index(value)]], atol=1e-5)
+        else:  # geometry and the colour's cell spreads do not move
+            np.testing.assert_allclose(shift[:, i], 0.0, atol=1e-5)
+    assert np.abs(shift[:, lab]).max() > 0.05  # the box room's median colour is not black
+
+
 def test_learned_grouping_k_classes_deterministic_identical_scenes_agree():
     rng = np.random.default_rng(0)
     xyz, rgb, segments = box_room(rng, n=800)

@@ -1021,6 +1021,7 @@ properties:
           ensemble_rounds: false
           networks: 1
           outline_distance: false
+          colour_reference: scene
         properties:
           rounds:
             type: integer
@@ -1114,6 +1115,13 @@ properties:
             description: whether the network's inputs (and the segments' input statistics) carry each voxel's
               distance from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance);
               walls lie on it, what stands against them within a metre, the middle of the room far from it.
+          colour_reference:
+            type: string
+            enum: [scene, absolute]
+            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab
+              (over its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it
+              differs from its own room, whatever the room's paint, light, white balance and exposure; ``absolute``
+              keeps the raw Lab, with which one room's walls take one class and another room's walls another.
   evaluate:
     type: object
     additionalProperties: false

@@ -300,6 +300,31 @@ def estimate_floor_ceiling(
     return floor, ceiling
 
 
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per column, the lower weighted median: the smallest value whose own and lower values hold at least half of
+    the total weight.
+
+    Args:
+        values: samples. [N, C].
+        weights: sample weights >= 0, not all 0. [N].
+
+    Returns:
+        The median of every column. [C] float64.
+    """
+    values = np.asarray(values, np.float64)
+    weights = np.asarray(weights, np.float64)
+    order = np.argsort(values, axis=0, kind="stable")
+    cumulative = np.cumsum(weights[order], axis=0)
+    middle = np.argmax(cumulative >= 0.5 * cumulative[-1], axis=0)
+    return values[order[middle, np.arange(values.shape[1])], np.arange(values.shape[1])]
+
+
+def weighted_median_reference(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """:func:`weighted_median` for integer weights, by repeating every sample its weight's times. [C]."""
+    repeated = np.repeat(np.asarray(values, np.float64), np.asarray(weights, np.int64), axis=0)
+    return np.sort(repeated, axis=0)[(len(repeated) - 1) // 2]
+
+
 def normalised_height(height: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
     """``(h - floor) / (ceiling - floor)``: 0 at the floor, 1 at the ceiling (not clipped). [N] float32."""
     span = max(float(ceiling) - float(floor), 1e-6)

@@ -62,6 +62,11 @@ class LearnedConfig:
             distance from the outline of the scan's floor plan (:func:`pointgs_stages.geometry.features3d.
             outline_distance`): walls lie on it, what stands against them within a metre, the middle of a room far
             from it; the network's pooling cells (1 m at most) cannot see that far.
+        colour_reference: what the colour inputs are measured from: ``scene`` (the default) subtracts each scene's
+            median CIE Lab (over its voxels, weighted by their points) from its voxels' Lab, so the segments' colour
+            statistics say how a segment differs from its own room; ``absolute`` keeps the raw Lab. A scan's
+            colours shift as a whole with its paint, light and the camera's white balance and exposure, and with
+            absolute colour the final k-means gives one room's walls a class and another room's walls another.
     """
 
     rounds: int = 3
@@ -84,6 +89,7 @@ class LearnedConfig:
     ensemble_rounds: bool = False
     networks: int = 1
     outline_distance: bool = False
+    colour_reference: Literal["scene", "absolute"] = "scene"
 
     def __post_init__(self) -> None:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
@@ -103,6 +109,8 @@ class LearnedConfig:
         for name in ("ensemble_rounds", "outline_distance"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config key group.learned.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.colour_reference not in ("scene", "absolute"):
+            raise ConfigError(f"config key group.learned.colour_reference must be 'scene' or 'absolute', got {self.colour_reference!r}")
         if self.train_on not in ("superpoints", "segments"):
             raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 

@@ -15,7 +15,9 @@ whole dataset, the network retrained on them for a few rounds. What differs, to 
 * colour (CIE Lab and its cell statistics) is left out of the network's inputs (``network_colour``) and enters
   the final clustering through the segments' input statistics only. Rooms differ as a whole in colour (paint,
   light), and a network fed with colour learns to tell the rooms apart (its round-0 primitives fall mostly in one
-  room) rather than what is alike across them;
+  room) rather than what is alike across them. For the same reason the colour is measured from the scene's own
+  median Lab (``colour_reference``): with absolute colour the final k-means names one room's walls with one class
+  and another room's, a shade apart, with another;
 * the network trains on the scenes' FH superpoints (:mod:`pointgs_stages.geometry.superpoints`, the geometric
   baseline's), not on the segments it then groups (``train_on``). PointGS gives 33-82 segments per scene, objects
   already; a few hundred superpoints per scene give the rounds' k-means many more targets to tell apart, as
@@ -196,6 +198,9 @@ def scene_voxels(
     voxel_points = np.bincount(voxel_of_point, minlength=num_voxels)
     voxel_xyz = features3d.segment_mean(voxel_of_point, xyz, num_voxels)
     lab = features3d.segment_mean(voxel_of_point, features3d.rgb_to_lab(rgb).astype(np.float64), num_voxels) / 100.0
+    if config.colour_reference == "scene" and num_voxels:
+        # a scan's colours shift as a whole with its light and white balance: relative to its own median they compare
+        lab = lab - features3d.weighted_median(lab, np.bincount(voxel_of_point, minlength=num_voxels))
     if num_voxels >= 3:
         n_up = np.abs(features3d.local_pca(voxel_xyz, min(normal_k, num_voxels))[0][:, up_axis]).astype(np.float64)
     else:
