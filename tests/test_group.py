@@ -101,6 +101,10 @@ def test_segments_cut_by_the_seam_between_parts_are_named_as_one_unit(tmp_path, 
         merged = len(np.unique(units[wall_x])) == 1
         assert merged == (offsets is not None), name
     assert "names no parts" in capsys.readouterr().err
+    # with the merge off a scene without parts loses nothing, and nothing is said of it
+    paths = write_segment_scene(tmp_path, "quiet", xyz, rgb, segments, None)
+    assert run_group([paths], tmp_path / "quiet.h5", num_classes=3, method="descriptors", seams={"enabled": False}) == 0
+    assert "names no parts" not in capsys.readouterr().err
     paths = write_segment_scene(tmp_path, "bad", xyz, rgb, segments, [0, 5])
     with h5py.File(paths[1], "r+") as f:
         f.attrs["parts"] = '{"p0": {"points": 3}}'

@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Literal, Sequence
@@ -192,8 +193,10 @@ def segment_dataset(
     if learned:  # torch only for the learned grouping (the default descriptors grouping runs without it)
         from pointgs_stages.group.learned import learned_grouping, scene_voxels
     with_features = not learned or config.learned.descriptor_weight > 0
-    # the learned grouping's voxel inputs wait on disk, one scene's at a time in memory (group.learned.SceneVoxels)
-    with tempfile.TemporaryDirectory(prefix="pointgs-baseline-") as spill_dir:
+    # the learned grouping's voxel inputs wait on disk, one scene's at a time in memory (group.learned.SceneVoxels);
+    # the descriptors grouping keeps none
+    spill = tempfile.TemporaryDirectory(prefix="pointgs-baseline-") if learned else nullcontext()
+    with spill as spill_dir:
         # of each scene's geometry only its superpoints are kept: its voxels, normals and colours are GBs over
         # ScanNet val's 312 rooms
         superpoints_per_scene, counts, features, sizes, voxels = [], [], [], [], []

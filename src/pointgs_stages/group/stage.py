@@ -6,6 +6,7 @@ import logging
 import sys
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -107,12 +108,14 @@ def group_dataset(
         surfaces (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments`
         (``descriptors``) or of :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
     """
-    # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs
-    with tempfile.TemporaryDirectory(prefix="pointgs-group-") as spill_dir:
+    # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs;
+    # the descriptors grouping keeps no voxels, so it needs no folder
+    spill = tempfile.TemporaryDirectory(prefix="pointgs-group-") if config.method == "learned" else nullcontext()
+    with spill as spill_dir:
         units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
         for xyz, rgb, segments, point_part in scenes:
             compact, count = compact_segments(segments)
-            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir), point_part)
+            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir) if spill_dir else None, point_part)
             units, scene_roles, prepared_voxels, scene_descriptors = prepared
             units_per_scene.append(units.astype(np.int32))
             counts.append(len(scene_roles))
@@ -144,12 +147,14 @@ def group_dataset(
 
 
 def read_scenes(
-    points: list[Path], point_labels: list[Path], names: list[str], raw_segments: list[np.ndarray]
+    points: list[Path], point_labels: list[Path], names: list[str], raw_segments: list[np.ndarray],
+    warn_without_parts: bool = True,
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]:
     """Reads ``(xyz, rgb, segments, part of each point's segment)`` one scene at a time, checking each pair;
     appends each scene's name and raw segment ids (int32, as the output keeps them) to ``names`` and
     ``raw_segments``. The parts come from the first segment id of each part in the labels' ``parts`` attribute
-    (transfer's, and the projection ablation's); None where it is absent."""
+    (transfer's, and the projection ablation's); None where it is absent, with a warning unless
+    ``warn_without_parts`` is False (the stage's when it merges nothing across seams anyway)."""
     seen: dict[str, Path] = {}
     for points_path, labels_path in zip(points, point_labels):
         scene, xyz, rgb = read_points(points_path)
@@ -165,7 +170,7 @@ def read_scenes(
             offsets = [int(part["offset"]) for part in parts.values()] if isinstance(parts, dict) and parts else None
         except (KeyError, TypeError, ValueError):
             raise InputError(f"{labels_path}: attribute 'parts' gives no integer 'offset' for every part") from None
-        if offsets is None:
+        if offsets is None and warn_without_parts:
             log.warning("%s names no parts: nothing of %s is merged across the seams between parts", labels_path, scene)
         names.append(scene)
         raw_segments.append(segments.astype(np.int32))
@@ -183,7 +188,8 @@ def run(
         raise InputError(f"{len(points)} --points files but {len(point_labels)} --point-labels files; give one pair per scene")
     names: list[str] = []
     raw_segments: list[np.ndarray] = []
-    predictions, units, checkpoint = group_dataset(read_scenes(points, point_labels, names, raw_segments), config)
+    scenes = read_scenes(points, point_labels, names, raw_segments, warn_without_parts=config.seams.enabled)
+    predictions, units, checkpoint = group_dataset(scenes, config)
     datasets = {}
     for scene, pred, scene_units, segments in zip(names, predictions, units, raw_segments):
         datasets[f"scenes/{scene}/pred"] = pred
