@@ -280,6 +280,8 @@ def test_learned_config_refuses_bad_values():
         LearnedConfig(rounds=0)
     with pytest.raises(ConfigError, match="group.learned.pool_scales"):
         LearnedConfig(pool_scales=[0.3, -1.0])
+    with pytest.raises(ConfigError, match="group.learned.colour_reference"):
+        LearnedConfig(colour_reference="room")
     with pytest.raises(ConfigError, match="group.method"):
         group_config.GroupConfig(method="spectral")
 

@@ -110,7 +110,9 @@ class LearnedConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config key group.learned.{name} must be true or false, got {getattr(self, name)!r}")
         if self.colour_reference not in ("scene", "absolute"):
-            raise ConfigError(f"config key group.learned.colour_reference must be 'scene' or 'absolute', got {self.colour_reference!r}")
+            raise ConfigError(
+                f"config key group.learned.colour_reference must be 'scene' or 'absolute', got {self.colour_reference!r}"
+            )
         if self.train_on not in ("superpoints", "segments"):
             raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
 

@@ -115,7 +115,8 @@ def group_dataset(
         units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
         for xyz, rgb, segments, point_part in scenes:
             compact, count = compact_segments(segments)
-            prepared = prepare_scene(xyz, rgb, compact, count, config, Path(spill_dir) if spill_dir else None, point_part)
+            spill_path = Path(spill_dir) if spill_dir else None
+            prepared = prepare_scene(xyz, rgb, compact, count, config, spill_path, point_part)
             units, scene_roles, prepared_voxels, scene_descriptors = prepared
             units_per_scene.append(units.astype(np.int32))
             counts.append(len(scene_roles))
