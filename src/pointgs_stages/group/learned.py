@@ -200,7 +200,7 @@ def scene_voxels(
     lab = features3d.segment_mean(voxel_of_point, features3d.rgb_to_lab(rgb).astype(np.float64), num_voxels) / 100.0
     if config.colour_reference == "scene" and num_voxels:
         # a scan's colours shift as a whole with its light and white balance: relative to its own median they compare
-        lab = lab - features3d.weighted_median(lab, np.bincount(voxel_of_point, minlength=num_voxels))
+        lab = lab - features3d.weighted_median(lab, voxel_points)
     if num_voxels >= 3:
         n_up = np.abs(features3d.local_pca(voxel_xyz, min(normal_k, num_voxels))[0][:, up_axis]).astype(np.float64)
     else:

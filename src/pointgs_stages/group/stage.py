@@ -112,10 +112,10 @@ def group_dataset(
     # the descriptors grouping keeps no voxels, so it needs no folder
     spill = tempfile.TemporaryDirectory(prefix="pointgs-group-") if config.method == "learned" else nullcontext()
     with spill as spill_dir:
+        spill_path = Path(spill_dir) if spill_dir else None
         units_per_scene, counts, roles, descriptors, sizes, voxels, groups = [], [], [], [], [], [], []
         for xyz, rgb, segments, point_part in scenes:
             compact, count = compact_segments(segments)
-            spill_path = Path(spill_dir) if spill_dir else None
             prepared = prepare_scene(xyz, rgb, compact, count, config, spill_path, point_part)
             units, scene_roles, prepared_voxels, scene_descriptors = prepared
             units_per_scene.append(units.astype(np.int32))
