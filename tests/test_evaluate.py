@@ -305,13 +305,20 @@ def test_unlabelled_dataset_scores_nothing_and_says_so_once(tmp_path, capsys):
         return value is None
 
     per_scene = json.loads((out / "per_scene.json").read_text())
+    spread = metrics.pop("scene_spread")
     assert not nulls(metrics) and not nulls(per_scene)
+    # the scene spread needs no labels: class 0 lies in scan_a, class 1 in scan_b, class 2 in both, class 3 nowhere
+    assert spread["classes_in_one_scene"] == 2 and spread["per_class"]["3"]["effective_scenes"] is None
+    assert spread["per_class"]["2"]["largest_scene"] == "scan_a"
     assert per_scene["scenes"]["scan_b"] == {"points": 3, "classes_predicted": 2,
                                              "points_per_class": {"0": 0, "1": 2, "2": 1, "3": 0},
                                              "unassigned_points": 0}  # fmt: skip
     assert (out / "confusion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = [line for line in capsys.readouterr().err.splitlines() if "pointgs.evaluate" in line]
-    assert len(lines) == 1 and "nothing to score" in lines[0] and "8 points" in lines[0]
+    scored = [line for line in lines if "nothing to score" in line]
+    assert len(scored) == 1 and "8 points" in scored[0]
+    others = [line for line in lines if line not in scored]
+    assert len(others) == 1 and "scene spread" in others[0]
 
 
 def test_labelled_dataset_with_an_unlabelled_scene_still_warns_about_it(tmp_path, capsys):

@@ -227,6 +227,8 @@ def test_metrics_table_fragmentation(tmp_path):
     def metrics(floor_completeness, floor_pieces):
         return {
             "labelled": True, "miou": 40.0, "oacc": 70.0, "macc": 50.0, "num_pred": 3, "num_points": 1200,
+            "scenes": ["a", "b"],
+            "scene_spread": {"effective_scenes": 1.94, "mean_effective_scenes": 1.21, "classes_in_one_scene": 2},
             "per_class_iou": {"floor": 32.0, "wall": 30.8, "chair": 5.0}, "per_class_acc": {},
             "fragmentation": {
                 "mean_completeness": 61.0, "mean_completeness_pooled": 48.0,
@@ -256,6 +258,10 @@ def test_metrics_table_fragmentation(tmp_path):
     assert tables["per_class"][3][5:] == ["–"] * 4
     page = table.read_text()
     assert "<h3>Fragmentation</h3>" in page and "floor segments for 90 %" in page
+    assert "<h3>Scene spread</h3>" in page
+    assert tables["scene_spread"][0] == ["method", "scenes", "effective scenes of the data",
+                                         "mean effective scenes per class", "classes in one scene"]  # fmt: skip
+    assert tables["scene_spread"][1] == ["PointGS", "2", "1.9", "1.2", "2"]
     # a dataset without the surface classes has no surface columns
     tables = metrics_table.build_tables(metrics(70.0, 2.5), metrics(1.0, 1.0), [], 1, ("ceiling",))
     assert tables["fragmentation"][0] == ["method", "mean completeness", "mean completeness pooled"]
@@ -272,7 +278,9 @@ def test_metrics_table_of_unlabelled_data(tmp_path):
     table, summary = tmp_path / "t.html", tmp_path / "s.tsv"
     tables = metrics_table.run(metrics_table.MetricsTableConfig(dataset="scan"), metrics=tmp_path / "m.json",
                                baseline=tmp_path / "b.json", fit=[], table=table, summary=summary)  # fmt: skip
-    assert set(tables) == {"summary", "fit"}
+    assert set(tables) == {"summary", "scene_spread", "fit"}
+    # files without a scene spread (before it was written) show dashes
+    assert tables["scene_spread"][1] == ["PointGS", "1", "–", "–", "–"]
     assert tables["summary"][1] == ["PointGS", "1", "1000", "2", "0: 60.0, 2: 40.0"]
     assert tables["summary"][2][:4] == ["geometric baseline", "1", "1000", "4"]
     page = table.read_text()

@@ -159,6 +159,9 @@ def test_evaluate_dataset_and_cli_write_fragmentation(tmp_path):
                                                    "segments_for_90": 2.5, "largest_segment_share": 43.33,
                                                    "points": 1500, "scenes": 2}  # fmt: skip
     assert fragmentation["per_class"]["sofa"]["completeness"] is None
+    # the scene spread reads the predictions only: classes 0, 2 and 3 lie in one scene, class 1 in both
+    spread = written["scene_spread"]
+    assert spread["classes_in_one_scene"] == 3 and spread["per_class"]["1"]["largest_scene_share"] == 68.75
     scenes = json.loads((out / "per_scene.json").read_text())["scenes"]
     assert scenes["B"]["fragmentation"]["per_class"]["chair"]["segments_for_90"] == 31
     assert scenes["B"]["fragmentation"]["per_class"]["wall"]["completeness"] is None

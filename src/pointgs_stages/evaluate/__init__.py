@@ -39,6 +39,12 @@ in the predicted class holding most of them (``completeness``) and how many per-
 :func:`fragmentation` for the averaging). A floor that lands in three classes has a low completeness even where the
 Hungarian match gives it a fair IoU; a floor in 25 segments shows why.
 
+Scene spread (``scene_spread``; needs no ground truth, so it is written for unlabelled data too): per predicted
+class, the scene holding most of its points and its share, and the effective number of scenes it spreads over (exp
+of the entropy of its points over the scenes); ``classes_in_one_scene`` counts those holding 90 % or more of their
+points in one scene (:mod:`~pointgs_stages.evaluate.scene_spread`). A grouping that names the rooms apart, each room
+with classes of its own, shows there even where nothing is labelled.
+
 Unlabelled data (no scene has a labelled point: a user's own ``format: ply`` scan without a label column, the
 ScanNet test split): nothing is scored. ``miou.json`` says ``"labelled": false`` and holds the predicted classes'
 sizes (:func:`unlabelled_summary`), no metric; the confusion PNG is a bar chart of those sizes. A labelled dataset's
@@ -57,6 +63,8 @@ Modules:
   variants).
 - :mod:`~pointgs_stages.evaluate.fragments`: the fragmentation diagnostics, :func:`fragment_counts` beside the
   obviously correct :func:`fragment_counts_reference` its tests compare it with, and :func:`fragmentation`.
+- :mod:`~pointgs_stages.evaluate.scene_spread`: :func:`scene_spread`, with :func:`class_scene_points` beside its
+  loop reference :func:`class_scene_points_reference`.
 - :mod:`~pointgs_stages.evaluate.stage`: :class:`EvaluateConfig`, reading ``gt.h5`` and ``classes.h5``, the
   unlabelled summary, the PNGs, the JSON files, ``run`` and ``main``.
 
@@ -83,6 +91,12 @@ from pointgs_stages.evaluate.metrics import (
     oracle_grouping,
     unassigned_per_class,
 )
+from pointgs_stages.evaluate.scene_spread import (
+    ONE_SCENE_PERCENT,
+    class_scene_points,
+    class_scene_points_reference,
+    scene_spread,
+)
 from pointgs_stages.evaluate.stage import (
     PROTOCOL,
     EvaluateConfig,
@@ -97,9 +111,9 @@ from pointgs_stages.evaluate.stage import (
 )
 
 __all__ = [
-    "COVER_PERCENT", "FRAGMENTATION_NOTE", "PROTOCOL", "EvaluateConfig", "compact_ids", "confusion_histogram",
-    "drop_class", "evaluate_dataset", "evaluate_labels", "fragment_counts", "fragment_counts_reference",
-    "fragmentation", "hungarian_match", "main", "matched_histogram", "metrics_from_histogram", "oracle_grouping",
-    "plot_class_sizes", "plot_confusion", "read_classes", "read_gt", "run", "unassigned_per_class",
-    "unlabelled_summary", "write_json",
+    "COVER_PERCENT", "FRAGMENTATION_NOTE", "ONE_SCENE_PERCENT", "PROTOCOL", "EvaluateConfig", "class_scene_points",
+    "class_scene_points_reference", "compact_ids", "confusion_histogram", "drop_class", "evaluate_dataset",
+    "evaluate_labels", "fragment_counts", "fragment_counts_reference", "fragmentation", "hungarian_match", "main",
+    "matched_histogram", "metrics_from_histogram", "oracle_grouping", "plot_class_sizes", "plot_confusion",
+    "read_classes", "read_gt", "run", "scene_spread", "unassigned_per_class", "unlabelled_summary", "write_json",
 ]  # fmt: skip

@@ -16,6 +16,7 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ArtifactError, ConfigError, InputError
 from pointgs_stages.evaluate.metrics import drop_class, evaluate_dataset, matched_histogram
+from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT, scene_spread
 from pointgs_stages.io import atomic_path, open_h5, read_h5
 
 log = logging.getLogger("pointgs.evaluate")
@@ -77,6 +78,16 @@ def unlabelled_summary(pred_by_scene: dict[str, np.ndarray], num_pred: int) -> t
         **everything,
     }
     return dataset, {"labelled": False, "scenes": {scene: sizes(pred_by_scene[scene]) for scene in scenes}}
+
+
+def log_scene_spread(spread: dict[str, Any], num_pred: int) -> None:
+    """One log line of :func:`pointgs_stages.evaluate.scene_spread.scene_spread`'s summary."""
+    if spread["mean_effective_scenes"] is None:
+        return
+    in_one = spread["classes_in_one_scene"]
+    log.info("scene spread (needs no ground truth): %s of %d classes hold >= %d %% of their points in one scene; "
+             "%.2f effective scenes per class, of the data's %.2f", "-" if in_one is None else in_one, num_pred,
+             ONE_SCENE_PERCENT, spread["mean_effective_scenes"], spread["effective_scenes"])  # fmt: skip
 
 
 def plot_class_sizes(path: Path, points_per_class: dict[str, int], title: str) -> None:
@@ -265,8 +276,11 @@ def run(
             raise InputError(
                 f"{classes}: scenes/{scene}/pred holds id {int(pred_by_scene[scene].max())} >= num_classes {num_pred}"
             )
+    spread_over_scenes = scene_spread(pred_by_scene, num_pred)
+    log_scene_spread(spread_over_scenes, num_pred)
     if not any(labelled.values()):
         result, per_scene_result = unlabelled_summary(pred_by_scene, num_pred)
+        result["scene_spread"] = spread_over_scenes
         result["config"] = config_to_dict(config)
         write_json(metrics, result)
         write_json(per_scene, per_scene_result)
@@ -298,6 +312,7 @@ def run(
     per_scene_result = {"labelled": True, **per_scene_result}
     result["protocol"] = PROTOCOL + (f" Class {config.clutter_class!r} ignored." if config.drop_clutter else "")
     result["scenes"] = sorted(gt_by_scene)
+    result["scene_spread"] = spread_over_scenes
     result["config"] = config_to_dict(config)
     write_json(metrics, result)
     write_json(per_scene, per_scene_result)

@@ -1,16 +1,19 @@
 """Stage ``metrics_table``: the report's summary of one dataset, as an HTML page and a TSV.
 
-Four tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent; as run
+Five tables: PointGS against the geometric baseline (mIoU, oAcc, mAcc, number of predicted classes, percent; as run
 beside evaluate's oracle grouping, each segment taking its majority true class, and the mean completeness); the
 fragmentation of the large surfaces (``surface_classes``, floor and wall by default: their IoU, completeness and the
 segments holding 90 % of them, from miou.json's ``fragmentation``); the IoU, accuracy and completeness of every
-class for both; and the fit quality of every scene part (held-out and training PSNR, Gaussians, fit time) read from
-``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no scene or part name, so both are taken from its path
-(``.../<scene>/<part>/fit.json``, the layout of docs/ARTIFACTS.md). Scenes whose Gaussians were trained elsewhere
+class for both; how the predicted classes of both spread over the scenes (miou.json's ``scene_spread``, which
+needs no ground truth, :mod:`pointgs_stages.evaluate.scene_spread`); and the fit quality of every scene part
+(held-out and training PSNR, Gaussians, fit time) read from ``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no
+scene or part name, so both are taken from its path (``.../<scene>/<part>/fit.json``, the layout of
+docs/ARTIFACTS.md). Scenes whose Gaussians were trained elsewhere
 have no fit.json; pass none for them.
 
 Unlabelled data (miou.json ``"labelled": false``, nothing was scored): the page says so and shows, per method, the
-scenes, the points and the predicted classes with their sizes; the TSV has those columns.
+scenes, the points and the predicted classes with their sizes, and the scene spread; the TSV has the first table's
+columns.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any
 
 from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import InputError
+from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT
 from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS
 from pointgs_stages.io import atomic_path
 
@@ -92,6 +96,15 @@ SURFACE_KEYS = (("completeness", "completeness"), ("segments_for_90", "segments 
                 ("largest_segment_share", "largest segment"))  # fmt: skip
 
 
+SCENE_SPREAD_TEXT = (
+    "<p>Needs no ground truth. effective scenes of a class: exp of the entropy of its points over the scenes (1 for a"
+    " class in one scene, n for one spread evenly over n); of the data: that of all its points, the most a class"
+    f" spread like the data reaches; classes in one scene: those holding {ONE_SCENE_PERCENT} % or more of their"
+    " points in one scene. A grouping that tells the rooms apart, not the things in them, has many; scans of one"
+    " room count as scenes of their own.</p>"
+)
+
+
 def is_labelled(metrics: dict) -> bool:
     """Whether a ``miou.json`` holds scores (``"labelled": false`` = unlabelled data; files before the key: true)."""
     return metrics.get("labelled", True) is not False
@@ -116,15 +129,17 @@ def build_tables(
         surface_classes: the classes of the fragmentation table (those of the dataset are shown).
 
     Returns:
-        ``{"summary": rows, "fragmentation": rows, "per_class": rows, "fit": rows}``; for unlabelled data (either
-        file says ``"labelled": false``) ``{"summary": rows, "fit": rows}`` with the predicted classes' sizes.
+        ``{"summary": rows, "fragmentation": rows, "per_class": rows, "scene_spread": rows, "fit": rows}``; for
+        unlabelled data (either file says ``"labelled": false``) ``{"summary": rows, "scene_spread": rows, "fit":
+        rows}`` with the predicted classes' sizes.
     """
     methods = (("PointGS", pointgs), ("geometric baseline", baseline))
     fit = [["scene", "part"] + [label for _, label in FIT_KEYS]]
     for scene, part, content in sorted(fits, key=lambda item: (item[0], item[1])):
         fit.append([scene, part] + [fmt(content.get(key), digits) for key, _ in FIT_KEYS])
+    spread_rows = scene_spread_rows(methods, digits)
     if not (is_labelled(pointgs) and is_labelled(baseline)):
-        return {"summary": unlabelled_summary(methods, digits), "fit": fit}
+        return {"summary": unlabelled_summary(methods, digits), "scene_spread": spread_rows, "fit": fit}
     # "as run" beside the oracle grouping (each segment takes its majority true class; evaluate's diagnostic), so
     # the page shows what the grouping loses against what the segments allow
     summary = [
@@ -160,7 +175,20 @@ def build_tables(
             fmt(baseline.get("per_class_acc", {}).get(name), digits),
         ] + [fmt(fragmentation_of(m, name).get(key), digits)
              for key in ("completeness", "segments_for_90") for m in (pointgs, baseline)])  # fmt: skip
-    return {"summary": summary, "fragmentation": fragmentation, "per_class": per_class, "fit": fit}
+    return {"summary": summary, "fragmentation": fragmentation, "per_class": per_class, "scene_spread": spread_rows,
+            "fit": fit}  # fmt: skip
+
+
+def scene_spread_rows(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
+    """Rows of the scene-spread table (miou.json's ``scene_spread``; "–" for files without it), header first."""
+    rows = [["method", "scenes", "effective scenes of the data", "mean effective scenes per class",
+             "classes in one scene"]]  # fmt: skip
+    for name, metrics in methods:
+        spread = metrics.get("scene_spread") or {}
+        figures = ("effective_scenes", "mean_effective_scenes", "classes_in_one_scene")
+        scenes = fmt(len(metrics.get("scenes") or []), digits)
+        rows.append([name, scenes] + [fmt(spread.get(key), digits) for key in figures])
+    return rows
 
 
 def unlabelled_summary(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
@@ -207,6 +235,7 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
             "<p>The data has no ground-truth labels: nothing to score (no mIoU, oAcc or mAcc). The table lists what "
             "each method predicted; the pictures show the classes in their own colours.</p>"
             f"<h3>Predicted classes</h3>{html_table(tables['summary'])}"
+            f"<h3>Scene spread</h3>{html_table(tables['scene_spread'])}{SCENE_SPREAD_TEXT}"
             f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
         )
     return (
@@ -223,6 +252,7 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
         " largest first, holding 90 % of the class's points in a scene (mean over scenes); largest segment: the share"
         " of the class's points in its largest segment. A surface whole in one class has completeness 100.</p>"
         f"<h3>Per class</h3>{html_table(tables['per_class'])}"
+        f"<h3>Scene spread</h3>{html_table(tables['scene_spread'])}{SCENE_SPREAD_TEXT}"
         f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
     )
 
