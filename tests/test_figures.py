@@ -228,7 +228,9 @@ def test_metrics_table_fragmentation(tmp_path):
         return {
             "labelled": True, "miou": 40.0, "oacc": 70.0, "macc": 50.0, "num_pred": 3, "num_points": 1200,
             "scenes": ["a", "b"],
-            "scene_spread": {"effective_scenes": 1.94, "mean_effective_scenes": 1.21, "classes_in_one_scene": 2},
+            "scene_spread": {"effective_scenes": 1.94, "mean_effective_scenes": 1.21, "classes_in_one_scene": 2,
+                             "ground_truth": {"effective_scenes": 1.94, "mean_effective_scenes": 1.8,
+                                              "classes_in_one_scene": 0}},
             "per_class_iou": {"floor": 32.0, "wall": 30.8, "chair": 5.0}, "per_class_acc": {},
             "fragmentation": {
                 "mean_completeness": 61.0, "mean_completeness_pooled": 48.0,
@@ -262,6 +264,7 @@ def test_metrics_table_fragmentation(tmp_path):
     assert tables["scene_spread"][0] == ["method", "scenes", "effective scenes of the data",
                                          "mean effective scenes per class", "classes in one scene"]  # fmt: skip
     assert tables["scene_spread"][1] == ["PointGS", "2", "1.9", "1.2", "2"]
+    assert tables["scene_spread"][3] == ["true classes", "2", "1.9", "1.8", "0"]
     # a dataset without the surface classes has no surface columns
     tables = metrics_table.build_tables(metrics(70.0, 2.5), metrics(1.0, 1.0), [], 1, ("ceiling",))
     assert tables["fragmentation"][0] == ["method", "mean completeness", "mean completeness pooled"]

@@ -162,6 +162,11 @@ def test_evaluate_dataset_and_cli_write_fragmentation(tmp_path):
     # the scene spread reads the predictions only: classes 0, 2 and 3 lie in one scene, class 1 in both
     spread = written["scene_spread"]
     assert spread["classes_in_one_scene"] == 3 and spread["per_class"]["1"]["largest_scene_share"] == 68.75
+    # beside the true classes' own: the floor in both scenes, the wall in A, the chair in B (ignored points left out)
+    assert spread["ground_truth"]["classes_in_one_scene"] == 2
+    scene_shares = (1200 / 1800, 600 / 1800)
+    expected = math.exp(-sum(p * math.log(p) for p in scene_shares))
+    assert spread["ground_truth"]["effective_scenes"] == pytest.approx(expected, abs=0.01)
     scenes = json.loads((out / "per_scene.json").read_text())["scenes"]
     assert scenes["B"]["fragmentation"]["per_class"]["chair"]["segments_for_90"] == 31
     assert scenes["B"]["fragmentation"]["per_class"]["wall"]["completeness"] is None

@@ -11,7 +11,9 @@ for one spread evenly over ``n``). The dataset's own effective number of scenes,
 most a class spread like the data reaches. ``classes_in_one_scene`` counts the classes holding at least
 :data:`ONE_SCENE_PERCENT` % of their points in one scene; with fewer than two scenes holding points it is not
 defined (null). Scans of one room count as scenes of their own: a class spread over three scans of one room and
-absent from every other room is not in one scene, so read it beside the scene names.
+absent from every other room is not in one scene, so read it beside the scene names. For labelled data the
+evaluate stage adds the true classes' own figures (``ground_truth``), which a grouping that names things, not rooms,
+comes near.
 """
 
 from __future__ import annotations
@@ -24,11 +26,15 @@ import numpy as np
 #: A class holding at least this share (percent) of its points in one scene counts as a class of that scene.
 ONE_SCENE_PERCENT = 90
 
+#: The dataset-level figures of :func:`scene_spread` (also given for the true classes of labelled data).
+SPREAD_KEYS = ("effective_scenes", "mean_effective_scenes", "classes_in_one_scene")
+
 SCENE_SPREAD_NOTE = (
     "per predicted class: points, largest_scene (the scene holding most of them) and largest_scene_share (percent), "
     "effective_scenes = exp(entropy of its points over the scenes); effective_scenes of the dataset: that of all "
     f"assigned points; classes_in_one_scene: classes with >= {ONE_SCENE_PERCENT} % of their points in one scene "
-    "(null with fewer than two scenes holding points); needs no ground truth"
+    "(null with fewer than two scenes holding points); needs no ground truth; ground_truth: the same figures of the "
+    "true classes, for labelled data"
 )
 
 

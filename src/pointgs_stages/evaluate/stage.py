@@ -16,7 +16,7 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ArtifactError, ConfigError, InputError
 from pointgs_stages.evaluate.metrics import drop_class, evaluate_dataset, matched_histogram
-from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT, scene_spread
+from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT, SPREAD_KEYS, scene_spread
 from pointgs_stages.io import atomic_path, open_h5, read_h5
 
 log = logging.getLogger("pointgs.evaluate")
@@ -312,7 +312,9 @@ def run(
     per_scene_result = {"labelled": True, **per_scene_result}
     result["protocol"] = PROTOCOL + (f" Class {config.clutter_class!r} ignored." if config.drop_clutter else "")
     result["scenes"] = sorted(gt_by_scene)
-    result["scene_spread"] = spread_over_scenes
+    # the true classes' own spread is what a grouping that names things, not rooms, would come near
+    truth = scene_spread(gt_by_scene, len(class_names))
+    result["scene_spread"] = {**spread_over_scenes, "ground_truth": {key: truth[key] for key in SPREAD_KEYS}}
     result["config"] = config_to_dict(config)
     write_json(metrics, result)
     write_json(per_scene, per_scene_result)

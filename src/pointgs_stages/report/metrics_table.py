@@ -28,7 +28,7 @@ from typing import Any
 
 from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import InputError
-from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT
+from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT, SPREAD_KEYS
 from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS
 from pointgs_stages.io import atomic_path
 
@@ -180,14 +180,17 @@ def build_tables(
 
 
 def scene_spread_rows(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
-    """Rows of the scene-spread table (miou.json's ``scene_spread``; "–" for files without it), header first."""
+    """Rows of the scene-spread table (miou.json's ``scene_spread``; "–" for files without it), header first; with
+    labelled data a last row of the true classes' own figures."""
     rows = [["method", "scenes", "effective scenes of the data", "mean effective scenes per class",
              "classes in one scene"]]  # fmt: skip
     for name, metrics in methods:
         spread = metrics.get("scene_spread") or {}
-        figures = ("effective_scenes", "mean_effective_scenes", "classes_in_one_scene")
         scenes = fmt(len(metrics.get("scenes") or []), digits)
-        rows.append([name, scenes] + [fmt(spread.get(key), digits) for key in figures])
+        rows.append([name, scenes] + [fmt(spread.get(key), digits) for key in SPREAD_KEYS])
+    truth = (methods[0][1].get("scene_spread") or {}).get("ground_truth")
+    if truth:
+        rows.append(["true classes", rows[1][1]] + [fmt(truth.get(key), digits) for key in SPREAD_KEYS])
     return rows
 
 
