@@ -8,8 +8,7 @@ class for both; how the predicted classes of both spread over the scenes (miou.j
 needs no ground truth, :mod:`pointgs_stages.evaluate.scene_spread`); and the fit quality of every scene part
 (held-out and training PSNR, Gaussians, fit time) read from ``results/{ds}/{sc}/{p}/fit.json``. A fit.json carries no
 scene or part name, so both are taken from its path (``.../<scene>/<part>/fit.json``, the layout of
-docs/ARTIFACTS.md). Scenes whose Gaussians were trained elsewhere
-have no fit.json; pass none for them.
+docs/ARTIFACTS.md). Scenes whose Gaussians were trained elsewhere have no fit.json; pass none for them.
 
 Unlabelled data (miou.json ``"labelled": false``, nothing was scored): the page says so and shows, per method, the
 scenes, the points and the predicted classes with their sizes, and the scene spread; the TSV has the first table's
@@ -101,7 +100,8 @@ SCENE_SPREAD_TEXT = (
     " class in one scene, n for one spread evenly over n); of the data: that of all its points, the most a class"
     f" spread like the data reaches; classes in one scene: those holding {ONE_SCENE_PERCENT} % or more of their"
     " points in one scene. A grouping that tells the rooms apart, not the things in them, has many; scans of one"
-    " room count as scenes of their own.</p>"
+    " room count as scenes of their own. The true classes' row (labelled data only) is what a grouping that names"
+    " things comes near.</p>"
 )
 
 
