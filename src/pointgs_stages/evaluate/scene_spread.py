@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from pointgs_stages.evaluate.fragments import _share
+
 #: A class holding at least this share (percent) of its points in one scene counts as a class of that scene.
 ONE_SCENE_PERCENT = 90
 
@@ -97,8 +99,7 @@ def scene_spread(pred_by_scene: dict[str, np.ndarray], num_pred: int) -> dict[st
     held = points > 0
     effective = effective_number(counts)
     largest = counts.argmax(axis=1) if scenes else np.zeros(num_pred, np.int64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        largest_share = np.where(held, 100.0 * counts.max(axis=1, initial=0) / np.maximum(points, 1), math.nan)
+    largest_share = _share(counts.max(axis=1, initial=0), points)
     scenes_with_points = int((counts.sum(axis=0) > 0).sum())
     per_class = {
         str(k): {
