@@ -23,8 +23,8 @@ properties:
   scannet_sample_root:
     type: string
     default: ../shared/data/scannet_sample
-    description: the three real ScanNet v2 scans shipped beside the project (scans/ and scenes.txt), referenced by
-      config/datasets/scannet_sample.yaml as {scannet_sample_root}
+    description: the four real ScanNet v2 scans of two rooms shipped beside the project (scans/ and scenes.txt),
+      referenced by config/datasets/scannet_sample.yaml as {scannet_sample_root}
   datasets:
     type: object
     default: {}
