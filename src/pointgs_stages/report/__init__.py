@@ -7,4 +7,7 @@ truth) and write pictures and tables. They may import any stage; no stage import
 - :mod:`~pointgs_stages.report.metrics_table`: the metrics page (as run beside the oracle grouping).
 - :mod:`~pointgs_stages.report.mask_diagnostics`: purity of the 2D masks against the projected ground truth.
 - :mod:`~pointgs_stages.report.sweep`: sweep tables (mean ± std over repeats) and their plots.
+- :mod:`~pointgs_stages.report.regroup`: a finished run's cached segments grouped again in one process (the group
+  stage and the baseline over several seeds, with setting overrides or on some of its scenes) and scored as
+  ``evaluate`` scores them, beside the oracle: grouping settings compared without the DAG's files.
 """
