@@ -60,6 +60,19 @@ def test_regroup_refuses_what_the_run_does_not_hold(tiny_run, tmp_path, capsys):
     assert "--group must be a JSON object" in capsys.readouterr().err
 
 
+def test_regroup_refuses_unlabelled_scenes(tiny_run, monkeypatch):
+    """A run of unlabelled scans has nothing to score: one error, before any grouping."""
+    real_read_gt = regroup.read_gt
+
+    def unlabelled(path):
+        scene, labels, names = real_read_gt(path)
+        return scene, labels * 0 - 1, names
+
+    monkeypatch.setattr(regroup, "read_gt", unlabelled)
+    with pytest.raises(InputError, match="has a labelled point"):
+        regroup.regroup(tiny_run / "results" / "tiny", [0])
+
+
 def test_select_scenes_keeps_the_runs_order():
     listed = ["scene_b", "scene_a", "scene_c"]
     assert regroup.select_scenes(listed, None) == listed

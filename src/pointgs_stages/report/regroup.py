@@ -137,6 +137,8 @@ def regroup(
     metrics_file = run_dir / "miou.json"
     evaluate_params = json.loads(metrics_file.read_text()).get("config", {}) if metrics_file.is_file() else {}
     gt_by_scene, class_names = ground_truth(files, config_from_dict(EvaluateConfig, evaluate_params, "evaluate"))
+    if not any((labels >= 0).any() for labels in gt_by_scene.values()):
+        raise InputError(f"{run_dir}: no scene of {chosen} has a labelled point (unlabelled gt.h5): nothing to score")
     unknown = sorted(set(per_class) - set(class_names))
     if unknown:
         raise InputError(f"--classes: no class {unknown[0]!r} among {class_names}")
