@@ -32,6 +32,7 @@ def test_regroup_gives_the_runs_figures_again(tiny_run):
     table = regroup.format_table(result, ["floor", "wall"])
     assert table.splitlines()[0].split() == ["method", "seed", "miou", "oacc", "macc", "floor", "wall"]
     assert [line.split()[0] for line in table.splitlines()[1:]] == ["pointgs"] * 2 + ["baseline"] * 2 + ["oracle"]
+    assert "nan" not in table  # one seed: the mean row gives the mean alone
 
 
 def test_regroup_overrides_reach_the_grouping(tiny_run):

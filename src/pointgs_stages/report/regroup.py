@@ -185,7 +185,8 @@ def format_table(result: dict[str, Any], per_class: Sequence[str]) -> str:
         for row in result[method]["rows"]:
             lines.append(f"{method:<9} {row['seed']:>4}  " + "".join(f"{row[k]:>16.2f}" for k in keys))
         spreads = (result[method]["summary"][key] for key in keys)
-        cells = "".join(f"{f'{mean:.2f} ± {std:.2f}':>16}" for mean, std in spreads)
+        # one seed has no spread: its mean alone
+        cells = "".join(f"{f'{mean:.2f}' + ('' if math.isnan(std) else f' ± {std:.2f}'):>16}" for mean, std in spreads)
         lines.append(f"{method:<9} {'mean':>4}  " + cells)
     lines.append(f"{'oracle':<9} {'':>4}  " + "".join(f"{result['oracle'][k]:>16.2f}" for k in keys))
     return "\n".join(lines)
