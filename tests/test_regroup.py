@@ -63,13 +63,15 @@ def test_regroup_refuses_what_the_run_does_not_hold(tiny_run, tmp_path, capsys):
 
 def test_regroup_refuses_unlabelled_scenes(tiny_run, monkeypatch):
     """A run of unlabelled scans has nothing to score: one error, before any grouping."""
-    real_read_gt = regroup.read_gt
+    from pointgs_stages.evaluate import stage as evaluate_stage
+
+    real_read_gt = evaluate_stage.read_gt
 
     def unlabelled(path):
         scene, labels, names = real_read_gt(path)
         return scene, labels * 0 - 1, names
 
-    monkeypatch.setattr(regroup, "read_gt", unlabelled)
+    monkeypatch.setattr(evaluate_stage, "read_gt", unlabelled)
     with pytest.raises(InputError, match="has a labelled point"):
         regroup.regroup(tiny_run / "results" / "tiny", [0])
 

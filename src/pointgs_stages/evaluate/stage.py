@@ -182,6 +182,43 @@ def read_gt(path: Path) -> tuple[str, np.ndarray, list[str]]:
     return str(attrs["scene"]), labels, [str(n) for n in names]
 
 
+def read_ground_truth(gt: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[str], dict[str, Path]]:
+    """Reads every ``gt.h5``: ``(scene -> labels [N_s], class_names, scene -> its file)``; a scene given twice or
+    class names that differ from the first file's are refused, naming the file."""
+    gt_by_scene: dict[str, np.ndarray] = {}
+    class_names: list[str] | None = None
+    source: dict[str, Path] = {}
+    for path in gt:
+        scene, labels, names = read_gt(path)
+        if scene in gt_by_scene:
+            raise InputError(f"{path}: scene {scene!r} given twice (also in {source[scene]})")
+        if class_names is None:
+            class_names = names
+        elif names != class_names:
+            raise InputError(f"{path}: class_names {names} differ from those of {gt[0]}: {class_names}")
+        gt_by_scene[scene], source[scene] = labels, path
+    assert class_names is not None
+    return gt_by_scene, class_names, source
+
+
+def drop_clutter(
+    gt_by_scene: dict[str, np.ndarray], class_names: list[str], config: EvaluateConfig
+) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The labels and class names as scored: with ``config.drop_clutter``, class ``config.clutter_class`` turned
+    into the ignore label in every scene (:func:`drop_class`); otherwise as given."""
+    if not config.drop_clutter:
+        return gt_by_scene, class_names
+    if config.clutter_class not in class_names:
+        raise ConfigError(
+            f"config key evaluate.drop_clutter: no class {config.clutter_class!r} among {class_names} "
+            "(set evaluate.clutter_class)"
+        )
+    dropped, names_kept = {}, class_names
+    for scene, labels in gt_by_scene.items():
+        dropped[scene], names_kept = drop_class(labels, class_names, config.clutter_class)
+    return dropped, names_kept
+
+
 def read_classes(path: Path, scenes: Sequence[str]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], int]:
     """Reads ``pred`` and ``segments`` of the named scenes from a ``classes.h5`` (stage group or baseline).
 
@@ -247,19 +284,7 @@ def run(
     start = time.perf_counter()
     if not gt:
         raise InputError("no --gt file given")
-    gt_by_scene: dict[str, np.ndarray] = {}
-    class_names: list[str] | None = None
-    source: dict[str, Path] = {}
-    for path in gt:
-        scene, labels, names = read_gt(path)
-        if scene in gt_by_scene:
-            raise InputError(f"{path}: scene {scene!r} given twice (also in {source[scene]})")
-        if class_names is None:
-            class_names = names
-        elif names != class_names:
-            raise InputError(f"{path}: class_names {names} differ from those of {gt[0]}: {class_names}")
-        gt_by_scene[scene], source[scene] = labels, path
-    assert class_names is not None
+    gt_by_scene, class_names, source = read_ground_truth(gt)
     labelled = {scene: bool((labels >= 0).any()) for scene, labels in gt_by_scene.items()}
     if any(labelled.values()):
         for scene in sorted(s for s, has in labelled.items() if not has):
@@ -292,16 +317,7 @@ def run(
             result["classes_predicted"], num_pred, metrics, time.perf_counter() - start,
         )  # fmt: skip
         return result
-    if config.drop_clutter:
-        if config.clutter_class not in class_names:
-            raise ConfigError(
-                f"config key evaluate.drop_clutter: no class {config.clutter_class!r} among {class_names} "
-                "(set evaluate.clutter_class)"
-            )
-        names_kept = class_names
-        for scene in gt_by_scene:
-            gt_by_scene[scene], names_kept = drop_class(gt_by_scene[scene], class_names, config.clutter_class)
-        class_names = names_kept
+    gt_by_scene, class_names = drop_clutter(gt_by_scene, class_names, config)
     have_segments = len(segments_by_scene) == len(gt_by_scene)
     if segments_by_scene and not have_segments:
         log.warning("%s: some scenes lack 'segments'; the per-scene segment match is skipped", classes)

@@ -31,8 +31,8 @@ import numpy as np
 
 from pointgs_stages.cli import config_from_dict, set_threads
 from pointgs_stages.errors import ConfigError, InputError, PointGSError
-from pointgs_stages.evaluate.metrics import drop_class, evaluate_dataset, oracle_grouping
-from pointgs_stages.evaluate.stage import EvaluateConfig, read_gt
+from pointgs_stages.evaluate.metrics import evaluate_dataset, oracle_grouping
+from pointgs_stages.evaluate.stage import EvaluateConfig, drop_clutter, read_ground_truth
 from pointgs_stages.io import read_h5
 from pointgs_stages.io.points import read_points
 from pointgs_stages.workflow.variants import deep_merge
@@ -59,7 +59,8 @@ def select_scenes(listed: Sequence[str], wanted: Sequence[str] | None) -> list[s
     unknown = sorted(set(wanted) - set(listed))
     if unknown:
         raise InputError(f"--scenes: the run holds no scene {unknown[0]!r}; it holds {list(listed)}")
-    return [scene for scene in listed if scene in set(wanted)]
+    wanted = set(wanted)
+    return [scene for scene in listed if scene in wanted]
 
 
 def scene_files(run_dir: Path, scenes: Sequence[str]) -> dict[str, dict[str, Path]]:
@@ -72,25 +73,6 @@ def scene_files(run_dir: Path, scenes: Sequence[str]) -> dict[str, dict[str, Pat
                 raise InputError(f"{path}: no such file (regrouping needs the run's transfer and ingest outputs)")
         files[scene] = paths
     return files
-
-
-def ground_truth(
-    files: dict[str, dict[str, Path]], evaluate: EvaluateConfig
-) -> tuple[dict[str, np.ndarray], list[str]]:
-    """Every scene's labels and the class names, with ``evaluate.drop_clutter`` applied as the evaluate stage does."""
-    gt_by_scene, class_names = {}, None
-    for scene, paths in files.items():
-        _, labels, names = read_gt(paths["gt"])
-        if class_names is not None and names != class_names:
-            raise InputError(f"{paths['gt']}: class_names {names} differ from the first scene's {class_names}")
-        gt_by_scene[scene], class_names = labels, names
-    assert class_names is not None
-    if evaluate.drop_clutter:
-        kept = class_names
-        for scene in gt_by_scene:
-            gt_by_scene[scene], kept = drop_class(gt_by_scene[scene], class_names, evaluate.clutter_class)
-        class_names = kept
-    return gt_by_scene, class_names
 
 
 def score(gt_by_scene: dict[str, np.ndarray], pred_by_scene: dict[str, np.ndarray], class_names: list[str],
@@ -136,7 +118,12 @@ def regroup(
     files = scene_files(run_dir, chosen)
     metrics_file = run_dir / "miou.json"
     evaluate_params = json.loads(metrics_file.read_text()).get("config", {}) if metrics_file.is_file() else {}
-    gt_by_scene, class_names = ground_truth(files, config_from_dict(EvaluateConfig, evaluate_params, "evaluate"))
+    gt_by_file, class_names, _ = read_ground_truth([files[scene]["gt"] for scene in chosen])
+    # keyed by the run's scene folders in the run's order, as the predictions and segments below are
+    gt_by_scene = dict(zip(chosen, gt_by_file.values()))
+    gt_by_scene, class_names = drop_clutter(
+        gt_by_scene, class_names, config_from_dict(EvaluateConfig, evaluate_params, "evaluate")
+    )
     if not any((labels >= 0).any() for labels in gt_by_scene.values()):
         raise InputError(f"{run_dir}: no scene of {chosen} has a labelled point (unlabelled gt.h5): nothing to score")
     unknown = sorted(set(per_class) - set(class_names))
@@ -144,11 +131,14 @@ def regroup(
         raise InputError(f"--classes: no class {unknown[0]!r} among {class_names}")
     group_params = deep_merge(group_params, group_overrides)
     methods: dict[str, Any] = {"pointgs": {"rows": []}}
+    points = [files[scene]["points"] for scene in chosen]
+    labels = [files[scene]["point_labels"] for scene in chosen]
+    raw_segments: list[np.ndarray] = []  # the PointGS segments, as read_scenes reads them (kept once, for the oracle)
     for seed in seeds:
         config = config_from_dict(GroupConfig, {**group_params, "seed": seed}, "group")
-        points = [files[s]["points"] for s in chosen]
-        labels = [files[s]["point_labels"] for s in chosen]
-        preds = group_dataset(read_scenes(points, labels, [], [], warn_without_parts=False), config)[0]
+        read_segments: list[np.ndarray] = []
+        preds = group_dataset(read_scenes(points, labels, [], read_segments, warn_without_parts=False), config)[0]
+        raw_segments = raw_segments or read_segments
         row = score(gt_by_scene, dict(zip(chosen, preds)), class_names, config.num_classes, per_class)
         methods["pointgs"]["rows"].append({"seed": seed, **row})
     if baseline:
@@ -156,18 +146,14 @@ def regroup(
         methods["baseline"] = {"rows": []}
         for seed in seeds:
             config = config_from_dict(BaselineConfig, {**baseline_params, "seed": seed}, "baseline")
-            results = segment_dataset((read_points(files[s]["points"])[1:] for s in chosen), config)[0]
+            results = segment_dataset((read_points(path)[1:] for path in points), config)[0]
             preds = {scene: pred for scene, (pred, _) in zip(chosen, results)}
             row = score(gt_by_scene, preds, class_names, config.num_classes, per_class)
             methods["baseline"]["rows"].append({"seed": seed, **row})
     keys = [*METRICS, *per_class]
     for method in methods.values():
         method["summary"] = summary(method["rows"], keys)
-    segments = {
-        scene: read_h5(files[scene]["point_labels"], "transfer", ["segments"])[0]["segments"].reshape(-1)
-        for scene in chosen
-    }
-    oracle = oracle_grouping(gt_by_scene, segments, class_names)
+    oracle = oracle_grouping(gt_by_scene, dict(zip(chosen, raw_segments)), class_names)
     return {
         "scenes": chosen,
         "oracle": {**{key: oracle[key] for key in METRICS}, **{n: oracle["per_class_iou"][n] for n in per_class}},
