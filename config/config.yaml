@@ -6,6 +6,9 @@
 
 # The dataset that `snakemake` with no target runs (PointGS + the geometric baseline).
 default_dataset: demo
+# portable: every job computes on x86-64-v3 (AVX2 + FMA) whatever the CPU, so the same commit gives the same bits on
+# any x86-64 machine; native: each library uses the host's widest instructions (docs/WORKFLOW.md, Reproducibility).
+numerics: portable
 datasets_dir: config/datasets
 # Roots referenced by the dataset files as "{s3dis_root}", "{scannet_root}" and "{scannet_sample_root}".
 s3dis_root: data/s3dis/Stanford3dDataset_v1.2_Aligned_Version

@@ -19,7 +19,7 @@ PACKAGE_DIR = Path(provenance.__file__).resolve().parent
 #: from itself and from stages before it, never from a later one.
 STAGE_ORDER = list(stages.STAGE_ORDER)
 #: Below every stage: they import no stage.
-LOWER_LAYERS = {"errors", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "workflow"}
+LOWER_LAYERS = {"errors", "numerics", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "workflow"}
 #: Above every stage: they may import any stage; no stage or lower layer imports them.
 UPPER_LAYERS = {"report", "ablation"}
 MAX_LINES = 700

@@ -20,3 +20,9 @@ __version__ = "0.1.0"
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # numba keeps its default (OpenMP) threading layer: with the passive policy its launches are cheap, and a
 # 100-iteration fit on 2 idle cores ran at 11.4 it/s with it against 7.1 it/s with the workqueue layer.
+
+# Portable numerics (pointgs_stages.numerics): every numeric library reads its instruction-set switch when it loads,
+# so the mode is applied here, before any stage module imports numpy, numba or torch.
+from pointgs_stages import numerics as _numerics  # noqa: E402
+
+_numerics.apply()

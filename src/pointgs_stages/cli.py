@@ -26,6 +26,7 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Sequence, TypeVar
 
+from pointgs_stages import numerics
 from pointgs_stages.errors import ConfigError, PointGSError
 
 C = TypeVar("C")
@@ -222,6 +223,7 @@ def run_stage(
     set_threads(args.threads)
     start = time.perf_counter()
     try:
+        log_numerics()
         try:
             raw = json.loads(args.config)
         except json.JSONDecodeError as exc:
@@ -246,6 +248,24 @@ def run_stage(
         return 2
     log.info(DONE_LINE, stage, time.perf_counter() - start, process_cpu_s(), peak_rss_mb())
     return 0
+
+
+def log_numerics() -> None:
+    """Logs the numerics mode this process computes in, and why where it is not the one asked for.
+
+    Raises:
+        ConfigError: for an unknown ``POINTGS_NUMERICS`` (the workflow's ``numerics`` key).
+    """
+    try:
+        state = numerics.require()
+    except numerics.NumericsError as exc:
+        raise ConfigError(str(exc)) from exc
+    log.info("numerics: %s", state.describe())
+    if state.reason:
+        log.warning("numerics: portable asked, running native: %s", state.reason)
+    if state.late:
+        log.warning("numerics: %s loaded before pointgs_stages; this process keeps the host's dispatch for them",
+                    ", ".join(state.late))
 
 
 #: The last line of a stage's log when it succeeded; :func:`logged_usage` reads it back.

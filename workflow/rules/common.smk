@@ -17,7 +17,17 @@ from pathlib import Path
 
 import h5py
 import yaml
+from snakemake.logging import logger
 from snakemake.utils import validate
+
+# The numerics mode goes into the environment before anything imports the package (its __init__ applies it) and
+# into every job's command (PY below), so each job pins its numeric libraries whatever the executor passes on.
+os.environ["POINTGS_NUMERICS"] = str(config.get("numerics", "portable"))
+from pointgs_stages import numerics
+
+NUMERICS = numerics.check_mode(config.get("numerics", "portable"))
+if numerics.STATE.reason:
+    logger.warning(f"numerics: portable asked, running native: {numerics.STATE.reason}")
 
 from pointgs_stages.datasets.scene import CLASS_SETS
 from pointgs_stages.provenance import module_hash
@@ -217,7 +227,7 @@ def bench_path(rule, per_part=False):
 
 
 # The interpreter running Snakemake runs the stages too: no reliance on which `python` comes first on PATH.
-PY = f"{shlex.quote(sys.executable)} -m pointgs_stages"
+PY = f"POINTGS_NUMERICS={NUMERICS} {shlex.quote(sys.executable)} -m pointgs_stages"
 
 # Threads of every per-part and per-scene job (project, fit, render, segment, distill, cluster, align, transfer):
 # one, so that `-j2` runs two parts side by side and no job's serial phase leaves a core idle (a cold demo run kept

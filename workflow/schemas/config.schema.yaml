@@ -8,6 +8,17 @@ properties:
     type: string
     default: demo
     description: dataset run by `snakemake` with no target
+  numerics:
+    type: string
+    enum: [portable, native]
+    default: portable
+    description: >-
+      instruction set of every numeric library in every job. `portable` pins numba, torch (ATen, MKL, oneDNN),
+      OpenBLAS, numpy and OpenCV to x86-64-v3 (AVX2 + FMA), so the same commit and config give the same bits on
+      any x86-64 machine that has it; `native` lets each library use the host's widest instructions (AVX-512 where
+      present), whose results differ from machine to machine in the last bits and, through the grouping, in the
+      labels. On a CPU without x86-64-v3 (or not x86-64) portable falls back to native with a warning. See
+      docs/WORKFLOW.md, Reproducibility.
   datasets_dir:
     type: string
     default: config/datasets

@@ -13,6 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pointgs_stages import numerics
 from pointgs_stages.cli import config_to_dict, run_stage
 from pointgs_stages.errors import ArtifactError, ConfigError, InputError
 from pointgs_stages.evaluate.metrics import drop_class, evaluate_dataset, matched_histogram
@@ -307,6 +308,7 @@ def run(
         result, per_scene_result = unlabelled_summary(pred_by_scene, num_pred)
         result["scene_spread"] = spread_over_scenes
         result["config"] = config_to_dict(config)
+        result["numerics"] = numerics.STATE.describe()
         write_json(metrics, result)
         write_json(per_scene, per_scene_result)
         plot_class_sizes(confusion, result["points_per_class"], f"{len(gt_by_scene)} scene(s), {result['points']} "
@@ -332,6 +334,7 @@ def run(
     truth = scene_spread(gt_by_scene, len(class_names))
     result["scene_spread"] = {**spread_over_scenes, "ground_truth": {key: truth[key] for key in SPREAD_KEYS}}
     result["config"] = config_to_dict(config)
+    result["numerics"] = numerics.STATE.describe()
     write_json(metrics, result)
     write_json(per_scene, per_scene_result)
     title = (

@@ -24,6 +24,7 @@ from typing import Any, Iterator, Mapping
 import h5py
 import numpy as np
 
+from pointgs_stages import numerics
 from pointgs_stages.errors import ArtifactError
 
 #: Current schema version of each stage's artifact. Bump a stage's entry when its layout changes.
@@ -123,6 +124,7 @@ def write_h5(
             f.attrs["stage"] = stage
             f.attrs["schema_version"] = SCHEMA_VERSIONS[stage]
             f.attrs["params"] = json.dumps(dict(params or {}), sort_keys=True, default=str)
+            f.attrs["numerics"] = numerics.STATE.describe()
             for key, value in (attrs or {}).items():
                 f.attrs[key] = _to_attr(value)
             for name, value in datasets.items():

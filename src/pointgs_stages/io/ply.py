@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pointgs_stages import numerics
 from pointgs_stages.errors import InputError
 from pointgs_stages.io.h5 import atomic_path
 
@@ -162,7 +163,8 @@ def write_ply(path: str | os.PathLike, vertices: np.ndarray, comments: list[str]
     """
     dtype = vertices.dtype
     header = ["ply", "format binary_little_endian 1.0"]
-    header += [f"comment {c}" for c in comments or []]
+    # which numerics computed the values (pointgs_stages.numerics); no host detail, so portable files stay equal
+    header += [f"comment {c}" for c in [*(comments or []), f"pointgs numerics {numerics.STATE.describe()}"]]
     header.append(f"element vertex {len(vertices)}")
     little = []
     for name in dtype.names:
