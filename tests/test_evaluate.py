@@ -136,6 +136,23 @@ def test_per_scene_variants():
     assert metrics["per_scene_matched"]["segments"]["oacc"] == pytest.approx(87.5)
     assert metrics["per_scene_matched"]["segments"]["miou"] == pytest.approx((75.0 + 100.0) / 2)
     assert per_scene["mean"]["num_scenes"] == 2
+    # strict per scene: the dataset's one match (ties: identity) fits scene A and names scene B the wrong way round
+    strict = {scene: per_scene["scenes"][scene]["pred_strict"]["oacc"] for scene in "AB"}
+    assert sorted(strict.values()) == pytest.approx([0.0, 100.0])
+    assert metrics["per_scene_miou"]["A"]["matched"] == metrics["per_scene_miou"]["B"]["matched"] == pytest.approx(100.0)
+    assert {metrics["per_scene_miou"][scene]["strict"] for scene in "AB"} == {0.0, 100.0}
+
+
+def test_per_scene_table_names_each_room():
+    from pointgs_stages.report.metrics_table import per_scene_rows
+
+    pointgs = {"per_scene_miou": {"r1": {"strict": 10.0, "matched": 40.0}, "r2": {"strict": 30.0, "matched": 35.0}}}
+    baseline = {"per_scene_miou": {"r1": {"strict": 5.0, "matched": 20.0}}}
+    rows = per_scene_rows((("PointGS", pointgs), ("baseline", baseline)), 1)
+    assert rows[0] == ["scene", "PointGS strict", "PointGS matched per scene", "baseline strict",
+                       "baseline matched per scene"]  # fmt: skip
+    assert rows[1] == ["r1", "10.0", "40.0", "5.0", "20.0"]
+    assert rows[2][:3] == ["r2", "30.0", "35.0"] and len(rows) == 3
 
 
 def test_oracle_grouping_hand_example():

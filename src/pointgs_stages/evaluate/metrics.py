@@ -263,18 +263,23 @@ def evaluate_dataset(
 
     Returns:
         ``(metrics, per_scene, hist, mapping)``: the dataset-level dict of :func:`metrics_from_histogram` with an
-        added ``per_scene_matched`` summary, ``fragmentation`` (:func:`~pointgs_stages.evaluate.fragments.fragmentation`) and, with segments,
-        ``oracle_grouping`` (:func:`oracle_grouping`); the per-scene dict (``scenes`` -> {``pred``, ``segments``}
-        metrics and ``fragmentation``, ``mean`` -> averages); the dataset histogram [C, K] and its matching [K].
+        added ``per_scene_matched`` summary, ``per_scene_miou`` (scene -> its ``strict`` mIoU under the dataset's
+        match and its ``matched`` mIoU under its own), ``fragmentation`` (:func:`~pointgs_stages.evaluate.fragments.fragmentation`) and, with segments,
+        ``oracle_grouping`` (:func:`oracle_grouping`); the per-scene dict (``scenes`` -> {``pred`` (the scene's
+        own match), ``pred_strict`` (the dataset's match), ``segments``} metrics and ``fragmentation``, ``mean`` ->
+        averages); the dataset histogram [C, K] and its matching [K].
     """
     num_classes = len(class_names)
     hist = np.zeros((num_classes, num_pred), np.int64)
     unassigned = np.zeros(num_classes, np.int64)
     scenes: dict[str, Any] = {}
+    scene_counts: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for scene, gt in gt_by_scene.items():
         pred = pred_by_scene[scene]
-        hist += confusion_histogram(gt, pred, num_classes, num_pred)
-        unassigned += unassigned_per_class(gt, pred, num_classes)
+        scene_hist = confusion_histogram(gt, pred, num_classes, num_pred)
+        scene_counts[scene] = (scene_hist, unassigned_per_class(gt, pred, num_classes))
+        hist += scene_counts[scene][0]
+        unassigned += scene_counts[scene][1]
         entry = {"pred": evaluate_labels(gt, pred, class_names, num_pred)}
         if segments_by_scene is not None:
             segments, num_segments = compact_ids(segments_by_scene[scene])
@@ -282,8 +287,16 @@ def evaluate_dataset(
         scenes[scene] = entry
     mapping = hungarian_match(hist)
     metrics = metrics_from_histogram(hist, class_names, mapping, unassigned)
+    # strict per scene: the dataset's one match applied to the scene's points, what the dataset figure is made of;
+    # beside the scene's own match ("pred"), it names the room whose classes the others' names do not fit
+    for scene, (scene_hist, scene_unassigned) in scene_counts.items():
+        scenes[scene]["pred_strict"] = metrics_from_histogram(scene_hist, class_names, mapping, scene_unassigned)
+    metrics["per_scene_miou"] = {
+        scene: {"strict": entry["pred_strict"]["miou"], "matched": entry["pred"]["miou"]}
+        for scene, entry in scenes.items()
+    }
     mean: dict[str, Any] = {"num_scenes": len(scenes)}
-    for variant in ("segments", "pred"):
+    for variant in ("segments", "pred", "pred_strict"):
         rows = [entry[variant] for entry in scenes.values() if variant in entry]
         if not rows:
             continue

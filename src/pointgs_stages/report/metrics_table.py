@@ -129,7 +129,8 @@ def build_tables(
         surface_classes: the classes of the fragmentation table (those of the dataset are shown).
 
     Returns:
-        ``{"summary": rows, "fragmentation": rows, "per_class": rows, "scene_spread": rows, "fit": rows}``; for
+        ``{"summary": rows, "fragmentation": rows, "per_class": rows, "per_scene": rows, "scene_spread": rows,
+        "fit": rows}``; for
         unlabelled data (either file says ``"labelled": false``) ``{"summary": rows, "scene_spread": rows, "fit":
         rows}`` with the predicted classes' sizes.
     """
@@ -175,8 +176,22 @@ def build_tables(
             fmt(baseline.get("per_class_acc", {}).get(name), digits),
         ] + [fmt(fragmentation_of(m, name).get(key), digits)
              for key in ("completeness", "segments_for_90") for m in (pointgs, baseline)])  # fmt: skip
-    return {"summary": summary, "fragmentation": fragmentation, "per_class": per_class, "scene_spread": spread_rows,
-            "fit": fit}  # fmt: skip
+    return {"summary": summary, "fragmentation": fragmentation, "per_class": per_class,
+            "per_scene": per_scene_rows(methods, digits), "scene_spread": spread_rows, "fit": fit}  # fmt: skip
+
+
+def per_scene_rows(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
+    """One row per scene: each method's strict mIoU (the dataset's match) and matched mIoU (the scene's own)."""
+    header = ["scene"] + [f"{name} {kind}" for name, _ in methods for kind in ("strict", "matched per scene")]
+    scenes = sorted({scene for _, metrics in methods for scene in metrics.get("per_scene_miou") or {}})
+    rows = [header]
+    for scene in scenes:
+        row = [scene]
+        for _, metrics in methods:
+            values = (metrics.get("per_scene_miou") or {}).get(scene) or {}
+            row += [fmt(values.get("strict"), digits), fmt(values.get("matched"), digits)]
+        rows.append(row)
+    return rows
 
 
 def scene_spread_rows(methods: tuple[tuple[str, dict], ...], digits: int) -> list[list[str]]:
@@ -255,6 +270,10 @@ def render_html(tables: dict, dataset: str, protocol: str) -> str:
         " largest first, holding 90 % of the class's points in a scene (mean over scenes); largest segment: the share"
         " of the class's points in its largest segment. A surface whole in one class has completeness 100.</p>"
         f"<h3>Per class</h3>{html_table(tables['per_class'])}"
+        f"<h3>Per scene</h3>{html_table(tables['per_scene'])}"
+        "<p>strict: the scene's points under the dataset's one match (what the dataset's figure is made of); matched"
+        " per scene: under the scene's own Hungarian match, what its classes are worth inside the room. A room with"
+        " a high matched and a low strict figure has classes of its own that the other rooms' names do not fit.</p>"
         f"<h3>Scene spread</h3>{html_table(tables['scene_spread'])}{SCENE_SPREAD_TEXT}"
         f"<h3>3D-GS fit per part</h3>{fit}</body></html>"
     )
