@@ -318,3 +318,29 @@ def test_workflow_report_of_tiny(tiny_run):
     run_snakemake(tiny_run, "--report", str(tiny_run / "report.html"), "results/tiny/figures.done")
     page = (tiny_run / "report.html").read_text()
     assert "Segmented clouds" in page and "Segmented point cloud of scene" in page
+
+
+def test_long_title_fits_a_two_column_sheet(tmp_path):
+    """An unlabelled scan's sheet has two columns: its title, longer than the sheet at the usual size, is shrunk to
+    fit, so no glyph touches the sheet's edges and the title's band still holds text."""
+    config = figures.FiguresConfig()
+    panels = np.full((2, 2, config.panel_height, config.panel_width, 3), 255, np.uint8)
+    title = "PointGS: scene scene0000_00_vh_clean_2 (81,369 points, 20 predicted classes; no labels, not scored)"
+    out = tmp_path / "sheet.png"
+    figures.draw_sheet(out, panels, [], title, config, figures.COLUMNS_UNLABELLED)
+    band = read_png(out)[: figures.TITLE_PX]
+    dark = (band < 128).any(axis=-1)
+    columns = np.nonzero(dark.any(axis=0))[0]
+    assert columns.size > 100, "the title is missing"
+    assert columns.min() >= figures.GAP_PX and columns.max() < band.shape[1] - figures.GAP_PX, (columns.min(),
+                                                                                                 columns.max())
+    # a short title keeps its size
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7.58, 6.0), dpi=100)
+    text = fig.text(0.5, 0.5, "short", fontsize=figures.TITLE_PT)
+    assert figures.fit_text_width(fig, text, 700) == figures.TITLE_PT
+    plt.close(fig)

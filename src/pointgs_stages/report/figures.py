@@ -57,6 +57,7 @@ BACKGROUND = np.array([255, 255, 255], dtype=np.uint8)
 
 # Layout of the sheet in pixels (panels are placed 1:1, so the PNG size follows from the config).
 TITLE_PX = 34
+TITLE_PT = 11  # the title's font size, smaller where the sheet is too narrow for it
 COLUMN_HEADER_PX = 22
 ROW_HEADER_PX = 26
 GAP_PX = 4
@@ -404,6 +405,30 @@ def panel_origin(config: FiguresConfig, row: int, column: int) -> tuple[int, int
     return x, y
 
 
+def fit_text_width(fig, text, max_px: float, min_pt: float = 5.0) -> float:
+    """Shrinks a figure text's font until it spans at most ``max_px`` pixels (a two-column sheet is narrower than a
+    long title at its size).
+
+    Args:
+        fig: the matplotlib figure holding ``text``.
+        text: the figure text (its size is changed in place).
+        max_px: the widest it may be, in pixels.
+        min_pt: the smallest font size it may take, in points.
+
+    Returns:
+        The font size in points.
+    """
+    renderer = fig.canvas.get_renderer()
+    size = text.get_fontsize()
+    for _ in range(4):  # the width is not exactly linear in the size (hinting): a few rounds settle it
+        extent = text.get_window_extent(renderer).width
+        if extent <= max_px or size <= min_pt:
+            break
+        size = max(min_pt, size * max_px / extent * 0.98)
+        text.set_fontsize(size)
+    return size
+
+
 def draw_sheet(
     path: Path, panels: np.ndarray, legend: list[tuple[str, np.ndarray]], title: str, config: FiguresConfig,
     columns: tuple[str, ...] = COLUMNS,
@@ -436,7 +461,9 @@ def draw_sheet(
     def box(x, y, w, h):  # pixel box (top-left origin) -> figure fraction rectangle
         return [x / width, 1.0 - (y + h) / height, w / width, h / height]
 
-    fig.text(0.5, 1.0 - (TITLE_PX / 2) / height, title, ha="center", va="center", fontsize=11, weight="bold")
+    heading = fig.text(0.5, 1.0 - (TITLE_PX / 2) / height, title, ha="center", va="center", fontsize=TITLE_PT,
+                       weight="bold")  # fmt: skip
+    fit_text_width(fig, heading, width - 2 * GAP_PX)
     for column, name in enumerate(columns):
         x, y = panel_origin(config, 0, column)
         fig.text((x + config.panel_width / 2) / width, 1.0 - (y - GAP_PX - COLUMN_HEADER_PX / 2) / height, name,
