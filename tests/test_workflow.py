@@ -32,6 +32,7 @@ STAGE_CONFIGS = {
     "evaluate": ("evaluate", "EvaluateConfig"),
     "baseline": ("baseline", "BaselineConfig"),
     "figures": ("report.figures", "FiguresConfig"),
+    "viewer": ("report.viewer", "ViewerConfig"),
 }
 
 
@@ -48,10 +49,11 @@ def _schema():
 
 
 def test_every_stage_section_has_its_dataclass_here():
-    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.workflow.stages) and figures."""
+    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.workflow.stages), figures and the
+    viewer."""
     from pointgs_stages.workflow.stages import VARIANT_STAGES
 
-    assert set(STAGE_CONFIGS) == set(VARIANT_STAGES) | {"figures"}
+    assert set(STAGE_CONFIGS) == set(VARIANT_STAGES) | {"figures", "viewer"}
 
 
 @pytest.mark.parametrize("section", sorted(STAGE_CONFIGS))

@@ -260,7 +260,7 @@ MEM_MB = {
     "synthesize": 2000, "ingest": 4000, "partition": 4000, "project": 2000, "fit": 2000, "render": 2000,
     "segment": 1000, "mask_diagnostics": 4000, "distill": 2500, "cluster": 1000, "align": 2000, "transfer": 4000,
     "group": 8000, "baseline": 8000, "evaluate": 4000, "evaluate_baseline": 4000, "figures_scene": 4000,
-    "metrics_table": 1000, "figures": 500, "sweep": 1000, "seed_spread": 500, "ablation": 1000,
+    "metrics_table": 1000, "viewer": 4000, "figures": 500, "sweep": 1000, "seed_spread": 500, "ablation": 1000,
     "segment_views": 1000, "project_labels": 4000, "group_projection": 8000, "evaluate_projection": 4000,
 }  # fmt: skip
 

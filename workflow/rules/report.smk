@@ -1,6 +1,8 @@
 # Figures and tables for `snakemake --report`: pictures of the segmented clouds (PointGS and the baseline next to
-# ground truth), a metrics page per dataset, and a target that gathers every report item of a dataset:
+# ground truth), a metrics page per dataset, the 3D viewer page per dataset, and a target that gathers every report
+# item of a dataset:
 #   snakemake -j2 results/demo/figures.done
+#   snakemake -j2 results/demo/viewer.done          # results/demo/viewer/index.html alone
 #   snakemake --report report.html results/demo/figures.done
 
 
@@ -92,12 +94,56 @@ rule metrics_table:
         " --table {output.table} --summary {output.summary} --config {params.cfg:q} --log {log}"
 
 
+def viewer_inputs(w):
+    """Every scene's points and labels, both methods' classes and scores, and the lockfile of the page's three.js."""
+    return {
+        "points": [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
+        "gt": gt_files(w),
+        "classes": f"{stage_dir(w.ds, 'group')}/classes.h5",
+        "metrics": f"results/{w.ds}/miou.json",
+        "baseline_classes": f"{stage_dir(w.ds, 'baseline')}/baseline/classes.h5",
+        "baseline_metrics": f"results/{w.ds}/baseline/miou.json",
+        "three_lock": str(WORKFLOW_ROOT / "envs" / "viewer" / "package-lock.json"),
+    }
+
+
+rule viewer:
+    input:
+        unpack(viewer_inputs),
+    output:
+        page=report(
+            "results/{ds}/viewer/index.html",
+            category="3D viewer",
+            subcategory="{ds}",
+            caption="../report/viewer.rst",
+            labels={"dataset": "{ds}", "method": "PointGS and baseline", "figure": "3D viewer"},
+        ),
+        done=touch("results/{ds}/viewer.done"),
+    params:
+        cfg=lambda w: json.dumps({**config.get("viewer", {}), "dataset": w.ds}, sort_keys=True),
+        code=code("report.viewer"),
+    log:
+        "logs/{ds}/viewer.log",
+    benchmark:
+        "benchmarks/{ds}/viewer.tsv"
+    threads: 1
+    resources:
+        mem_mb=memory_mb("viewer"),
+        runtime=10,
+    shell:
+        "{PY}.report.viewer --points {input.points} --gt {input.gt} --classes {input.classes}"
+        " --metrics {input.metrics} --baseline-classes {input.baseline_classes}"
+        " --baseline-metrics {input.baseline_metrics} --page {output.page} --config {params.cfg:q} --log {log}"
+
+
 def report_items(w):
-    """Every report item of dataset `ds`: figures, tables, confusion matrices and the per-part contact sheets."""
+    """Every report item of dataset `ds`: figures, tables, confusion matrices, the 3D viewer and the per-part
+    contact sheets."""
     items = [
         f"results/{w.ds}/metrics.html",
         f"results/{w.ds}/confusion.png",
         f"results/{w.ds}/baseline/confusion.png",
+        f"results/{w.ds}/viewer.done",
     ]
     for sc in scenes(w.ds):
         items += [f"results/{w.ds}/figures/{method}/{sc}.png" for method in FIGURE_METHODS]

@@ -1291,5 +1291,38 @@ properties:
         type: integer
         default: 100
         description: resolution of the text (the panels are drawn 1:1 whatever the dpi).
+  viewer:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: The 3D viewer page of a dataset, results/{ds}/viewer/index.html (pointgs_stages.report.viewer).
+    properties:
+      dataset:
+        type: string
+        default: ""
+        description: the dataset's name in the page's title (the workflow sets it).
+      max_points:
+        type: integer
+        default: 200000
+        description: most points drawn of one scene; a larger scene is drawn with a random subsample of this many,
+          and the page says so (scores count every point).
+      max_page_points:
+        type: integer
+        default: 2000000
+        description: most points of the whole page (each scene gets at most this over the number of scenes), which
+          keeps a page under ~50 MB (~20 bytes a point).
+      seed:
+        type: integer
+        default: 0
+        description: seed of the random subsample.
+      point_size:
+        type: number
+        default: 2.0
+        description: the points' size on screen when the page opens, CSS pixels (a slider changes it).
+      cut_height_fraction:
+        type: number
+        default: 0.8
+        description: points higher than this fraction of a scene's robust height range (1st to 99th percentile) are
+          hidden when the page opens, the ceiling, as in the pictures; a slider changes it, and 1 hides nothing.
 required:
 - default_dataset

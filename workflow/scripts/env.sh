@@ -26,6 +26,21 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! "$venv/bin/python" -c "impo
     "$venv/bin/python" -c "import open3d, torch, pointgs_stages" >/dev/null
     echo "$want" > "$stamp"
 fi
+# three.js for the viewer page (pointgs_stages.report.viewer): npm ci of workflow/envs/viewer/package-lock.json
+# (integrity-checked) into the environment, again whenever that lockfile changes. Without npm only the viewer
+# target fails, naming what is missing; everything else runs.
+assets="$venv/share/pointgs-viewer"
+if ! cmp -s workflow/envs/viewer/package-lock.json "$assets/package-lock.json" 2>/dev/null; then
+    if command -v npm >/dev/null 2>&1; then
+        mkdir -p "$assets" && cp workflow/envs/viewer/package.json "$assets/" \
+            && cp workflow/envs/viewer/package-lock.json "$assets/package-lock.json.new" \
+            && mv "$assets/package-lock.json.new" "$assets/package-lock.json" \
+            && (cd "$assets" && npm ci --ignore-scripts --no-audit --no-fund --loglevel=error >/dev/null) \
+            || { rm -f "$assets/package-lock.json"; echo "env.sh: npm ci of the viewer's three.js failed" >&2; }
+    else
+        echo "env.sh: npm not found: results/<ds>/viewer.done needs it for three.js (apt-get install npm)" >&2
+    fi
+fi
 # Every stage job is a new Python process importing 20-40 of the package's modules. pip byte-compiles what it
 # installs, but not an editable install, and where PYTHONDONTWRITEBYTECODE is set (our CI image sets it) Python
 # never writes the .pyc itself: each job would compile those sources again (~0.2 s of a fit job's start). compileall
