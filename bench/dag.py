@@ -19,6 +19,8 @@ wall time taken from the earliest job start to the latest job end of its benchma
     .venv/bin/python bench/dag.py --dataset demo --summarise . --wall 1540
     .venv/bin/python bench/dag.py --dataset scannet_sample --config ... --against main --pairs 2
 
+With ``--modes portable native`` it compares the working tree's two numerics modes the same way (below).
+
 With ``--against REV`` it compares the working tree's code with git revision REV side by side, the way a speed
 claim on this machine has to be made: REV is checked out in a temporary worktree, each code first runs the tiny
 dataset once (numba compiles a fresh checkout's kernels into its own cache), then the cold runs alternate, REV and
@@ -266,20 +268,28 @@ def run_result(jobs: dict[str, list[dict[str, float]]], wall: float, cores: int,
 
 
 def compare_codes(args: argparse.Namespace) -> int:
-    """``--against``: warm both checkouts' kernel caches on the tiny dataset, run the dataset cold in ABBA order and
-    print every run's table and the side-by-side comparison."""
-    codes = (checkout(args.against), REPO)
-    labels = (args.against, "working tree")
+    """``--against`` or ``--modes``: warm both variants' kernel caches on the tiny dataset, run the dataset cold in
+    ABBA order and print every run's table and the side-by-side comparison.
+
+    ``--against REV``: the revision's code against the working tree's. ``--modes A B``: the working tree in numerics
+    mode A against B (``--config numerics=...``; each mode compiles numba for its own target, hence its own warming).
+    """
+    if args.modes:
+        codes, labels = (REPO, REPO), tuple(args.modes)
+        configs = tuple([*args.config, f"numerics={mode}"] for mode in args.modes)
+    else:
+        codes, labels = (checkout(args.against), REPO), (args.against, "working tree")
+        configs = (args.config, args.config)
     root = args.workdir or Path(tempfile.mkdtemp(prefix=f"dag_{args.dataset}_ab_"))
     names = ("against", "tree")
-    for code, label, name in zip(codes, labels, names):
+    for code, label, name, config in zip(codes, labels, names, configs):
         progress(args, f"warming {label}'s kernel caches on the tiny dataset ...")
-        run_cold("tiny", args.cores, root / f"warm_{name}", [], code)
+        run_cold("tiny", args.cores, root / f"warm_{name}", [c for c in config if c.startswith("numerics=")], code)
     runs = []
     for number, code in enumerate(run_order(args.pairs)):
         workdir = root / f"run{number}_{names[code]}"
         progress(args, f"cold run {number + 1} ({labels[code]}) of {args.dataset} in {workdir} ...")
-        wall, cpu = run_cold(args.dataset, args.cores, workdir, args.config, codes[code])
+        wall, cpu = run_cold(args.dataset, args.cores, workdir, configs[code], codes[code])
         benchmarks = job_benchmarks(workdir, args.dataset)
         jobs = jobs_by_rule(benchmarks)
         points = input_points(workdir, args.dataset)
@@ -304,8 +314,12 @@ def main() -> int:
     parser.add_argument("--wall", type=float, help="with --summarise: the run's wall seconds")
     parser.add_argument("--against", metavar="REV", help="compare the working tree with this git revision (ABBA)")
     parser.add_argument("--pairs", type=int, default=2, help="with --against: pairs of runs (orders alternate)")
+    parser.add_argument("--modes", nargs=2, metavar=("A", "B"), choices=("portable", "native"),
+                        help="compare the working tree in numerics mode A against B, ABBA (e.g. portable native)")
     args = parser.parse_args()
-    if args.against:
+    if args.against and args.modes:
+        sys.exit("--against and --modes compare different things: give one")
+    if args.against or args.modes:
         if args.pairs < 1:
             sys.exit("--pairs must be >= 1")
         return compare_codes(args)

@@ -82,3 +82,33 @@ def test_select_scenes_keeps_the_runs_order():
     assert regroup.select_scenes(listed, ["scene_c", "scene_b"]) == ["scene_b", "scene_c"]
     with pytest.raises(InputError, match="no scene 'scene_d'"):
         regroup.select_scenes(listed, ["scene_a", "scene_d"])
+
+
+def test_rooms_curve_regroups_nested_subsets_in_the_given_order(tiny_run, monkeypatch, capsys):
+    """Each subset is regrouped on its own: the curve's row for a subset is regroup() on those scenes."""
+    run_dir = tiny_run / "results" / "tiny"
+    (scene,) = json.loads((run_dir / "miou.json").read_text())["scenes"]
+    calls = []
+
+    def fake_regroup(run_dir_, seeds, scenes, overrides, baseline, per_class):
+        calls.append(list(scenes))
+        summary = {key: (float(len(scenes)), 0.5) for key in regroup.METRICS}
+        return {"scenes": sorted(scenes), "oracle": {key: 50.0 for key in regroup.METRICS},
+                "pointgs": {"rows": [], "summary": summary}}  # fmt: skip
+
+    # the run holds one scene: pretend it holds three, in the run's order c, a, b
+    monkeypatch.setattr(regroup, "run_parameters", lambda path, stage: ({}, ["c", "a", "b"]))
+    monkeypatch.setattr(regroup, "regroup", fake_regroup)
+    curve = regroup.rooms_curve(run_dir, [3, 1, 2], [0], scenes=["b", "c", "a"])
+    assert calls == [["b"], ["b", "c"], ["b", "c", "a"]]
+    assert [row["size"] for row in curve] == [1, 2, 3] and curve[1]["scenes"] == ["b", "c"]
+    table = regroup.format_curve(curve, [])
+    assert table.splitlines()[1].split()[:4] == ["1", "1.00", "±", "0.50"]
+    with pytest.raises(InputError, match="subset size 4 outside 1..3"):
+        regroup.rooms_curve(run_dir, [4], [0])
+    with pytest.raises(InputError, match="names a scene twice"):
+        regroup.rooms_curve(run_dir, [1], [0], scenes=["a", "a"])
+    monkeypatch.undo()
+    assert regroup.main([str(run_dir), "--seeds", "0", "--curve", "1", "--scenes", scene]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:2] == ["rooms", "pointgs"] and lines[1].split()[0] == "1"

@@ -15,6 +15,10 @@ is printed once::
 
     python -m pointgs_stages.report.regroup results/scannet_sample --seeds 0 1 2 --baseline \\
         --scenes scene0000_00 scene0451_01 --group '{"learned": {"input_weight": 0.5}}' --classes floor wall
+
+With ``--curve 2 4 6 8 10`` it gives the rooms curve: the same on nested subsets of the scenes (the first 2, 4, ...
+in the order of ``--scenes``, or the run's), one row per subset, so that a grouping whose figure falls as rooms are
+added shows it (docs/RESULTS.md, "Ten rooms").
 """
 
 from __future__ import annotations
@@ -161,6 +165,51 @@ def regroup(
     }
 
 
+def rooms_curve(
+    run_dir: Path, sizes: Sequence[int], seeds: Sequence[int], scenes: Sequence[str] | None = None,
+    group_overrides: dict | None = None, baseline: bool = False, per_class: Sequence[str] = (),
+) -> list[dict[str, Any]]:  # fmt: skip
+    """:func:`regroup` on nested subsets: the first ``n`` scenes for each ``n`` of ``sizes``.
+
+    The order is ``scenes`` as given (the run's own order when None), so each subset holds the one before it: a
+    grouping whose classes hold as rooms are added keeps its figure from one subset to the next.
+
+    Returns:
+        One :func:`regroup` result per size, with ``size``.
+    """
+    _, listed = run_parameters(run_dir / "classes.h5", "group")
+    order = list(scenes) if scenes else list(listed)
+    select_scenes(listed, order)  # refuses an unknown scene by name
+    if len(set(order)) != len(order):
+        raise InputError(f"--scenes names a scene twice: {order}")
+    bad = [n for n in sizes if not 1 <= n <= len(order)]
+    if bad:
+        raise InputError(f"--curve: subset size {bad[0]} outside 1..{len(order)} (the scenes in the curve's order)")
+    results = []
+    for size in sorted(set(sizes)):
+        result = regroup(run_dir, seeds, order[:size], group_overrides, baseline, per_class)
+        result["scenes"] = order[:size]  # the curve's order, not the run's
+        results.append({"size": size, **result})
+    return results
+
+
+def format_curve(results: Sequence[dict[str, Any]], per_class: Sequence[str]) -> str:
+    """One row per subset: its size, each method's mean ± std of every figure, and the oracle."""
+    keys = [*METRICS, *per_class]
+    methods = [method for method in ("pointgs", "baseline") if method in results[0]]
+    header = "rooms  " + "".join(f"{f'{m} {k}':>20}" for m in methods for k in keys)
+    lines = [header + "".join(f"{f'oracle {k}':>16}" for k in keys)]
+    for result in results:
+        cells = []
+        for method in methods:
+            for key in keys:
+                mean, std = result[method]["summary"][key]
+                cells.append(f"{f'{mean:.2f}' + ('' if math.isnan(std) else f' ± {std:.2f}'):>20}")
+        oracle = "".join(f"{result['oracle'][k]:>16.2f}" for k in keys)
+        lines.append(f"{result['size']:>5}  " + "".join(cells) + oracle)
+    return "\n".join(lines)
+
+
 def format_table(result: dict[str, Any], per_class: Sequence[str]) -> str:
     """The rows, each method's mean ± std and the oracle as a plain-text table."""
     keys = [*METRICS, *per_class]
@@ -185,7 +234,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("run_dir", type=Path, help="a finished run's dataset folder, e.g. results/scannet_sample")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="group (and baseline) seeds")
-    parser.add_argument("--scenes", nargs="+", help="group these of the run's scenes only")
+    parser.add_argument("--scenes", nargs="+", help="group these of the run's scenes only (with --curve: in this order)")
+    parser.add_argument("--curve", type=int, nargs="+", metavar="N",
+                        help="the rooms curve: group the first N scenes for each N (nested subsets)")
     parser.add_argument("--group", default="{}", help="JSON of group parameters over the run's own")
     parser.add_argument("--baseline", action="store_true", help="regroup the geometric baseline beside it")
     parser.add_argument("--classes", nargs="*", default=[], help="classes whose IoU to print")
@@ -200,6 +251,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not isinstance(overrides, dict):
             raise ConfigError(f"--group must be a JSON object of group parameters, got {args.group!r}")
         set_threads(args.threads)
+        if args.curve:
+            curve = rooms_curve(args.run_dir, args.curve, args.seeds, args.scenes, overrides, args.baseline,
+                                args.classes)  # fmt: skip
+            print(json.dumps(curve, indent=1) if args.json else format_curve(curve, args.classes))
+            return 0
         result = regroup(args.run_dir, args.seeds, args.scenes, overrides, args.baseline, args.classes)
     except PointGSError as exc:
         print(f"error: {exc}", file=sys.stderr)
