@@ -3,11 +3,12 @@ takes until the first scene is drawn.
 
 Per page (``results/<ds>/viewer/index.html`` of each ``--dataset``, or ``--page`` files), each of ``--repeats``
 runs in a fresh Chromium (no cache): the page's size, its scenes and the points it draws, then, from the start of
-the page's load (the page's own clock, ``performance.now()``): three.js loaded (the ``viewer-start`` mark), the
-document parsed (DOMContentLoaded) and the first scene on screen (``viewer.firstDrawMs``, two frames after its first
-draw), and the time to switch to another layer and draw it; medians over the repeats. Headless Chromium has no GPU
-and draws WebGL with SwiftShader on the CPU, so the times are those of a machine without a graphics card, and they
-grow with the machine's load (the table gives the load average).
+the page's load (the page's own clock, ``performance.now()``): three.js loaded (the ``viewer-start`` mark),
+DOMContentLoaded (after the page's module, so after the first scene's draw call) and the first scene on screen
+(``viewer.firstDrawMs``, two frames after its first draw), and the time to switch to another layer and draw it;
+medians over the repeats. Headless Chromium has no GPU and draws WebGL with SwiftShader on the CPU, so the times
+are those of a machine without a graphics card, and they grow with the machine's load (the table gives the load
+average).
 
 Usage: ``.venv/bin/python bench/viewer.py --dataset demo --dataset scannet_sample [--repeats 3] [--screenshots DIR]``
 """
@@ -27,9 +28,9 @@ from pointgs_stages.report.browser import Browser, find_chromium  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 COLUMNS = [
-    Column("page", "page", "<38"), Column("mb", "MB", ">6.1f"), Column("scenes", "scenes", ">6"),
+    Column("page", "page", "<42"), Column("mb", "MB", ">6.1f"), Column("scenes", "scenes", ">6"),
     Column("points", "points drawn", ">12,"), Column("three_ms", "three.js ms", ">11.0f"),
-    Column("parsed_ms", "parsed ms", ">9.0f"), Column("first_draw_ms", "first draw ms", ">13.0f"),
+    Column("parsed_ms", "DOMContentLoaded ms", ">19.0f"), Column("first_draw_ms", "first draw ms", ">13.0f"),
     Column("switch_ms", "layer switch ms", ">15.0f"),
 ]  # fmt: skip
 
