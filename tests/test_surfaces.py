@@ -183,7 +183,7 @@ def test_whole_surfaces_without_structural_planes_keep_the_segments():
     "key, value",
     [("enabled", 1), ("vertical", "no"), ("boundaries", ["floor", "roof"]), ("boundaries", "floor"), ("boundary_leak", 1.0),
      ("boundary_margin", 0), ("boundary_cell", -1), ("min_area", 0), ("max_angle_deg", 90), ("max_offset", -1), ("max_thickness", 0),
-     ("colour_sigmas", -0.1), ("colour_slack", -1), ("min_voxels", 2), ("min_voxels", 3.5)],
+     ("colour_sigmas", -0.1), ("colour_slack", -1), ("min_voxels", 2), ("min_voxels", 3.5), ("floor_layer", 1)],
 )  # fmt: skip
 def test_bad_surface_parameters_name_their_key(key, value):
     with pytest.raises(ConfigError, match=f"group.surfaces.{key}"):
@@ -235,3 +235,51 @@ def test_room_planes_without_vertical_keep_only_horizontal_planes():
     planes = _planes(normals=[up, side], centroids=[[1, 1, 0], [0, 1, 1]], voxels=[800, 800], lab=[[60, 0, 0]] * 2)
     assert surfaces.room_planes(planes, 0.05, SurfaceParams()).tolist() == [0, -1]
     assert surfaces.room_planes(planes, 0.05, SurfaceParams(vertical=True)).tolist() == [0, 1]
+
+
+def _sparse_floor_room(seed: int = 0):
+    """A sparse scan: a 4 x 3 m floor at z = 0 with one point per 5 cm cell or fewer, a 1 x 1 m table top at 0.7 m,
+    a wall up to 2.5 m and a few stray points 0.3 m below the floor (a reflection). Returns (xyz, truth) with truth
+    0 floor, 1 table, 2 wall, 3 stray."""
+    rng = np.random.default_rng(seed)
+    floor = np.column_stack([rng.uniform(0, 4, 3000), rng.uniform(0, 3, 3000), rng.normal(0, 0.01, 3000)])
+    table = np.column_stack([rng.uniform(1, 2, 400), rng.uniform(1, 2, 400), 0.7 + rng.normal(0, 0.005, 400)])
+    wall = np.column_stack([rng.uniform(0, 4, 2000), np.full(2000, 3.0), rng.uniform(0, 2.5, 2000)])
+    stray = np.column_stack([rng.uniform(0, 1, 30), rng.uniform(0, 1, 30), np.full(30, -0.3)])
+    xyz = np.concatenate([floor, table, wall, stray])
+    truth = np.repeat([0, 1, 2, 3], [len(floor), len(table), len(wall), len(stray)])
+    return xyz, truth
+
+
+def test_floor_layer_is_the_lowest_large_horizontal_layer_at_any_density():
+    for keep in (1.0, 0.3):  # the same room at a third of the density
+        xyz, truth = _sparse_floor_room()
+        rows = np.random.default_rng(1).random(len(xyz)) < keep
+        xyz, truth = xyz[rows], truth[rows]
+        # one voxel per point: a sparse scan's voxels hold one or two points
+        on_floor = surfaces.floor_layer(xyz, np.ones(len(xyz)), 0.05, SurfaceParams())
+        assert on_floor[truth == 0].mean() > 0.99
+        assert not on_floor[truth == 1].any() and not on_floor[truth == 3].any()
+        assert on_floor[truth == 2].mean() < 0.05  # the wall's foot only
+    # no layer covers min_area: no floor
+    assert not surfaces.floor_layer(xyz[truth == 1], np.ones(int((truth == 1).sum())), 0.05, SurfaceParams()).any()
+    assert surfaces.floor_layer(np.zeros((0, 3)), np.zeros(0), 0.05, SurfaceParams()).shape == (0,)
+
+
+def test_the_floor_is_one_unit_whatever_its_colour():
+    """A 4 x 3 m floor, brown with a 1 x 1 m white end: the white end is too small for a plane of its own and too
+    far in colour to join the brown one; floor_layer makes it floor."""
+    step = 0.025
+    a, b = np.meshgrid(np.arange(0, 4, step), np.arange(0, 3, step), indexing="ij")
+    xyz = np.column_stack([a.ravel(), b.ravel(), np.zeros(a.size)])
+    white = (xyz[:, 0] > 3) & (xyz[:, 1] > 2)
+    rgb = np.where(white[:, None], [235, 240, 238], [166, 108, 57]).astype(np.uint8)
+    segments = white.astype(np.int64)
+    geometry = scene_superpoints(xyz, rgb, SuperpointParams())
+    floor = surfaces.BOUNDARY_ROLES.index("floor")
+    for layer, white_is_floor in ((False, False), (True, True)):
+        units, roles = surfaces.whole_surfaces(segments, 2, geometry, 0.05, SurfaceParams(floor_layer=layer))
+        floor_units = np.flatnonzero(roles == floor)
+        assert len(floor_units) == 1
+        assert np.isin(units[~white], floor_units).mean() > 0.99
+        assert (np.isin(units[white], floor_units).mean() > 0.95) == white_is_floor

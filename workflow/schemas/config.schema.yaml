@@ -944,6 +944,7 @@ properties:
           boundary_margin: 0.1
           boundary_leak: 0.05
           boundary_cell: 0.25
+          floor_layer: false
         properties:
           enabled:
             type: boolean
@@ -1006,6 +1007,12 @@ properties:
             type: number
             exclusiveMinimum: 0
             description: grid cell edge (metres) over a plane's own area that decides what lies beyond it.
+          floor_layer:
+            type: boolean
+            description: >-
+              the floor is one surface by where it lies: voxels within max_offset of the largest floor plane's
+              height join it whatever their colour, and where no flat superpoint found a floor (sparse scans) the
+              scan's lowest horizontal layer covering min_area is the floor.
       learned: &learned_grouping
         type: object
         additionalProperties: false

@@ -86,6 +86,11 @@ class SurfaceParams:
             noise) with the plane still bounding the room.
         boundary_cell: edge (metres) of the grid over a plane's own area that decides what lies beyond it: only
             what lies behind the plane itself counts, not behind its infinite extension.
+        floor_layer: the floor is one surface by where it lies, whatever its colour or the scan's density: the
+            voxels within ``max_offset`` of the largest floor plane's height that no plane took (a second material,
+            which the planes' colour test cut off) join it, and where no structural plane bounds the room from
+            below (in a sparse scan a 5 cm voxel holds one or two points, and the floor's superpoints are neither
+            flat nor horizontal enough) the scan's lowest horizontal layer is the floor (:func:`floor_layer`).
     """
 
     enabled: bool = True
@@ -101,9 +106,10 @@ class SurfaceParams:
     boundary_margin: float = 0.1
     boundary_leak: float = 0.05
     boundary_cell: float = 0.25
+    floor_layer: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("enabled", "vertical"):
+        for name in ("enabled", "vertical", "floor_layer"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config key group.surfaces.{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.boundaries, list) or any(role not in BOUNDARY_ROLES for role in self.boundaries):
@@ -403,6 +409,53 @@ def boundary_roles(
     return roles
 
 
+def floor_layer(
+    voxel_xyz: np.ndarray, voxel_points: np.ndarray, voxel_size: float, params: SurfaceParams, up_axis: int = 2,
+    search: float = 0.5,
+) -> np.ndarray:
+    """The voxels of the scan's lowest horizontal layer that covers ``min_area``: the floor, found by where it lies.
+
+    Levels are tried every ``voxel_size`` from a little below the scan's low end (its 1st height percentile, by
+    points, less ``2 * max_offset``: a few stray points below the floor, a reflection, do not set it) up to ``search``
+    metres above it; a level's layer is every voxel within ``max_offset`` of it, its area the number of distinct
+    horizontal cells of ``voxel_size`` those voxels occupy (square metres, at any density: a cell counts once
+    however many points it holds). The level whose layer covers the most area is the floor, the lowest on ties;
+    none where no layer covers ``min_area``.
+
+    Args:
+        voxel_xyz: voxel centroids. [V, 3].
+        voxel_points: points per voxel. [V].
+        voxel_size: voxel edge (metres), also the horizontal cell's.
+        params: ``min_area`` and ``max_offset``.
+        up_axis: index of the up coordinate.
+        search: height (metres) above the low end within which the floor is sought.
+
+    Returns:
+        Whether each voxel is on the floor layer. [V] bool.
+    """
+    xyz = np.asarray(voxel_xyz, np.float64).reshape(-1, 3)
+    on_floor = np.zeros(len(xyz), bool)
+    if not len(xyz):
+        return on_floor
+    heights = xyz[:, up_axis]
+    weights = np.asarray(voxel_points, np.float64).reshape(-1)
+    order = np.argsort(heights, kind="stable")
+    cumulative = np.cumsum(weights[order])
+    low = heights[order][np.searchsorted(cumulative, 0.01 * cumulative[-1])] - 2 * params.max_offset
+    horizontal = [axis for axis in range(3) if axis != up_axis]
+    cells = np.floor(xyz[:, horizontal] / voxel_size).astype(np.int64)
+    cell_key = np.unique(cells, axis=0, return_inverse=True)[1].reshape(-1)
+    best_area, best = 0.0, None
+    for level in low + voxel_size * np.arange(int(np.ceil((search + 2 * params.max_offset) / voxel_size)) + 1):
+        layer = np.abs(heights - level) <= params.max_offset
+        area = len(np.unique(cell_key[layer])) * voxel_size**2
+        if area > best_area:
+            best_area, best = area, layer
+    if best is not None and best_area >= params.min_area:
+        on_floor = best
+    return on_floor
+
+
 def whole_surfaces(
     segments: np.ndarray, num_segments: int, geometry: SceneGeometry, voxel_size: float, params: SurfaceParams,
     up_axis: int = 2,
@@ -446,8 +499,28 @@ def whole_surfaces(
             named = np.isin(plane_roles, [BOUNDARY_ROLES.index(role) for role in params.boundaries])
             plane_roles = np.where(named, plane_roles, -1)
     else:
+        voxel_plane = np.full(len(geometry.voxel_xyz), -1, np.int64)
         plane_of_point = np.full(len(segments), -1, np.int64)
         plane_roles = np.zeros(0, np.int64)
+    floor = BOUNDARY_ROLES.index("floor")
+    if params.floor_layer and "floor" in params.boundaries:
+        # the floor is one surface by where it lies, whatever its colour: the voxels of its layer that no plane took
+        # join the largest floor plane (its other material, cut off by the planes' colour test), or, where no flat
+        # superpoint found a floor at all, the scan's lowest horizontal layer is the floor, one more plane
+        floors = np.flatnonzero(plane_roles == floor)
+        if floors.size:
+            target = int(floors[0])  # planes are numbered by decreasing area
+            heights = geometry.voxel_xyz[:, up_axis]
+            layer = np.abs(heights - planes.centroid[target, up_axis]) <= params.max_offset
+        else:
+            target = num_planes
+            layer = floor_layer(geometry.voxel_xyz, voxel_points, voxel_size, params, up_axis)
+        layer &= voxel_plane < 0
+        if layer.any():
+            voxel_plane = np.where(layer, target, voxel_plane)
+            plane_of_point = voxel_plane[geometry.voxel_of_point]
+            if not floors.size:
+                plane_roles = np.append(plane_roles, floor)
     units = np.where(plane_of_point >= 0, num_segments + plane_of_point, segments)
     present, compact = np.unique(units, return_inverse=True)
     roles = np.full(len(present), -1, np.int64)
