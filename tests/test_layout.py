@@ -11,15 +11,15 @@ from pathlib import Path
 import pytest
 
 from pointgs_stages import provenance
-from pointgs_stages.workflow import stages
+from pointgs_stages.pipeline import stages
 
 PACKAGE_DIR = Path(provenance.__file__).resolve().parent
 
-#: The stages in data-flow order (pointgs_stages.workflow.stages, which the rule files read too). A stage may import
+#: The stages in data-flow order (pointgs_stages.pipeline.stages, which the rule files read too). A stage may import
 #: from itself and from stages before it, never from a later one.
 STAGE_ORDER = list(stages.STAGE_ORDER)
 #: Below every stage: they import no stage.
-LOWER_LAYERS = {"errors", "numerics", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "workflow"}
+LOWER_LAYERS = {"errors", "numerics", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "pipeline"}
 #: Above every stage: they may import any stage; no stage or lower layer imports them.
 UPPER_LAYERS = {"report", "ablation"}
 MAX_LINES = 700

@@ -1,4 +1,4 @@
-"""The workflow's glue (pointgs_stages.workflow): the variant mini-language, merged sections, stage directories,
+"""The workflow's glue (pointgs_stages.pipeline): the variant mini-language, merged sections, stage directories,
 sweep and ablation rows, and the schema checks of their files, on the real config and schemas."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import yaml
 from snakemake.utils import validate
 
 from pointgs_stages.datasets.scene import CLASS_SETS, S3DIS_CLASSES
-from pointgs_stages.workflow import stages, sweeps
-from pointgs_stages.workflow.variants import (
+from pointgs_stages.pipeline import stages, sweeps
+from pointgs_stages.pipeline.variants import (
     Variants,
     deep_merge,
     format_value,

@@ -49,9 +49,9 @@ def _schema():
 
 
 def test_every_stage_section_has_its_dataclass_here():
-    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.workflow.stages), figures and the
+    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.pipeline.stages), figures and the
     viewer."""
-    from pointgs_stages.workflow.stages import VARIANT_STAGES
+    from pointgs_stages.pipeline.stages import VARIANT_STAGES
 
     assert set(STAGE_CONFIGS) == set(VARIANT_STAGES) | {"figures", "viewer"}
 

@@ -12,7 +12,7 @@ projection_dir = VARIANTS.projection_dir
 
 
 def ablation_rows(ds):
-    """(spec, rows) of config/ablation.yaml (pointgs_stages.workflow.sweeps.ablation_rows): per row its label, the
+    """(spec, rows) of config/ablation.yaml (pointgs_stages.pipeline.sweeps.ablation_rows): per row its label, the
     metrics file, and one value per override key."""
     spec, path = sweeps.load_spec("config/ablation.yaml", WORKFLOW_ROOT.parent, ABLATION_SCHEMA)
     return spec, sweeps.ablation_rows(VARIANTS, ds, spec, str(path))

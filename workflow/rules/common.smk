@@ -5,7 +5,7 @@
 # Every stage reads its params from `stage_config(ds, stage)`, which applies the dataset's own `overrides` and then the
 # variant's, and each artifact is looked up in the canonical directory of its stage, `stage_dir(ds, stage)`: so a
 # variant of `cluster` reuses the base dataset's views, Gaussians, renders, masks, features and alignments. The logic
-# is pointgs_stages.workflow (variants, sweeps; the stage graph in its `stages`); this file holds thin calls into it.
+# is pointgs_stages.pipeline (variants, sweeps; the stage graph in its `stages`); this file holds thin calls into it.
 # Sweeps and ablations (workflow/rules/sweep.smk, ablation.smk) are lists of such variants.
 
 import glob
@@ -31,7 +31,7 @@ if numerics.STATE.reason:
 
 from pointgs_stages.datasets.scene import CLASS_SETS
 from pointgs_stages.provenance import module_hash
-from pointgs_stages.workflow.variants import Variants, check_moved, deep_merge, stage_keys
+from pointgs_stages.pipeline.variants import Variants, check_moved, deep_merge, stage_keys
 
 # libyaml's loader where PyYAML has it: the same documents, ~5x faster to read than the pure-Python one
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -120,7 +120,7 @@ for _section, _key in stage_keys(config):
 # in the schema's defaults: a key that a dataset decides must not be shadowed by a schema default.
 _EXPLICIT_KEYS = set(stage_keys(config))
 validate(config, str(SCHEMAS / "config.schema.yaml"))
-# Variants, merged sections and stage directories: pointgs_stages.workflow.variants (unit-tested there).
+# Variants, merged sections and stage directories: pointgs_stages.pipeline.variants (unit-tested there).
 VARIANTS = Variants(config, _CONFIG_SCHEMA["properties"], _EXPLICIT_KEYS, CLASS_SETS)
 for _name, _settings in config["datasets"].items():
     validate(_settings, str(SCHEMAS / "dataset.schema.yaml"))

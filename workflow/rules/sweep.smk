@@ -5,14 +5,14 @@
 
 import functools
 
-from pointgs_stages.workflow import sweeps
+from pointgs_stages.pipeline import sweeps
 
 SWEEP_SCHEMA = yaml.safe_load((SCHEMAS / "sweep.schema.yaml").read_text())
 
 
 @functools.lru_cache(maxsize=None)
 def sweep_rows(ds, name):
-    """(spec, rows) of config/sweeps/<name>.yaml (pointgs_stages.workflow.sweeps.sweep_rows): per row its label,
+    """(spec, rows) of config/sweeps/<name>.yaml (pointgs_stages.pipeline.sweeps.sweep_rows): per row its label,
     swept values, setting and variant name. Cached: the rule's input and params functions ask for it several times
     per job."""
     spec, path = sweeps.load_spec(f"config/sweeps/{name}.yaml", WORKFLOW_ROOT.parent, SWEEP_SCHEMA)

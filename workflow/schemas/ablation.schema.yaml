@@ -1,6 +1,6 @@
 $schema: https://json-schema.org/draft/2020-12/schema
 description: The ablation, config/ablation.yaml (`snakemake results/{ds}/ablation.tsv`, paper Table 6). Each row is a
-  variant of the dataset; pointgs_stages.workflow.sweeps expands the rows and checks that every override is a key
+  variant of the dataset; pointgs_stages.pipeline.sweeps expands the rows and checks that every override is a key
   of config.yaml.
 type: object
 additionalProperties: false

@@ -1,6 +1,6 @@
 $schema: https://json-schema.org/draft/2020-12/schema
 description: A sweep, config/sweeps/<name>.yaml (`snakemake results/{ds}/sweeps/<name>.tsv`). Each row is a variant
-  of the dataset; pointgs_stages.workflow.sweeps expands the rows and checks that every parameter is a key of
+  of the dataset; pointgs_stages.pipeline.sweeps expands the rows and checks that every parameter is a key of
   config.yaml.
 type: object
 additionalProperties: false

@@ -39,7 +39,7 @@ from pointgs_stages.evaluate.metrics import evaluate_dataset, oracle_grouping
 from pointgs_stages.evaluate.stage import EvaluateConfig, drop_clutter, read_ground_truth
 from pointgs_stages.io import read_h5
 from pointgs_stages.io.points import read_points
-from pointgs_stages.workflow.variants import deep_merge
+from pointgs_stages.pipeline.variants import deep_merge
 
 #: The figures of every row, in print order (per-class IoUs of ``--classes`` follow them).
 METRICS = ("miou", "oacc", "macc")

@@ -9,7 +9,7 @@ Each override is ``<stage>.<key>=<value>``; the value is YAML (``0.3``, ``true``
 variant is the config's, then the dataset's own ``overrides`` (merged key by key into nested mappings), then the
 variant's (each replacing the key's whole value). Each artifact is looked up in the *canonical* directory of its
 stage: the base dataset plus only those overrides that touch that stage or a stage upstream of it
-(:data:`~pointgs_stages.workflow.stages.STAGE_INPUTS`), overrides sorted by stage order, then key. So a variant of
+(:data:`~pointgs_stages.pipeline.stages.STAGE_INPUTS`), overrides sorted by stage order, then key. So a variant of
 ``cluster`` reuses the base dataset's views, Gaussians, renders, masks, features and alignments.
 
 Bad input fails while the workflow is planned, before any job runs, with a ``ValueError`` that names the variant
@@ -26,7 +26,7 @@ from typing import Any
 import jsonschema
 import yaml
 
-from pointgs_stages.workflow.stages import PROJECTION_CHAIN, SIDE_STAGES, VARIANT_STAGES, upstream_stages
+from pointgs_stages.pipeline.stages import PROJECTION_CHAIN, SIDE_STAGES, VARIANT_STAGES, upstream_stages
 
 #: Keys that moved to another section: named in the error, so an older config fails with where the key went.
 MOVED_KEYS: dict[tuple[str, str], str] = {

@@ -1,4 +1,4 @@
-"""Sweeps and the ablation as rows of variants (:mod:`pointgs_stages.workflow.variants`).
+"""Sweeps and the ablation as rows of variants (:mod:`pointgs_stages.pipeline.variants`).
 
 A sweep file (``config/sweeps/<name>.yaml``, checked against ``workflow/schemas/sweep.schema.yaml``) lists values
 per parameter; ``mode: grid`` (the default) crosses the value lists, ``mode: zip`` pairs them. Rows that differ only
@@ -17,8 +17,8 @@ from typing import Any
 import jsonschema
 import yaml
 
-from pointgs_stages.workflow.stages import PROJECTION_CHAIN
-from pointgs_stages.workflow.variants import Overrides, Variants, json_path
+from pointgs_stages.pipeline.stages import PROJECTION_CHAIN
+from pointgs_stages.pipeline.variants import Overrides, Variants, json_path
 
 
 def load_spec(relpath: str, repo: Path, schema: dict) -> tuple[dict, Path]:
