@@ -239,7 +239,8 @@ def test_upstream_stages_follow_the_graph():
 def test_every_stage_section_of_the_schema_is_a_variant_stage():
     sections = yaml.safe_load((SCHEMAS / "config.schema.yaml").read_text())["properties"]
     with_keys = {name for name, section in sections.items() if "properties" in section}
-    assert with_keys - {"datasets", "figures"} == set(stages.VARIANT_STAGES)
+    # figures and viewer: sections of the report pages, no stage of the method
+    assert with_keys - {"datasets", "figures", "viewer"} == set(stages.VARIANT_STAGES)
     assert stages.STAGE_ORDER[0] == "ingest" and set(stages.PROJECTION_CHAIN) <= set(stages.VARIANT_STAGES)
 
 
