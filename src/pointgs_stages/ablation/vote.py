@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, write_h5
-from pointgs_stages.render import cameras_of_renders
+from pointgs_stages.io.renders import cameras_of_renders
 
 log = logging.getLogger("pointgs.vote")
 

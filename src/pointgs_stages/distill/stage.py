@@ -16,8 +16,8 @@ from pointgs_stages.distill.mask_bounds import ViewMaskBounds, covered_pixels, v
 from pointgs_stages.distill.training import train_features
 from pointgs_stages.distill.view_weights import ViewWeights, composite_view_weights, pool_weights
 from pointgs_stages.errors import InputError
-from pointgs_stages.render import cameras_of_renders
 from pointgs_stages.io import read_gaussians_ply, read_h5, write_h5
+from pointgs_stages.io.renders import cameras_of_renders
 
 log = logging.getLogger("pointgs.distill")
 
