@@ -113,7 +113,7 @@ def test_gate_is_applied(tmp_path):
     base += rng.normal(scale=0.01, size=base.shape).astype(np.float32)
     features, gaussians = _write(tmp_path, base)
     data = {"features": base, "gate_weight": np.array([0, -40, 0, 0.0]), "gate_bias": np.array([10, 20, 10, 10.0])}
-    from pointgs_stages.distill.scale_gate import gated_features
+    from pointgs_stages.geometry.scale_gate import gated_features
 
     config = ClusterConfig(sample_fraction=1.0)
     open_gate = cluster.cluster_features(gated_features(data, 0.0), config)[0]

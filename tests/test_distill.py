@@ -13,8 +13,9 @@ import torch
 from pointgs_stages import splat
 from pointgs_stages.cluster import ClusterConfig
 from pointgs_stages.cluster import run as cluster_run
-from pointgs_stages.distill import mask_bounds, pair_loss, scale_gate, smoothing, sparse_rows, stage, view_weights
+from pointgs_stages.distill import mask_bounds, pair_loss, smoothing, sparse_rows, stage, view_weights
 from pointgs_stages.distill.config import DistillConfig
+from pointgs_stages.geometry import scale_gate
 from pointgs_stages.io import GaussianCloud, read_h5, write_gaussians_ply, write_h5
 from pointgs_stages.io.masks import pack_masks, unpack_mask
 

@@ -2,7 +2,7 @@
 
 1. Each Gaussian's distilled feature is gated at ``scale_gate`` (a scale quantile in [0, 1]: the paper uses 0.4
    on S3DIS and 0.3 on ScanNet; the workflow sets it per dataset) and L2-normalised again
-   (:func:`pointgs_stages.distill.scale_gate.gated_features`).
+   (:func:`pointgs_stages.geometry.scale_gate.gated_features`).
 2. HDBSCAN (``sklearn.cluster.HDBSCAN``, Euclidean distance between unit vectors, ``min_cluster_size`` 40,
    ``cluster_selection_epsilon`` 0.01, the :class:`ClusterConfig` defaults; SAGA's 10 on its 2 % subset, scaled to
    our larger one; refitted with epsilon 0 where scikit-learn's epsilon code hits its NumPy-2 bug, see
@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
-from pointgs_stages.distill.scale_gate import gated_features
 from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.geometry.scale_gate import gated_features
 from pointgs_stages.io import read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.cluster")

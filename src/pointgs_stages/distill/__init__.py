@@ -47,9 +47,6 @@ CLI::
 Modules:
 
 - :mod:`~pointgs_stages.distill.config`: :class:`DistillConfig`, the stage's parameters.
-- :mod:`~pointgs_stages.distill.scale_gate`: the scale quantile transform (``quantile_table``,
-  ``scale_to_quantile``) and ``gated_features``, the gate applied in numpy (what the cluster stage imports; numpy
-  only).
 - :mod:`~pointgs_stages.distill.smoothing`: kNN smoothing of the per-Gaussian features and ``unit_rows``.
 - :mod:`~pointgs_stages.distill.sparse_rows`: row-sparse operations on the feature table: ``bag_sum`` (weighted
   row sums, the smoothing mean and the compositing), ``unique_inverse`` and ``LazyAdam``.
@@ -60,5 +57,7 @@ Modules:
 - :mod:`~pointgs_stages.distill.pair_loss`: scale sampling, the scale-conditioned correspondence, SAGA's pair
   selection and the pair loss (the fused numba kernels, ``PairLoss``, beside their references).
 - :mod:`~pointgs_stages.distill.training`: the torch scale gate and ``train_features``, the optimisation loop.
+  The gate's numpy half (the scale quantile transform and the gate applied), which the cluster stage uses too, is
+  :mod:`pointgs_stages.geometry.scale_gate`.
 - :mod:`~pointgs_stages.distill.stage`: the stage's I/O, ``run`` and ``main``.
 """

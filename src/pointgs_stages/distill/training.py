@@ -12,7 +12,7 @@ from pointgs_stages.cli import Progress
 from pointgs_stages.distill.config import DistillConfig
 from pointgs_stages.distill.mask_bounds import ViewMaskBounds, membership
 from pointgs_stages.distill.pair_loss import PairLoss, _Buffers, pixel_blocks, sample_scales
-from pointgs_stages.distill.scale_gate import quantile_table, scale_to_quantile
+from pointgs_stages.geometry.scale_gate import quantile_table, scale_to_quantile
 from pointgs_stages.distill.smoothing import knn_table, smoothed_features, unit_rows
 from pointgs_stages.distill.sparse_rows import LazyAdam, bag_sum, unique_inverse
 from pointgs_stages.distill.view_weights import ViewWeights, gather_rows

@@ -4,4 +4,6 @@
   of depth maps) and the camera trajectories of the project stage.
 - :mod:`~pointgs_stages.geometry.features3d`: point-cloud geometry (k-NN, local PCA, normals, floor/ceiling,
   per-segment statistics, neighbourhood context) used by the grouping and the geometric baseline.
+- :mod:`~pointgs_stages.geometry.scale_gate`: the scale quantile transform of mask scales and the scale gate
+  applied to distilled features, in numpy (distill fits the one, cluster applies the other).
 """

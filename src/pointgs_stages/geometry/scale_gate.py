@@ -1,8 +1,9 @@
 """Scale quantiles and the scale gate in numpy: the quantile transform of mask scales and the gated features.
 
 The gate ``S(q) = sigmoid(W q + b)`` is trained as :class:`pointgs_stages.distill.training.ScaleGate` (torch);
-:func:`gated_features` applies a trained gate from a features.h5. Numpy only, so the cluster stage imports this
-module without the training code.
+:func:`gated_features` applies a trained gate from a features.h5. Numpy only and below the stages: the distill
+stage maps its mask scales to quantiles with it, the cluster stage gates the features with it, neither importing
+the other.
 """
 
 from __future__ import annotations
