@@ -47,6 +47,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.geometry.transforms import decompose_similarity
 from pointgs_stages.io import atomic_path, read_gaussians_ply, read_h5, write_h5
 
 log = logging.getLogger("pointgs.align")
@@ -414,18 +415,6 @@ def similarity(scale: float = 1.0, rotation: np.ndarray | None = None, translati
 def apply_transform(matrix: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     """Applies a 4x4 (similarity) transform to points. [N, 3] -> [N, 3] float64."""
     return np.asarray(xyz, np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
-
-
-def decompose_similarity(matrix: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """``(scale, R, t)`` of a 4x4 similarity ``x -> s R x + t`` (R the nearest rotation)."""
-    linear = matrix[:3, :3]
-    scale = float(np.cbrt(np.linalg.det(linear)))
-    u, _, vt = np.linalg.svd(linear / scale)
-    rotation = u @ vt
-    if np.linalg.det(rotation) < 0:
-        u[:, -1] *= -1
-        rotation = u @ vt
-    return scale, rotation, matrix[:3, 3].copy()
 
 
 def _about(centre: np.ndarray, rotation: np.ndarray) -> np.ndarray:

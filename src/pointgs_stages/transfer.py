@@ -38,9 +38,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from pointgs_stages.align import decompose_similarity
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.geometry.transforms import decompose_similarity
 from pointgs_stages.io import GaussianCloud, read_gaussians_ply, read_h5, write_gaussians_ply, write_h5
 from pointgs_stages.io.h5 import atomic_path
 from pointgs_stages.io.ply import write_points_ply

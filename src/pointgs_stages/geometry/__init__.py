@@ -6,4 +6,5 @@
   per-segment statistics, neighbourhood context) used by the grouping and the geometric baseline.
 - :mod:`~pointgs_stages.geometry.scale_gate`: the scale quantile transform of mask scales and the scale gate
   applied to distilled features, in numpy (distill fits the one, cluster applies the other).
+- :mod:`~pointgs_stages.geometry.transforms`: 4x4 similarity transforms taken apart (align and transfer).
 """
