@@ -4,9 +4,11 @@
 #   snakemake -j2 results/s3dis_area5/miou.json --config s3dis_root=/path/to/Stanford3dDataset_v1.2_Aligned_Version
 #   snakemake -j2 results/demo/sweeps/scale_gate.tsv
 #
-# The logic lives in src/pointgs_stages; the rules are thin calls of its stages, grouped by step of the data flow
-# (project.smk: partition, project; fit.smk: fit, render; distill.smk: distill, cluster, group; align.smk: align,
-# transfer; evaluate.smk: evaluate, the baseline). docs/ARCHITECTURE.md is the map, README.md the user's guide.
+# The logic lives in src/pointgs_stages; the rules are thin calls of its stages, one rule file per stage in
+# data-flow order (workflow/rules/<stage>.smk: project.smk also holds partition, segment.smk the masks'
+# diagnostics, baseline.smk the baseline's evaluation), with common.smk's shared input functions and path
+# helpers first. This file holds only the workflow-wide declarations (config file, report, wildcard constraints),
+# the includes and the default target. docs/ARCHITECTURE.md is the map, README.md the user's guide.
 
 import os
 
@@ -32,13 +34,18 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/ingest.smk"
 include: "workflow/rules/project.smk"
 include: "workflow/rules/fit.smk"
+include: "workflow/rules/render.smk"
 include: "workflow/rules/segment.smk"
 include: "workflow/rules/distill.smk"
+include: "workflow/rules/cluster.smk"
 include: "workflow/rules/align.smk"
+include: "workflow/rules/transfer.smk"
+include: "workflow/rules/group.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/baseline.smk"
+include: "workflow/rules/report.smk"
 include: "workflow/rules/sweep.smk"
 include: "workflow/rules/ablation.smk"
-include: "workflow/rules/report.smk"
 
 
 rule all:

@@ -218,6 +218,11 @@ def gaussians_ply(ds, sc, p):
     return part_path(ds, "render", sc, p, "gaussians.ply")
 
 
+def gt_files(w):
+    """Every scene's gt.h5: read by the rules that score classes, the figures and the viewer, never by a method stage."""
+    return [scene_path(w.ds, "ingest", sc, "gt.h5") for sc in scenes(w.ds)]
+
+
 def log_path(rule, per_part=False):
     return f"logs/{{ds}}/{rule}/{{sc}}/{{p}}.log" if per_part else f"logs/{{ds}}/{rule}/{{sc}}.log"
 

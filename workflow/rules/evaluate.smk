@@ -1,9 +1,6 @@
 # classes + gt -> miou.json (one Hungarian match over the whole dataset), per-scene json, confusion PNG.
-# The geometric baseline writes classes through the same evaluation.
-
-
-def gt_files(w):
-    return [scene_path(w.ds, "ingest", sc, "gt.h5") for sc in scenes(w.ds)]
+# EVALUATE_SHELL is the command of every rule that scores classes: evaluate here, evaluate_baseline (baseline.smk)
+# and evaluate_projection (ablation.smk).
 
 
 EVALUATE_SHELL = (
@@ -37,62 +34,6 @@ rule evaluate:
     threads: 1
     resources:
         mem_mb=memory_mb("evaluate"),
-        runtime=10,
-    shell:
-        EVALUATE_SHELL
-
-
-rule baseline:
-    input:
-        points=lambda w: [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
-    output:
-        classes="results/{ds}/baseline/classes.h5",
-        model="results/{ds}/baseline/group_model.h5",
-    params:
-        cfg=lambda w: stage_json(w.ds, "baseline"),
-        code=code("baseline"),
-    log:
-        "logs/{ds}/baseline.log",
-    benchmark:
-        "benchmarks/{ds}/baseline.tsv"
-    # one: its default descriptors grouping runs its k-means restarts on one thread, and a sweep runs two baselines
-    # side by side
-    priority: PRIORITY["baseline"]
-    threads: 1
-    resources:
-        mem_mb=memory_mb("baseline"),
-        runtime=30,
-    shell:
-        "{PY}.baseline --points {input.points} --classes {output.classes} --model {output.model}"
-        " --config {params.cfg:q}"
-        " --threads {threads} --log {log}"
-
-
-rule evaluate_baseline:
-    input:
-        classes=lambda w: f"{stage_dir(w.ds, 'baseline')}/baseline/classes.h5",
-        gt=gt_files,
-    output:
-        metrics="results/{ds}/baseline/miou.json",
-        per_scene="results/{ds}/baseline/per_scene.json",
-        confusion=report(
-            "results/{ds}/baseline/confusion.png",
-            category="Metrics",
-            subcategory="{ds}",
-            caption="../report/confusion.rst",
-            labels={"dataset": "{ds}", "method": "geometric baseline", "figure": "confusion matrix"},
-        ),
-    params:
-        cfg=lambda w: stage_json(w.ds, "evaluate"),
-        code=code("evaluate"),
-    log:
-        "logs/{ds}/evaluate_baseline.log",
-    benchmark:
-        "benchmarks/{ds}/evaluate_baseline.tsv"
-    priority: PRIORITY["evaluate_baseline"]
-    threads: 1
-    resources:
-        mem_mb=memory_mb("evaluate_baseline"),
         runtime=10,
     shell:
         EVALUATE_SHELL

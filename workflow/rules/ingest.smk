@@ -1,4 +1,5 @@
-# Datasets -> points.h5 (+ gt.h5, read only by evaluate). Synthetic datasets are generated first, in the S3DIS layout.
+# Datasets -> points.h5 (+ gt.h5, which no method stage reads: the evaluate rules, segment.smk's mask_diagnostics
+# and report.smk's figures and viewer do). Synthetic datasets are generated first, in the S3DIS layout.
 
 
 rule synthesize:

@@ -1,0 +1,34 @@
+# all scenes' points + point labels -> the dataset's classes (classes.h5) and the grouping's model.
+
+
+def group_inputs(w):
+    return {
+        "points": [scene_path(w.ds, "ingest", sc, "points.h5") for sc in scenes(w.ds)],
+        "point_labels": [scene_path(w.ds, "transfer", sc, "point_labels.h5") for sc in scenes(w.ds)],
+    }
+
+
+rule group:
+    input:
+        unpack(group_inputs),
+    output:
+        classes="results/{ds}/classes.h5",
+        model="results/{ds}/group_model.h5",
+    params:
+        cfg=lambda w: stage_json(w.ds, "group"),
+        code=code("group"),
+    log:
+        "logs/{ds}/group.log",
+    benchmark:
+        "benchmarks/{ds}/group.tsv"
+    # two: the learned grouping trains the scenes of a step on its threads, one worker per scene (the same bits as on
+    # one thread), and it runs at the end of the DAG with nothing beside it
+    priority: PRIORITY["group"]
+    threads: 2
+    resources:
+        mem_mb=memory_mb("group"),
+        runtime=30,
+    shell:
+        "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
+        " --model {output.model}"
+        " --config {params.cfg:q} --threads {threads} --log {log}"
