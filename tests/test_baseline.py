@@ -9,7 +9,7 @@ import pytest
 from pointgs_stages import baseline, evaluate
 from pointgs_stages.geometry.features3d import voxelise
 from pointgs_stages.geometry.superpoints import felzenszwalb_reference, felzenszwalb_segments, knn_graph
-from pointgs_stages.io import read_h5, write_h5
+from pointgs_stages.io import labels, read_h5, write_h5
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 BOX_CLASSES = ["ceiling", "floor", "wall", "table"]
@@ -180,7 +180,7 @@ def test_cli_writes_classes_and_never_opens_ground_truth(tmp_path, monkeypatch):
     _, attrs = read_h5(out, "baseline", [])
     assert attrs["scenes"] == ["room_a", "room_b"] and attrs["num_classes"] == 4
     assert attrs["params"]["num_classes"] == 4
-    pred, segments, num_classes = evaluate.read_classes(out, ["room_a", "room_b"])
+    pred, segments, num_classes = labels.read_classes(out, ["room_a", "room_b"])
     assert num_classes == 4
     assert pred["room_a"].shape == (len(a[0]),) and segments["room_b"].shape == (len(b[0]),)
     assert max(p.max() for p in pred.values()) < 4

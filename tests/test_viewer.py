@@ -11,7 +11,7 @@ import pytest
 
 from pointgs_stages import evaluate
 from pointgs_stages.errors import ConfigError, PointGSError
-from pointgs_stages.io import write_h5
+from pointgs_stages.io import labels, write_h5
 from pointgs_stages.report import browser, figures, viewer
 
 CLASS_NAMES = ["ceiling", "floor", "wall", "table", "clutter"]
@@ -132,7 +132,7 @@ def test_labelled_page_has_every_layer_the_matched_colours_and_the_scene_scores(
     per_scene = json.loads((tmp_path / "per_scene.json").read_text())["scenes"]["room_a"]["pred"]
     (name, strict, matched), baseline_row = info["metrics"]
     assert name == "PointGS" and float(matched) == pytest.approx(per_scene["miou"], abs=0.05)
-    pred = evaluate.read_classes(paths["classes"], ["room_a"])[0]["room_a"]
+    pred = labels.read_classes(paths["classes"], ["room_a"])[0]["room_a"]
     mapping = figures.matched_class_of_pred(metrics["matching"], CLASS_NAMES, 6)
     alone = evaluate.metrics_from_histogram(evaluate.confusion_histogram(gt, pred, 5, 6), CLASS_NAMES, mapping)
     assert float(strict) == pytest.approx(alone["miou"], abs=0.05)

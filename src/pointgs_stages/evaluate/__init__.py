@@ -65,10 +65,11 @@ Modules:
   obviously correct :func:`fragment_counts_reference` its tests compare it with, and :func:`fragmentation`.
 - :mod:`~pointgs_stages.evaluate.scene_spread`: :func:`scene_spread`, with :func:`class_scene_points` beside its
   loop reference :func:`class_scene_points_reference`.
-- :mod:`~pointgs_stages.evaluate.stage`: :class:`EvaluateConfig`, reading ``gt.h5`` and ``classes.h5``, the
-  unlabelled summary, the PNGs, the JSON files, ``run`` and ``main``.
+- :mod:`~pointgs_stages.evaluate.stage`: :class:`EvaluateConfig`, every scene's ground truth checked against the
+  others (``gt.h5`` and ``classes.h5`` themselves are read by :mod:`pointgs_stages.io.labels`), the unlabelled
+  summary, the PNGs, the JSON files, ``run`` and ``main``.
 
-This ``__init__`` re-exports the public names of those modules (``from pointgs_stages.evaluate import read_gt``,
+This ``__init__`` re-exports the public names of those modules (``from pointgs_stages.evaluate import evaluate_labels``,
 ``evaluate.evaluate_dataset``), as the single module ``evaluate.py`` that it replaces held them.
 """
 
@@ -103,8 +104,6 @@ from pointgs_stages.evaluate.stage import (
     main,
     plot_class_sizes,
     plot_confusion,
-    read_classes,
-    read_gt,
     run,
     unlabelled_summary,
     write_json,
@@ -115,5 +114,5 @@ __all__ = [
     "class_scene_points_reference", "compact_ids", "confusion_histogram", "drop_class", "evaluate_dataset",
     "evaluate_labels", "fragment_counts", "fragment_counts_reference", "fragmentation", "hungarian_match", "main",
     "matched_histogram", "metrics_from_histogram", "oracle_grouping", "plot_class_sizes", "plot_confusion",
-    "read_classes", "read_gt", "run", "scene_spread", "unassigned_per_class", "unlabelled_summary", "write_json",
+    "run", "scene_spread", "unassigned_per_class", "unlabelled_summary", "write_json",
 ]  # fmt: skip

@@ -15,10 +15,11 @@ import numpy as np
 
 from pointgs_stages import numerics
 from pointgs_stages.cli import config_to_dict, run_stage
-from pointgs_stages.errors import ArtifactError, ConfigError, InputError
+from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.evaluate.metrics import drop_class, evaluate_dataset, matched_histogram
 from pointgs_stages.evaluate.scene_spread import ONE_SCENE_PERCENT, SPREAD_KEYS, scene_spread
-from pointgs_stages.io import atomic_path, open_h5, read_h5
+from pointgs_stages.io import atomic_path
+from pointgs_stages.io.labels import read_classes, read_gt
 
 log = logging.getLogger("pointgs.evaluate")
 
@@ -169,20 +170,6 @@ def plot_confusion(path: Path, hist: np.ndarray, mapping: np.ndarray, class_name
 # artifacts
 
 
-def read_gt(path: Path) -> tuple[str, np.ndarray, list[str]]:
-    """Reads one ``gt.h5``: ``(scene, labels [N] int64, class_names)``."""
-    data, attrs = read_h5(path, "ingest_gt", ["labels"])
-    if "scene" not in attrs:
-        raise ArtifactError(f"{path}: attribute 'scene' missing (needed to pair it with classes.h5)")
-    names = attrs.get("class_names")
-    if not isinstance(names, list) or not names:
-        raise ArtifactError(f"{path}: attribute 'class_names' missing or not a list")
-    labels = np.asarray(data["labels"]).reshape(-1).astype(np.int64)
-    if labels.size and labels.max() >= len(names):
-        raise InputError(f"{path}: label {int(labels.max())} out of range for {len(names)} classes")
-    return str(attrs["scene"]), labels, [str(n) for n in names]
-
-
 def read_ground_truth(gt: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[str], dict[str, Path]]:
     """Reads every ``gt.h5``: ``(scene -> labels [N_s], class_names, scene -> its file)``; a scene given twice or
     class names that differ from the first file's are refused, naming the file."""
@@ -218,34 +205,6 @@ def drop_clutter(
     for scene, labels in gt_by_scene.items():
         dropped[scene], names_kept = drop_class(labels, class_names, config.clutter_class)
     return dropped, names_kept
-
-
-def read_classes(path: Path, scenes: Sequence[str]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], int]:
-    """Reads ``pred`` and ``segments`` of the named scenes from a ``classes.h5`` (stage group or baseline).
-
-    Returns:
-        ``(pred_by_scene, segments_by_scene, num_classes)``.
-    """
-    pred, segments = {}, {}
-    with open_h5(path, ("group", "baseline")) as f:
-        num_classes = int(f.attrs.get("num_classes", -1))
-        if num_classes <= 0:
-            raise ArtifactError(f"{path}: attribute 'num_classes' missing or not positive")
-        listed = f.attrs.get("scenes", "[]")
-        listed = json.loads(listed) if isinstance(listed, str) else [str(s) for s in listed]
-        for scene in scenes:
-            group = f"scenes/{scene}"
-            if group not in f or "pred" not in f[group]:
-                raise InputError(
-                    f"{path}: scene {scene!r} (from its gt.h5) is missing; classes.h5 holds {sorted(listed)}"
-                )
-            pred[scene] = f[group]["pred"][()].reshape(-1).astype(np.int64)
-            if "segments" in f[group]:
-                segments[scene] = f[group]["segments"][()].reshape(-1).astype(np.int64)
-        extra = sorted(set(listed) - set(scenes))
-    if extra:
-        log.warning("%s: %d scene(s) without a gt.h5 are not evaluated: %s", path, len(extra), extra[:10])
-    return pred, segments, num_classes
 
 
 def _json_ready(value: Any) -> Any:

@@ -35,8 +35,8 @@ import numpy as np
 from pointgs_stages.geometry.cameras import check_points, intrinsics, look_at, resolve_up
 from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.evaluate import read_classes, read_gt
 from pointgs_stages.io import atomic_path, read_h5
+from pointgs_stages.io.labels import read_classes, read_gt
 from pointgs_stages.project import neighbour_geometry, render_depth_index
 
 log = logging.getLogger("pointgs.figures")

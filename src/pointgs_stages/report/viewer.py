@@ -52,11 +52,11 @@ from pointgs_stages.evaluate import (
     confusion_histogram,
     evaluate_labels,
     metrics_from_histogram,
-    read_classes,
     unassigned_per_class,
 )
 from pointgs_stages.evaluate.stage import drop_clutter, read_ground_truth
 from pointgs_stages.io import atomic_path
+from pointgs_stages.io.labels import read_classes
 from pointgs_stages.io.points import read_points
 from pointgs_stages.report import viewer_page
 from pointgs_stages.report.figures import UNLABELLED_COLOUR, UNMATCHED_COLOUR, class_palette, matched_class_of_pred
