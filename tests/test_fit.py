@@ -1,4 +1,4 @@
-"""Tests of the fit stage: initialisation, densification, the consistency rule, the hold-out split, a real tiny fit
+"""Tests of the fit stage: initialisation, densification, the hold-out split, a real tiny fit
 and bad inputs."""
 
 import json
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.fit import consistency, densify, stage, training, views
+from pointgs_stages.fit import densify, stage, training, views
 from pointgs_stages.fit.config import FitConfig
 from pointgs_stages.fit.model import PARAM_NAMES, GaussianModel, expon_lr, initial_log_scales, voxel_downsample
 from pointgs_stages.geometry import cameras
@@ -90,18 +90,6 @@ def test_holdout_split_every_eighth():
     assert sorted(train.tolist() + held.tolist()) == list(range(17))
     assert views.holdout_split(5, 0)[1].size == 0
     assert views.holdout_split(1, 8)[0].tolist() == [0]  # a single view trains
-
-
-def test_consistency_rule_window_of_three():
-    contrib = np.zeros((10, 5), np.float32)
-    contrib[3:5, 0] = 1.0  # two adjacent views: removed
-    contrib[5:8, 1] = 1.0  # three adjacent views: kept
-    contrib[[0, 2, 4, 6, 8], 2] = 1.0  # five views, never adjacent: removed
-    contrib[:, 3] = 1e-4  # every view, but below the threshold of the last assertion
-    contrib[7:10, 4] = 2.0  # the last three views: kept (runs end at the sequence end)
-    assert consistency.consistency_keep(contrib > 0, 3).tolist() == [False, True, False, True, True]
-    assert consistency.consistency_keep(contrib > 1e-3, 3).tolist() == [False, True, False, False, True]
-    assert consistency.consistency_keep(contrib > 0, 2).tolist() == [True, True, False, True, True]
 
 
 def test_initial_scale_is_neighbour_spacing():

@@ -223,3 +223,15 @@ def test_render_config_errors():
         RenderConfig(background=[1.0])
     with pytest.raises(ConfigError, match="render.consistency_window"):
         RenderConfig(consistency_window=0)
+
+
+def test_consistency_rule_window_of_three():
+    contrib = np.zeros((10, 5), np.float32)
+    contrib[3:5, 0] = 1.0  # two adjacent views: removed
+    contrib[5:8, 1] = 1.0  # three adjacent views: kept
+    contrib[[0, 2, 4, 6, 8], 2] = 1.0  # five views, never adjacent: removed
+    contrib[:, 3] = 1e-4  # every view, but below the threshold of the last assertion
+    contrib[7:10, 4] = 2.0  # the last three views: kept (runs end at the sequence end)
+    assert render.consistency_keep(contrib > 0, 3).tolist() == [False, True, False, True, True]
+    assert render.consistency_keep(contrib > 1e-3, 3).tolist() == [False, True, False, False, True]
+    assert render.consistency_keep(contrib > 0, 2).tolist() == [True, True, False, True, True]

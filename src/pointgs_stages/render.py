@@ -12,7 +12,7 @@ Gaussian centres with :func:`pointgs_stages.geometry.cameras.make_trajectory` an
 
 Multi-view consistency (paper Sec. 3.3, ``consistency_check``): the pass over the views records which Gaussians take
 part in each view, the Gaussians seen in fewer than ``consistency_window`` consecutive views are deleted
-(:mod:`pointgs_stages.fit.consistency`), and the views they took part in are rendered again without them; a view
+(:func:`consistency_keep`, after SuGaR), and the views they took part in are rendered again without them; a view
 where none of them was composited renders the same bits without them (the tile lists are sorted stably, so the
 other Gaussians keep their order), so those renders stand. The check sits here rather than at the end of the fit
 because it needs this very pass: run in the fit it rendered every view a second time, and a variant without the
@@ -163,6 +163,37 @@ class Renders:
     n_rerendered: int = 0
 
 
+def consistency_keep(seen: np.ndarray, window: int) -> np.ndarray:
+    """The multi-view consistency rule: which Gaussians take part in at least ``window`` consecutive views.
+
+    A Gaussian takes part in view ``v`` when its contribution there (sum of its compositing weights over the pixels)
+    exceeds the participation threshold (``render.consistency_min_contrib``; the caller applies it, so the render
+    stage holds one bool per view and Gaussian, not a float). Views are in trajectory order and the order is not
+    wrapped around (the trajectory is an open sequence of rings). A Gaussian is kept when some run of ``window``
+    consecutive views all see it; the rest took part in rendering in at most ``window - 1`` adjacent views and are
+    deleted.
+
+    Args:
+        seen: whether each Gaussian takes part in each view, views in trajectory order. [V, N] bool.
+        window: required number of consecutive views (3 in the paper).
+
+    Returns:
+        Keep mask. [N] bool. With fewer than ``window`` views, the Gaussians seen in every view are kept.
+    """
+    seen = np.asarray(seen, bool)
+    n_views = len(seen)
+    window = min(window, n_views)
+    if window <= 1:
+        return seen.any(axis=0)
+    # run length of consecutive participation ending at each view; kept once any run reaches the window
+    run = np.zeros(seen.shape[1], np.int32)
+    keep = np.zeros(seen.shape[1], bool)
+    for v in range(n_views):
+        run = np.where(seen[v], run + 1, 0)
+        keep |= run >= window
+    return keep
+
+
 def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, source: str = "gaussians") -> Renders:
     """Renders every camera of ``cams`` from ``cloud``, after the multi-view consistency check when it is on.
 
@@ -178,7 +209,6 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
     Raises:
         InputError: naming ``source`` when the check would delete every Gaussian.
     """
-    from pointgs_stages.fit.consistency import consistency_keep
     from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
 
     backend = resolve_backend(config.backend)

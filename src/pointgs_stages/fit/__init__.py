@@ -21,7 +21,7 @@ What it does (paper Sec. 3.2-3.3, following the 3D-GS trainer of Kerbl et al. 20
    to recover from than the CPU budget holds.
 3. Write ``gaussians_fit.ply`` (INRIA layout) and ``fit.json``. The paper's multi-view consistency check (Sec. 3.3)
    follows in the render stage (:mod:`pointgs_stages.render`), on the pass over every view that stage makes
-   anyway; the rule itself is :mod:`pointgs_stages.fit.consistency`.
+   anyway, with its rule (:func:`pointgs_stages.render.consistency_keep`).
 
 Background and holes. The projected views are sparse: pixels where no point landed have depth 0. Two kinds exist:
 genuine background (nothing of the part behind the pixel) and holes between projected points on a surface.
@@ -51,7 +51,6 @@ Modules:
 - ``model``: initialisation (voxel downsampling, neighbour scales, scene extent), :class:`GaussianModel` with its
   Adam state and the position learning-rate schedule (:func:`expon_lr`).
 - ``densify``: 3D-GS's clone / split / prune step (:func:`densify_and_prune`).
-- ``consistency``: the multi-view consistency rule (:func:`consistency_keep`), which the render stage runs.
 - ``losses``: the photometric losses (L1, SSIM / D-SSIM, PSNR) in torch.
 - ``fused_ssim``: SSIM and its analytic gradient in fused numba passes (the training loss's D-SSIM on the CPU),
   tested against ``losses.ssim``.
