@@ -7,7 +7,7 @@ import pytest
 
 from pointgs_stages.geometry import cameras
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.project import ProjectConfig
+from pointgs_stages.geometry.project_config import ProjectConfig
 
 
 def _project(world_to_camera, K, point):

@@ -11,10 +11,11 @@ import torch
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.fit import densify, stage, training, views
 from pointgs_stages.fit.config import FitConfig
-from pointgs_stages.fit.model import PARAM_NAMES, GaussianModel, expon_lr, initial_log_scales, voxel_downsample
+from pointgs_stages.fit.model import expon_lr, voxel_downsample
 from pointgs_stages.geometry import cameras
 from pointgs_stages.io import read_gaussians_ply, write_h5
-from pointgs_stages.splat import Camera, render_gaussians
+from pointgs_stages.splat import Camera, make_camera, render_gaussians
+from pointgs_stages.splat.model import PARAM_NAMES, GaussianModel, initial_log_scales
 
 TINY_SIZE = 48
 TINY_VIEWS = 16
@@ -208,7 +209,7 @@ def test_fit_tiny_scene_raises_psnr(tiny_inputs, tmp_path):
     view_set = views.load_views(views_path)
     xyz, rgb = views.load_part_points(points_path, view_set.point_index, views_path)
     initial = GaussianModel.from_points(xyz, rgb, 0, config.init_opacity)
-    cams = [views.make_camera(w, view_set.K, TINY_SIZE, TINY_SIZE) for w in view_set.world_to_camera]
+    cams = [make_camera(w, view_set.K, TINY_SIZE, TINY_SIZE) for w in view_set.world_to_camera]
     masks = views.fit_masks(view_set.depth, config.hole_close_px)
     held = views.holdout_split(len(view_set), 8)[1]
     psnr_initial = training.evaluate(initial, view_set, masks, "cpu", torch.zeros(3), cams).psnr(held)

@@ -28,7 +28,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -36,89 +36,11 @@ from scipy.spatial import cKDTree
 
 from pointgs_stages.geometry.cameras import camera_centers, check_points, make_trajectory
 from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
-from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.errors import InputError
+from pointgs_stages.geometry.project_config import ProjectConfig
 from pointgs_stages.io import atomic_path, read_h5, write_h5
 
 log = logging.getLogger("pointgs.project")
-
-
-@dataclass
-class ProjectConfig:
-    """Parameters of the project stage (also used by ``render`` to place its cameras via ``make_trajectory``).
-
-    Attributes:
-        trajectory: ``surround`` (spiral orbit, paper default) or ``tiled`` (grid of cameras over the part).
-        num_views: number of views V (paper: 150).
-        elevation_step_deg: elevation change per view (paper: 0.5).
-        azimuth_step_deg: azimuth change per view (paper: 7.5).
-        elevation_start_deg: first elevation when the part has none (partition mode ``none``).
-        elevation_end_deg: elevation bound when the part has none; the sweep ping-pongs inside
-            [start, end]; null = unbounded.
-        up_axis: up direction for parts without a split axis: ``auto`` (shortest extent), ``x``, ``y`` or ``z``.
-        width: image width in pixels (paper: 770; CPU default 256).
-        height: image height in pixels.
-        fov_deg: field of view across the smaller image side, degrees.
-        fill_fraction: the part's bounding sphere spans this fraction of the field of view.
-        radius_scale: extra factor on the orbit radius.
-        tiled_tilt_deg: outward tilt of the tiled cameras at the grid border.
-        tiled_overlap: footprint of one tiled camera on the far bound, in grid cells.
-        splat_knn: the point spacing is the distance to this neighbour.
-        splat_scale: disc radius in units of the point spacing.
-        max_splat_px: cap on the disc radius in pixels.
-        near_m: points closer to the camera than this are not drawn.
-        backface_cull: cull points whose interior-oriented normal faces away from the camera.
-        normal_knn: neighbours for the PCA normals (backface culling only).
-        coverage_min_views: a point counts as covered when visible in at least this many views.
-        views_per_chunk: views rendered together (z-buffer memory 12 bytes x pixels x chunk).
-        contact_sheet_views: views shown on the contact sheet.
-    """
-
-    trajectory: Literal["surround", "tiled"] = "surround"
-    num_views: int = 150
-    elevation_step_deg: float = 0.5
-    azimuth_step_deg: float = 7.5
-    elevation_start_deg: float = 0.0
-    elevation_end_deg: float | None = 45.0
-    up_axis: str = "auto"
-    width: int = 256
-    height: int = 256
-    fov_deg: float = 60.0
-    fill_fraction: float = 0.95
-    radius_scale: float = 1.0
-    tiled_tilt_deg: float = 30.0
-    tiled_overlap: float = 1.5
-    splat_knn: int = 8
-    splat_scale: float = 0.6
-    max_splat_px: float = 6.0
-    near_m: float = 0.05
-    backface_cull: bool = False
-    normal_knn: int = 16
-    coverage_min_views: int = 3
-    views_per_chunk: int = 16
-    contact_sheet_views: int = 12
-
-    def validate(self) -> None:
-        """Raises ConfigError naming the first invalid key."""
-        positive_ints = ("num_views", "width", "height", "splat_knn", "normal_knn", "views_per_chunk")
-        for key in positive_ints:
-            if getattr(self, key) <= 0:
-                raise ConfigError(f"config key project.{key}: must be positive, got {getattr(self, key)}")
-        for key in ("max_splat_px", "splat_scale", "radius_scale", "near_m", "elevation_step_deg"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"config key project.{key}: must be positive, got {value}")
-        if self.trajectory not in ("surround", "tiled"):
-            raise ConfigError(f"config key project.trajectory: {self.trajectory!r} is not one of surround, tiled")
-        if not 0.0 < self.fov_deg < 180.0:
-            raise ConfigError(f"config key project.fov_deg: must lie in (0, 180), got {self.fov_deg}")
-        if not 0.0 < self.fill_fraction <= 1.0:
-            raise ConfigError(f"config key project.fill_fraction: must lie in (0, 1], got {self.fill_fraction}")
-        if self.up_axis not in ("auto", "x", "y", "z"):
-            raise ConfigError(f"config key project.up_axis: {self.up_axis!r} is not one of auto, x, y, z")
-        if self.coverage_min_views < 1:
-            raise ConfigError(f"config key project.coverage_min_views: must be >= 1, got {self.coverage_min_views}")
-        if self.contact_sheet_views < 0:
-            raise ConfigError("config key project.contact_sheet_views: must be >= 0")
 
 
 # ----------------------------------------------------------------------------------------------------------------

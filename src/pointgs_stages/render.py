@@ -37,10 +37,10 @@ import torch.nn.functional as F
 
 from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
-from pointgs_stages.fit.model import GaussianModel
-from pointgs_stages.fit.views import check_cameras, check_in_front, make_camera
+from pointgs_stages.geometry.cameras import check_cameras, check_in_front
 from pointgs_stages.io import (GaussianCloud, atomic_path, open_h5, read_gaussians_ply, read_h5, write_gaussians_ply,
                                write_h5)
+from pointgs_stages.splat.model import GaussianModel
 
 log = logging.getLogger("pointgs.render")
 
@@ -136,7 +136,7 @@ def cameras_from_views(path: Path) -> Cameras:
 def cameras_from_trajectory(means: np.ndarray, project_section: dict) -> Cameras:
     """Places the project stage's trajectory around Gaussian centres (no views.h5 given)."""
     from pointgs_stages.geometry.cameras import make_trajectory
-    from pointgs_stages.project import ProjectConfig
+    from pointgs_stages.geometry.project_config import ProjectConfig
 
     project_config = config_from_dict(ProjectConfig, project_section, "render.trajectory")
     K, world_to_camera, info = make_trajectory(means, project_config)
@@ -209,7 +209,7 @@ def render_views(cloud: GaussianCloud, cams: Cameras, config: RenderConfig, sour
     Raises:
         InputError: naming ``source`` when the check would delete every Gaussian.
     """
-    from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
+    from pointgs_stages.splat import make_camera, project_gaussians, rasterize, resolve_backend
 
     backend = resolve_backend(config.backend)
     check_in_front(cloud.means.astype(np.float64), cams.world_to_camera, f"{source} seen from the given cameras")

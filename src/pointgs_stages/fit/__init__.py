@@ -46,10 +46,12 @@ over the trajectory.
 Modules:
 
 - ``config``: :class:`FitConfig`, the stage's parameters.
-- ``views``: loading views.h5 and the part's points, the hold-out split, the hole/background masks, camera checks
-  and :func:`make_camera`.
-- ``model``: initialisation (voxel downsampling, neighbour scales, scene extent), :class:`GaussianModel` with its
-  Adam state and the position learning-rate schedule (:func:`expon_lr`).
+- ``views``: loading views.h5 and the part's points, the hold-out split, the hole/background masks (the camera
+  checks it shares with the render stage are in :mod:`pointgs_stages.geometry.cameras`, the rasterizer camera
+  from numpy matrices is :func:`pointgs_stages.splat.make_camera`).
+- ``model``: initialisation (voxel downsampling, scene extent) and the position learning-rate schedule
+  (:func:`expon_lr`); the trainable :class:`~pointgs_stages.splat.model.GaussianModel` with its Adam state and
+  neighbour scales, which the render stage renders with too, is in :mod:`pointgs_stages.splat.model`.
 - ``densify``: 3D-GS's clone / split / prune step (:func:`densify_and_prune`).
 - ``losses``: the photometric losses (L1, SSIM / D-SSIM, PSNR) in torch.
 - ``fused_ssim``: SSIM and its analytic gradient in fused numba passes (the training loss's D-SSIM on the CPU),

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from pointgs_stages.fit.model import GaussianModel
+from pointgs_stages.splat.model import GaussianModel
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:

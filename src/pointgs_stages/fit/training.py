@@ -16,8 +16,10 @@ from pointgs_stages.fit import losses
 from pointgs_stages.fit.config import TRAIN_PSNR_VIEWS, FitConfig
 from pointgs_stages.fit.densify import densify_and_prune
 from pointgs_stages.fit.fused_ssim import ssim_for
-from pointgs_stages.fit.model import GaussianModel, expon_lr, scene_extent, voxel_downsample
-from pointgs_stages.fit.views import ViewSet, check_in_front, fit_masks, holdout_split, make_camera
+from pointgs_stages.fit.model import expon_lr, scene_extent, voxel_downsample
+from pointgs_stages.fit.views import ViewSet, fit_masks, holdout_split
+from pointgs_stages.geometry.cameras import check_in_front
+from pointgs_stages.splat.model import GaussianModel
 
 log = logging.getLogger("pointgs.fit")
 
@@ -113,7 +115,7 @@ def fit_gaussians(config: FitConfig, views: ViewSet, xyz: np.ndarray, rgb: np.nd
     Returns:
         The fitted model, the metrics of fit.json and the loss per iteration.
     """
-    from pointgs_stages.splat import project_gaussians, rasterize, resolve_backend
+    from pointgs_stages.splat import make_camera, project_gaussians, rasterize, resolve_backend
 
     start = time.perf_counter()
     torch.manual_seed(config.seed)

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from pointgs_stages.errors import InputError
+from pointgs_stages.geometry.cameras import check_cameras
 from pointgs_stages.io import read_h5
 
 
@@ -36,22 +36,6 @@ class ViewSet:
 
     def __len__(self) -> int:
         return len(self.world_to_camera)
-
-
-def check_cameras(path: Path, K: np.ndarray, world_to_camera: np.ndarray, width: int, height: int) -> None:
-    """Refuses cameras of the wrong shape or with non-finite entries, naming ``path``."""
-    if K.shape != (3, 3):
-        raise InputError(f"{path}: K has shape {K.shape}, expected (3, 3)")
-    if world_to_camera.ndim != 3 or world_to_camera.shape[1:] != (4, 4):
-        raise InputError(f"{path}: world_to_camera has shape {world_to_camera.shape}, expected (V, 4, 4)")
-    if len(world_to_camera) == 0:
-        raise InputError(f"{path}: holds zero views")
-    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(world_to_camera))):
-        raise InputError(f"{path}: K or world_to_camera holds NaN/inf")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"{path}: K has non-positive focal lengths {K[0, 0]}, {K[1, 1]}")
-    if width < 1 or height < 1:
-        raise InputError(f"{path}: image size {width}x{height} is empty")
 
 
 def load_views(path: Path) -> ViewSet:
@@ -123,36 +107,3 @@ def fit_masks(depth: np.ndarray, hole_close_px: int) -> np.ndarray:
     kernel = np.ones((2 * hole_close_px + 1,) * 2, np.uint8)
     closed = np.stack([cv2.morphologyEx(f.astype(np.uint8), cv2.MORPH_CLOSE, kernel) > 0 for f in foreground])
     return foreground | ~closed
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Cameras
-
-
-def make_camera(world_to_camera: np.ndarray, K: np.ndarray, width: int, height: int):
-    """A rasterizer camera from numpy extrinsics/intrinsics."""
-    from pointgs_stages.splat import Camera
-
-    return Camera(
-        world_to_camera=torch.as_tensor(world_to_camera, dtype=torch.float32),
-        K=torch.as_tensor(K, dtype=torch.float32),
-        width=int(width),
-        height=int(height),
-    )
-
-
-def count_in_front(means: np.ndarray, world_to_camera: np.ndarray, near: float = 0.01) -> np.ndarray:
-    """Number of centres in front of each camera (camera z > near). [V]."""
-    z = np.einsum("vj,nj->vn", world_to_camera[:, 2, :3], means) + world_to_camera[:, 2, 3][:, None]
-    return (z > near).sum(axis=1)
-
-
-def check_in_front(means: np.ndarray, world_to_camera: np.ndarray, source: str) -> None:
-    """Raises InputError naming ``source`` and the views where every Gaussian is behind the camera."""
-    counts = count_in_front(means, world_to_camera)
-    empty = np.flatnonzero(counts == 0)
-    if len(empty):
-        raise InputError(
-            f"{source}: every Gaussian is behind the camera in {len(empty)} of {len(counts)} views "
-            f"(first: view {int(empty[0])}); cameras and Gaussians do not belong together"
-        )

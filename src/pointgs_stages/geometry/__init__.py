@@ -1,7 +1,9 @@
 """Geometry shared by several stages, below them all: nothing here imports a stage.
 
 - :mod:`~pointgs_stages.geometry.cameras`: camera maths (look-at poses, intrinsics, camera centres, back-projection
-  of depth maps) and the camera trajectories of the project stage.
+  of depth maps), the camera trajectories of the project stage and the checks of given cameras (fit, render).
+- :mod:`~pointgs_stages.geometry.project_config`: the project stage's parameters, which the render stage reads to
+  place its cameras.
 - :mod:`~pointgs_stages.geometry.features3d`: point-cloud geometry (k-NN, local PCA, normals, floor/ceiling,
   per-segment statistics, neighbourhood context) used by the grouping and the geometric baseline.
 - :mod:`~pointgs_stages.geometry.scale_gate`: the scale quantile transform of mask scales and the scale gate

@@ -10,12 +10,13 @@ above; elevation > 0 puts the camera above the centre, looking down.
 
 :func:`make_trajectory` is the single entry point used by both the ``project`` stage (cameras around the points of one
 scene part) and the ``render`` stage (the same cameras around Gaussians trained elsewhere, where no views exist), so
-it depends only on the points and the :class:`~pointgs_stages.project.ProjectConfig`.
+it depends only on the points and the :class:`~pointgs_stages.geometry.project_config.ProjectConfig`.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -27,7 +28,7 @@ from pointgs_stages.errors import ConfigError, InputError
 class TrajectorySettings(Protocol):
     """What :func:`make_trajectory` reads from a config: the project stage's ``ProjectConfig`` has these fields.
 
-    A protocol rather than the class itself, since the project stage imports this module, not the other way round.
+    A protocol rather than the class itself: these fields are all :func:`make_trajectory` depends on.
     """
 
     trajectory: str
@@ -426,6 +427,44 @@ def make_trajectory(
     else:
         raise ConfigError(f"config key project.trajectory: {config.trajectory!r} is not one of surround, tiled")
     return K, world_to_camera, info
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Checks of given cameras (the fit and render stages)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def check_cameras(path: Path, K: np.ndarray, world_to_camera: np.ndarray, width: int, height: int) -> None:
+    """Refuses cameras of the wrong shape or with non-finite entries, naming ``path``."""
+    if K.shape != (3, 3):
+        raise InputError(f"{path}: K has shape {K.shape}, expected (3, 3)")
+    if world_to_camera.ndim != 3 or world_to_camera.shape[1:] != (4, 4):
+        raise InputError(f"{path}: world_to_camera has shape {world_to_camera.shape}, expected (V, 4, 4)")
+    if len(world_to_camera) == 0:
+        raise InputError(f"{path}: holds zero views")
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(world_to_camera))):
+        raise InputError(f"{path}: K or world_to_camera holds NaN/inf")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{path}: K has non-positive focal lengths {K[0, 0]}, {K[1, 1]}")
+    if width < 1 or height < 1:
+        raise InputError(f"{path}: image size {width}x{height} is empty")
+
+
+def count_in_front(means: np.ndarray, world_to_camera: np.ndarray, near: float = 0.01) -> np.ndarray:
+    """Number of centres in front of each camera (camera z > near). [V]."""
+    z = np.einsum("vj,nj->vn", world_to_camera[:, 2, :3], means) + world_to_camera[:, 2, 3][:, None]
+    return (z > near).sum(axis=1)
+
+
+def check_in_front(means: np.ndarray, world_to_camera: np.ndarray, source: str) -> None:
+    """Raises InputError naming ``source`` and the views where every Gaussian is behind the camera."""
+    counts = count_in_front(means, world_to_camera)
+    empty = np.flatnonzero(counts == 0)
+    if len(empty):
+        raise InputError(
+            f"{source}: every Gaussian is behind the camera in {len(empty)} of {len(counts)} views "
+            f"(first: view {int(empty[0])}); cameras and Gaussians do not belong together"
+        )
 
 
 # ----------------------------------------------------------------------------------------------------------------

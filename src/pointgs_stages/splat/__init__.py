@@ -12,6 +12,9 @@ several backends:
 
 Compositing rules (all backends): 16x16 tiles, per-tile depth order, alpha = min(0.99, o exp(-0.5 d^T Sigma^-1 d)),
 alpha < 1/255 skipped, stop before transmittance falls under 1e-4; pixel centres at (col + 0.5, row + 0.5).
+
+:mod:`~pointgs_stages.splat.model` holds the trainable Gaussians (``GaussianModel``, with their Adam state and
+their colour seen from a camera) that the fit stage trains and the render stage renders.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from pointgs_stages.splat import projection
-from pointgs_stages.splat.projection import TILE_SIZE, Camera, Projected
+from pointgs_stages.splat.projection import TILE_SIZE, Camera, Projected, make_camera
 from pointgs_stages.splat.sh import eval_sh
 
 __all__ = [
@@ -32,6 +35,7 @@ __all__ = [
     "Raster",
     "composite_weights",
     "gsplat_available",
+    "make_camera",
     "project_gaussians",
     "rasterize",
     "render_gaussians",

@@ -55,6 +55,16 @@ class Camera:
         return -rotation.T @ translation
 
 
+def make_camera(world_to_camera: "np.ndarray", K: "np.ndarray", width: int, height: int) -> Camera:
+    """A rasterizer camera from numpy extrinsics/intrinsics."""
+    return Camera(
+        world_to_camera=torch.as_tensor(world_to_camera, dtype=torch.float32),
+        K=torch.as_tensor(K, dtype=torch.float32),
+        width=int(width),
+        height=int(height),
+    )
+
+
 @dataclass
 class Projected:
     """Screen-space Gaussians.
