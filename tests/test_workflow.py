@@ -129,28 +129,28 @@ def test_unknown_variant_key_is_refused(tmp_path):
 # ------------------------------------------------------------------ DAG
 
 
-def test_benchmark_sampling_interval_takes_effect(monkeypatch):
-    """common.smk samples benchmarked jobs every BENCHMARK_SAMPLE_S seconds by raising Snakemake's module constant
-    BENCHMARK_INTERVAL_SHORT (no option sets it). This fails when a Snakemake release drops the constant or stops
-    reading it when it schedules a job's next sample, which would silently bring back the 0.5-s sampling."""
-    import snakemake.benchmark as smk_benchmark
+def _rules_by_file() -> dict[str, set[str]]:
+    """workflow/rules/<file>.smk -> the rules (and checkpoints) it defines; "Snakefile" for the top-level file."""
+    files = {"Snakefile": REPO / "Snakefile", **{p.stem: p for p in sorted((REPO / "workflow" / "rules").glob("*.smk"))}}
+    return {name: set(re.findall(r"^(?:rule|checkpoint) (\w+):", path.read_text(), re.M)) for name, path in files.items()}
 
-    text = (REPO / "workflow" / "rules" / "common.smk").read_text()
-    seconds = float(re.search(r"^BENCHMARK_SAMPLE_S = ([0-9.]+)$", text, re.M).group(1))
-    assert seconds >= 1.0 and "_sample_benchmarks_every(BENCHMARK_SAMPLE_S)" in text
-    assert hasattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT")
-    monkeypatch.setattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT", seconds)
 
-    class Idle(smk_benchmark.ScheduledPeriodicTimer):
-        def work(self):
-            pass
+def test_each_stage_has_its_rule_file():
+    """One rule file per stage, named for it (workflow/rules/<stage>.smk holds rule <stage>), and the Snakefile only
+    includes the rule files and declares the default target. partition is project.smk's (the projection's cameras
+    follow the parts); vote is no rule of its own (cluster.method=vote runs it in the cluster rule)."""
+    from pointgs_stages.pipeline.stages import STAGE_ORDER
 
-    timer = Idle(smk_benchmark.BENCHMARK_INTERVAL)
-    timer.start()  # samples once now, then arms the next sample
-    try:
-        assert timer._timer.interval == seconds
-    finally:
-        timer.cancel()
+    rules = _rules_by_file()
+    assert rules.pop("Snakefile") == {"all"}
+    assert "partition" in rules["project"] and "cluster" in rules["cluster"]
+    for stage in STAGE_ORDER:
+        if stage not in ("partition", "vote"):
+            assert stage in rules.get(stage, set()), f"rule {stage} is not in workflow/rules/{stage}.smk"
+    names = [rule for defined in rules.values() for rule in defined]
+    assert len(names) == len(set(names))
+    included = re.findall(r'^include: "workflow/rules/(\w+)\.smk"$', (REPO / "Snakefile").read_text(), re.M)
+    assert included[0] == "common" and sorted(included) == sorted(rules)
 
 
 def test_dry_run_plans_the_whole_dag(tmp_path):

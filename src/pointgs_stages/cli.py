@@ -276,7 +276,8 @@ _DONE_PATTERN = re.compile(r"stage \S+ done in [0-9.]+ s, process CPU ([0-9.]+) 
 def logged_usage(log_path: str | os.PathLike) -> tuple[float, float] | None:
     """``(process CPU-s, peak RSS MiB)`` that a finished stage's log states on its last lines (``DONE_LINE``), or
     None (no such log or line). ``bench/dag.py`` sums and takes the most of these per rule: Snakemake's benchmark
-    ``cpu_time`` and ``max_rss`` only sample a job (every ``BENCHMARK_SAMPLE_S`` seconds, workflow/rules/common.smk).
+    ``cpu_time`` and ``max_rss`` only sample a job (every ``BENCHMARK_SAMPLE_S`` seconds,
+    ``pointgs_stages.pipeline.snakemake_patches``).
     """
     try:
         lines = Path(log_path).read_text().splitlines()

@@ -31,63 +31,15 @@ if numerics.STATE.reason:
 
 from pointgs_stages.datasets.scene import CLASS_SETS
 from pointgs_stages.provenance import module_hash
+from pointgs_stages.pipeline import snakemake_patches
 from pointgs_stages.pipeline.variants import Variants, check_moved, deep_merge, stage_keys
 
-# libyaml's loader where PyYAML has it: the same documents, ~5x faster to read than the pure-Python one
+# libyaml's loader where PyYAML has it: the same documents, read faster than by the pure-Python one
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-# How often Snakemake samples a benchmarked job. It samples every 0.5 s for a job's first 15 s, then every 30 s
-# (snakemake.benchmark's BENCHMARK_INTERVAL_SHORT and BENCHMARK_INTERVAL; no option sets them, snakemake issue
-# #851). Each sample reads /proc/<pid>/smaps_rollup of every process of the job. For a job that has loaded torch
-# that costs ~12 ms of CPU, paid in Snakemake's own process on the cores the jobs share. On the ScanNet sample it
-# came to ~15 of Snakemake's ~29 CPU-s, against ~710 CPU-s for all the jobs. Every stage's log ends with the
-# process's exact CPU-s and peak RSS (pointgs_stages.cli.DONE_LINE; bench/dag.py reads those). So the benchmark files
-# keep their exact wall time `s`, and their sampled columns are taken every BENCHMARK_SAMPLE_S seconds.
-BENCHMARK_SAMPLE_S = 5.0
-
-
-def _sample_benchmarks_every(seconds):
-    import snakemake.benchmark as smk_benchmark
-
-    if hasattr(smk_benchmark, "BENCHMARK_INTERVAL_SHORT"):
-        smk_benchmark.BENCHMARK_INTERVAL_SHORT = max(smk_benchmark.BENCHMARK_INTERVAL_SHORT, seconds)
-
-
-_sample_benchmarks_every(BENCHMARK_SAMPLE_S)
-
-# One pending wake-up of Snakemake's scheduler at a time. After every scheduling round the scheduler arms a timer
-# that wakes it again after --max-jobs-per-timespan's timespan (default 1 s), on a counting semaphore: so every other
-# wake-up (each job's end) starts one more chain of wake-ups a second that never stops, and after K finished jobs the
-# head runs ~K rounds a second, each stat-ing every input of every ready job (JobScheduler.update_input_sizes; py-spy
-# on a 32-room run: 65 % of the head's CPU, 22 % starting the timer threads). Its CPU grows with jobs x ready jobs x
-# wall time (0.16 -> 0.56 CPU-s per job from 8 to 32 synthetic rooms, bench/scale.py). Arming a timer only when none
-# is pending keeps one chain: the rate limit is still checked every timespan, and a job's end still wakes it at once.
-def _one_pending_wakeup():
-    import threading
-
-    try:
-        from snakemake.scheduling import job_scheduler
-    except ImportError:
-        return
-    scheduler = getattr(job_scheduler, "JobScheduler", None)
-    if scheduler is None or not hasattr(scheduler, "_schedule_reevalutation"):
-        return
-
-    def schedule_reevaluation(self, delay):
-        if getattr(self, "_wakeup_pending", False):
-            return
-        self._wakeup_pending = True
-
-        def wake():
-            self._wakeup_pending = False
-            self._open_jobs.release()
-
-        threading.Timer(delay, wake).start()
-
-    scheduler._schedule_reevalutation = schedule_reevaluation
-
-
-_one_pending_wakeup()
+# The workflow's patches of Snakemake (the benchmark sampling interval, one pending wake-up of the scheduler), each
+# checked against the installed Snakemake first: pointgs_stages.pipeline.snakemake_patches says why each exists.
+snakemake_patches.apply()
 
 WORKFLOW_ROOT = Path(workflow.basedir) / "workflow"
 SCHEMAS = WORKFLOW_ROOT / "schemas"
@@ -235,17 +187,15 @@ def bench_path(rule, per_part=False):
 PY = f"POINTGS_NUMERICS={NUMERICS} {shlex.quote(sys.executable)} -m pointgs_stages"
 
 # Threads of every per-part and per-scene job (project, fit, render, segment, distill, cluster, align, transfer):
-# one, so that `-j2` runs two parts side by side and no job's serial phase leaves a core idle (a cold demo run kept
-# both cores busy 96 % of its wall time, bench/dag.py). Two such jobs slow each other about 1.4x through the
-# shared cache, about what one job loses on two threads (distill: 1.47x faster on two than on one), so the gain
-# is in the serial phases. `--set-threads <rule>=2` for a dataset of one single-part scene.
+# one, so that `-j2` runs two parts side by side and no job's serial phase leaves a core idle. Two such jobs slow each
+# other through the shared cache about as much as one job loses on two threads, so the gain is in the serial phases
+# (measured: docs/PERFORMANCE.md, Scheduling). `--set-threads <rule>=2` for a dataset of one single-part scene.
 PART_THREADS = 1
 
-# Scheduling priority of a rule's jobs: about the CPU-s on its longest path to the dataset's metrics (per-job CPU-s
-# of the demo's cold run: fit 48, render 13, segment 10, distill 44, cluster 8, align 6, transfer 3, group 20 on two
-# threads, 44 s wall), so that with 2 cores the long per-part chains start first (longest path first). Without it
-# Snakemake started the ScanNet sample's last fit after other parts' distills, and its whole chain (fit, render,
-# segment, distill, cluster) ran alone at the end: 130 s of the 650 s run with one job on the machine.
+# Scheduling priority of a rule's jobs: about the CPU time on its longest path to the dataset's metrics (from the
+# per-job CPU time of the demo's cold run, docs/PERFORMANCE.md, Scheduling), so that with 2 cores the long per-part
+# chains start first (longest path first). Without it Snakemake started the ScanNet sample's last fit after other
+# parts' distills, and that part's whole chain (fit, render, segment, distill, cluster) ran alone at the end.
 PRIORITY = {
     "project": 180, "fit": 175, "render": 125, "segment": 112, "distill": 102, "cluster": 58, "align": 56,
     "transfer": 50, "group": 47, "baseline": 18, "evaluate": 3, "evaluate_baseline": 3,
@@ -253,14 +203,12 @@ PRIORITY = {
 
 # Memory a job asks for, in MB (the `mem_mb` resource: Slurm's --mem; locally only with `--resources mem_mb=N`),
 # times the attempt, so that a retry after running out asks for twice as much (the Slurm profile retries once).
-# About twice the largest peak RSS the stages' logs state in cold runs of the demo and the ScanNet sample: project
-# 447, fit 781, render 656, segment 321, distill 957, cluster 215, align 465, transfer 335, group 1002 MiB (three
-# scans), and at the sizes of the benches: distill 970 MiB at 100k Gaussians (bench/distill.py, fit's max_gaussians),
-# align and transfer 1,190 MiB for 1M points and 300k Gaussians in one process (bench/align.py). The Gaussian
-# stages (fit, render, segment, distill, cluster) are bounded by fit's caps on the Gaussians and by the views'
-# count and size; project, align and transfer grow with a part's or a scene's raw points, and ingest, partition
-# and the dataset-level rules with data sizes no run here measured, so they keep wider budgets. A CUDA process
-# holds more host memory: the Slurm profile's set-resources asks for more for the GPU jobs.
+# About twice the largest peak RSS the stages' logs state in cold runs of the demo and the ScanNet sample and at the
+# sizes of the benches (bench/distill.py at fit's max_gaussians, bench/align.py; the peaks: docs/PERFORMANCE.md,
+# Memory budgets). The Gaussian stages (fit, render, segment, distill, cluster) are bounded by fit's caps on the
+# Gaussians and by the views' count and size; project, align and transfer grow with a part's or a scene's raw
+# points, and ingest, partition and the dataset-level rules with data sizes no run here measured, so they keep wider
+# budgets. A CUDA process holds more host memory: the Slurm profile's set-resources asks for more for the GPU jobs.
 MEM_MB = {
     "synthesize": 2000, "ingest": 4000, "partition": 4000, "project": 2000, "fit": 2000, "render": 2000,
     "segment": 1000, "mask_diagnostics": 4000, "distill": 2500, "cluster": 1000, "align": 2000, "transfer": 4000,
@@ -311,7 +259,7 @@ def gpu_resource(ds, stage):
         import importlib.util
 
         # `auto` picks gsplat only where gsplat is installed (splat.gsplat_available): without it, no torch import
-        # (~2.5 s in each snakemake process that plans a fit, render or distill job)
+        # (a noticeable share of each snakemake process that plans a fit, render or distill job)
         if importlib.util.find_spec("gsplat") is None:
             _CUDA = False
         else:
