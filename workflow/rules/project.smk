@@ -4,9 +4,8 @@
 #
 # One checkpoint for the dataset, not one per room: Snakemake re-evaluates its whole DAG each time a checkpoint
 # finishes, so a checkpoint per room cost the scheduler O(rooms) per job and O(rooms^2) in all (snakemake issues
-# 292, 3003, 3981: 64 "Updating checkpoint dependencies" in a 64-room run, the head process's CPU per job growing
-# ~10x from 8 rooms to 64). The rooms' partition jobs are ordinary jobs; `partitions` waits for all of them and is
-# the one re-evaluation. A room's parts.h5 is what it was (same rule, same stage): only the order changes, every
+# 292, 3003, 3981; measured: docs/PERFORMANCE.md, Scale). The rooms' partition jobs are ordinary jobs; `partitions`
+# waits for all of them and is the one re-evaluation. A room's parts.h5 is what it was (same rule, same stage): only the order changes, every
 # room's ingest and partition before the first projection.
 
 

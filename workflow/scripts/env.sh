@@ -43,8 +43,8 @@ if ! cmp -s workflow/envs/viewer/package-lock.json "$assets/package-lock.json" 2
 fi
 # Every stage job is a new Python process importing 20-40 of the package's modules. pip byte-compiles what it
 # installs, but not an editable install, and where PYTHONDONTWRITEBYTECODE is set (our CI image sets it) Python
-# never writes the .pyc itself: each job would compile those sources again (~0.2 s of a fit job's start). compileall
-# rewrites only stale files, ~0.1 s when none is.
+# never writes the .pyc itself: each job would compile those sources again at its start. compileall rewrites only
+# stale files (measured: docs/PERFORMANCE.md, Where the time goes).
 "$venv/bin/python" -m compileall -q src/pointgs_stages >/dev/null \
     || echo "env.sh: could not byte-compile src/pointgs_stages" >&2
 export PATH="$venv/bin:$PATH" VIRTUAL_ENV="$venv"

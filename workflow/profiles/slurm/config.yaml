@@ -39,9 +39,10 @@ groups:
 group-components:
   room: 8
 # The Gaussian stages run their CUDA backend (gsplat) where a GPU is allocated: ask for one per job, and host memory
-# for the CUDA libraries on top of the CPU path's ~1 GB. On a cluster without GPUs delete this block: the stages then
-# run on the CPU within their rules' mem_mb. A group job's jobs must all name the same slurm_partition (Snakemake
-# refuses a group of different string resources), so the whole `scene` group goes to the GPU partition.
+# for the CUDA libraries on top of the CPU path's (docs/PERFORMANCE.md, Memory budgets). On a cluster without GPUs
+# delete this block: the stages then run on the CPU within their rules' mem_mb. A group job's jobs must all name
+# the same slurm_partition (Snakemake refuses a group of different string resources), so the whole `scene` group
+# goes to the GPU partition.
 set-resources:
   project:
     slurm_partition: "<gpu-partition>"
