@@ -2,7 +2,7 @@
 # runs; stage sections hold each stage's parameters (documented in the schema and in the stage's Config dataclass).
 # Datasets are declared one per file in config/datasets/; a dataset may override any stage parameter
 # (`overrides: {cluster: {scale_gate: 0.3}}`) and a results directory name may carry variant overrides
-# (results/demo~cluster.scale_gate=0.3/miou.json), see README "Partial reruns and sweeps".
+# (results/demo~cluster.scale_gate=0.3/miou.json), see docs/WORKFLOW.md, "Partial reruns" and "Variants".
 
 # The dataset that `snakemake` with no target runs (PointGS + the geometric baseline).
 default_dataset: demo
