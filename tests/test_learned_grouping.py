@@ -11,12 +11,12 @@ import torch
 
 from pointgs_stages import baseline
 from pointgs_stages.group import config as group_config
-from pointgs_stages.group import learned as learned_grouping
 from pointgs_stages.group import stage as group_stage
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry import learned_grouping
 from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoints
-from pointgs_stages.group.learned import LearnedConfig
+from pointgs_stages.geometry.learned_config import LearnedConfig
 
 from helpers import box_room, run_group, write_segment_scene
 
@@ -30,8 +30,8 @@ def test_majority_matches_reference(groups, values_max, size):
     index = rng.integers(0, groups, size)
     values = rng.integers(0, values_max + 1, size)
     np.testing.assert_array_equal(
-        learned_grouping.majority(index, values, groups + 2),  # two empty groups at the end
-        learned_grouping.majority_reference(index, values, groups + 2),
+        features3d.majority(index, values, groups + 2),  # two empty groups at the end
+        features3d.majority_reference(index, values, groups + 2),
     )
 
 
@@ -46,7 +46,7 @@ def test_column_mean_std_over_blocks_matches_the_concatenation():
 
 
 def test_majority_breaks_ties_to_the_smallest_value():
-    assert learned_grouping.majority(np.array([0, 0, 1, 1]), np.array([5, 2, 7, 3]), 2).tolist() == [2, 3]
+    assert features3d.majority(np.array([0, 0, 1, 1]), np.array([5, 2, 7, 3]), 2).tolist() == [2, 3]
 
 
 @pytest.mark.parametrize("rows,channels,count", [(1, 1, 1), (40, 3, 7), (500, 16, 60)])
@@ -249,7 +249,7 @@ def test_scene_voxels_train_on_other_segments():
     np.testing.assert_array_equal(other.inputs, own.inputs)
     np.testing.assert_array_equal(other.train_sizes, np.bincount(finer))
     assert other.num_train == len(np.unique(finer)) > own.num_segments
-    np.testing.assert_array_equal(other.train_segment, learned_grouping.majority_reference(
+    np.testing.assert_array_equal(other.train_segment, features3d.majority_reference(
         features3d.voxelise(xyz.astype(np.float64), 0.05)[0], finer, len(other.inputs)))
 
 

@@ -45,10 +45,10 @@ import numpy as np
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.learned_config import LearnedConfig
 from pointgs_stages.geometry.superpoints import SceneGeometry, SuperpointParams, scene_superpoints
 from pointgs_stages.io import write_h5
 from pointgs_stages.io.points import read_points
-from pointgs_stages.group.config import LearnedConfig
 
 log = logging.getLogger("pointgs.baseline")
 
@@ -79,7 +79,7 @@ class BaselineConfig(SuperpointParams):
             classes depend more on its seed than the other's.
         seed: random seed of k-means.
         grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
-            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.group.learned`, on these
+            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.geometry.learned_grouping`, on these
             superpoints; with it, the baseline against PointGS measures what PointGS's segments contribute).
         learned: parameters of the learned grouping (the workflow passes the group stage's ``learned``).
     """
@@ -187,11 +187,11 @@ def segment_dataset(
 
     Returns:
         ``(per scene (pred [N_s] int32 in 0..K-1, superpoints [N_s] int32), model)``: the model is the grouping's
-        (:func:`cluster_superpoints` or :func:`pointgs_stages.group.learned.learned_grouping`).
+        (:func:`cluster_superpoints` or :func:`pointgs_stages.geometry.learned_grouping.learned_grouping`).
     """
     learned = config.grouping == "learned"
     if learned:  # torch only for the learned grouping (the default descriptors grouping runs without it)
-        from pointgs_stages.group.learned import learned_grouping, scene_voxels
+        from pointgs_stages.geometry.learned_grouping import learned_grouping, scene_voxels
     with_features = not learned or config.learned.descriptor_weight > 0
     # the learned grouping's voxel inputs wait on disk, one scene's at a time in memory (group.learned.SceneVoxels);
     # the descriptors grouping keeps none

@@ -1016,8 +1016,9 @@ properties:
       learned: &learned_grouping
         type: object
         additionalProperties: false
-        description: Parameters of the learned grouping (pointgs_stages.group.learned.LearnedConfig), also used
-          by the baseline with grouping set to learned.
+        description: Parameters of the learned grouping
+          (pointgs_stages.geometry.learned_config.LearnedConfig), also used by the baseline with grouping set to
+          learned.
         default:
           rounds: 3
           steps_per_round: 100

@@ -1,7 +1,7 @@
 """Superpoints: Felzenszwalb-Huttenlocher segmentation of a scene's voxel graph (as the ScanNet segmentator, on a
 kNN graph of 5 cm voxels instead of mesh edges).
 
-The geometric baseline's segments, and what the learned grouping (:mod:`pointgs_stages.group.learned`) trains on:
+The geometric baseline's segments, and what the learned grouping (:mod:`pointgs_stages.geometry.learned_grouping`) trains on:
 hundreds of small, geometrically coherent regions per scene, each a pseudo-label target, as GrowSP trains on its
 superpoints. Edge weight = ``1 - |n_i . n_j|`` (normal change) + ``colour_weight * ||Lab_i - Lab_j|| / 100``
 (colour change); two regions merge when the edge is no heavier than either region's internal difference plus

@@ -22,7 +22,7 @@ classes' centres (:func:`pointgs_stages.geometry.kmeans.kmeans_with_fixed`).
 
 Naming the units (``method``):
 
-* ``learned`` (the default, :mod:`pointgs_stages.group.learned`): a small network trained across the dataset's
+* ``learned`` (the default, :mod:`pointgs_stages.geometry.learned_grouping`): a small network trained across the dataset's
   scenes on k-means pseudo-labels of their geometric superpoints (GrowSP-style), then k-means of the units' learned
   features beside their own input statistics;
 * ``descriptors``: k-means of handcrafted unit descriptors (below), weighted by point count.
@@ -60,7 +60,8 @@ Modules:
 - :mod:`~pointgs_stages.group.config`: :class:`GroupConfig` (with ``surfaces``, ``learned``), the feature groups and
   their default weights.
 - :mod:`~pointgs_stages.group.descriptors`: ``method: descriptors``, the segment descriptors and their k-means.
-- :mod:`~pointgs_stages.group.learned`: ``method: learned``, the network trained across the dataset (also used by
-  the geometric baseline's ``grouping: learned``).
+- ``method: learned``, the network trained across the dataset, is :mod:`pointgs_stages.geometry.learned_grouping`
+  (with its parameters in :mod:`pointgs_stages.geometry.learned_config`), below the stages, since the geometric
+  baseline's ``grouping: learned`` uses it too.
 - :mod:`~pointgs_stages.group.stage`: reading the scenes one at a time, :func:`group_dataset`, ``run`` and ``main``.
 """

@@ -20,7 +20,7 @@ from pointgs_stages.geometry.superpoints import SuperpointParams, scene_superpoi
 from pointgs_stages.geometry.surfaces import BOUNDARY_ROLES, whole_surfaces
 from pointgs_stages.group.config import GroupConfig
 from pointgs_stages.group.descriptors import group_segments, segment_descriptors
-from pointgs_stages.group.learned import SceneVoxels, learned_grouping, scene_voxels
+from pointgs_stages.geometry.learned_grouping import SceneVoxels, learned_grouping, scene_voxels
 from pointgs_stages.io import read_h5, write_h5
 from pointgs_stages.io.points import read_points
 
@@ -51,7 +51,7 @@ def prepare_scene(
         compact: compact segment id per point, ``0..count-1``. [N].
         count: segments S.
         config: the stage parameters.
-        spill_dir: where the voxels' inputs are kept (:func:`pointgs_stages.group.learned.scene_voxels`); None
+        spill_dir: where the voxels' inputs are kept (:func:`pointgs_stages.geometry.learned_grouping.scene_voxels`); None
             keeps them in memory.
         point_part: the part of each point's segment (:func:`pointgs_stages.geometry.seams.part_of_segments`; -1
             for none); None: the scene's parts are not known, and nothing is merged across seams. [N] int.
@@ -106,7 +106,7 @@ def group_dataset(
         point per scene [N_s] int32 each, checkpoint)``: a unit is a segment (merged with its other half where a
         seam between the scene's parts cut it, :mod:`pointgs_stages.geometry.seams`) or one of the scene's whole
         surfaces (:func:`prepare_scene`); the checkpoint's arrays are those of :func:`group_segments`
-        (``descriptors``) or of :func:`pointgs_stages.group.learned.learned_grouping` (``learned``).
+        (``descriptors``) or of :func:`pointgs_stages.geometry.learned_grouping.learned_grouping` (``learned``).
     """
     # the voxels' inputs wait on disk (a scene's at a time in memory): at ScanNet val's 312 rooms they are GBs;
     # the descriptors grouping keeps no voxels, so it needs no folder

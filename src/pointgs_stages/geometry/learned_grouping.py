@@ -72,9 +72,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pointgs_stages.geometry import features3d
-from pointgs_stages.geometry.features3d import majority, majority_reference  # noqa: F401 (re-exported)
+from pointgs_stages.geometry.features3d import majority
 from pointgs_stages.geometry.kmeans import kmeans, kmeans_with_fixed
-from pointgs_stages.group.config import LearnedConfig
+from pointgs_stages.geometry.learned_config import LearnedConfig
 from pointgs_stages.optim import Adam
 
 log = logging.getLogger("pointgs.group")

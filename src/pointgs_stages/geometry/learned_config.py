@@ -1,0 +1,114 @@
+"""Parameters of the learned grouping (:mod:`pointgs_stages.geometry.learned_grouping`), :class:`LearnedConfig`: the
+group stage's ``group.learned`` and the baseline's ``baseline.learned``.
+
+Torch-free, so that a process that only reads or validates these (the geometric baseline with its default
+descriptors grouping, the workflow's schema checks) does not import torch through the learned grouping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pointgs_stages.errors import ConfigError
+
+
+@dataclass
+class LearnedConfig:
+    """Parameters of the learned grouping (``group.learned``; the baseline's learned grouping uses the same).
+
+    Attributes:
+        rounds: pseudo-label rounds (k-means of the segment features, then training on the primitives).
+        steps_per_round: Adam steps per round.
+        primitives_per_class: pseudo-classes per dataset class in each round (P = this * K): more than K, so that
+            a round's k-means need not merge two classes yet (GrowSP clusters into 300 primitives for 20 classes).
+        hidden: width of the network's layers.
+        embedding_dim: size of the learned (unit-length) feature per voxel.
+        input_scales: grid cell edges (metres) of the input context statistics.
+        pool_scales: grid cell edges (metres) the network mean-pools its hidden features over.
+        learning_rate: Adam step size.
+        temperature: of the cosine classifier's logits.
+        max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
+            embedded for the clustering. 10000, about a fifth of a 100k-point room's 5 cm voxels, trains in a third
+            of the time of 30000 and varies less from seed to seed (docs/RESULTS.md).
+        scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
+        input_weight: weight of the standardised input statistics beside the learned features in the final
+            k-means (0 clusters the learned features alone).
+        descriptor_weight: weight of the calling stage's handcrafted segment descriptors beside the learned
+            features in the final k-means (0: none; the descriptors are computed only when it is above 0).
+        network_colour: whether the network sees the colour inputs. Without them it learns from geometry alone,
+            and colour enters the grouping only through the segments' input statistics (``input_weight``).
+        kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
+        round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
+            the best optimum (the network only learns which superpoints are alike); on the ScanNet sample a
+            round's 10 restarts over its 1,594 superpoints into 60 primitives take 0.1-0.3 s.
+        train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
+            :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
+            ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
+            for it the two are the same.
+        ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
+            side (each round's network after its training, the blocks over the square root of the rounds, so
+            together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
+            False (the default) clusters the last round's alone: the ensemble helped on the synthetic demo and hurt
+            on the real ScanNet sample (docs/RESULTS.md).
+        networks: independently trained networks (each its own initialisation, training samples and pseudo-label
+            k-means; the first seeded as a single network is) whose final features the last k-means clusters side
+            by side, each block over the square root of their count: an ensemble against the training's
+            seed-to-seed variance, at a cost linear in it. One: three came out no better (docs/RESULTS.md).
+        outline_distance: whether the network's inputs (and so the segments' input statistics) carry each voxel's
+            distance from the outline of the scan's floor plan (:func:`pointgs_stages.geometry.features3d.
+            outline_distance`): walls lie on it, what stands against them within a metre, the middle of a room far
+            from it; the network's pooling cells (1 m at most) cannot see that far.
+        colour_reference: what the colour inputs are measured from: ``scene`` (the default) subtracts each scene's
+            median CIE Lab (over its voxels, weighted by their points) from its voxels' Lab, so the segments' colour
+            statistics say how a segment differs from its own room; ``absolute`` keeps the raw Lab. A scan's
+            colours shift as a whole with its paint, light and the camera's white balance and exposure, and with
+            absolute colour the final k-means gives one room's walls a class and another room's walls another.
+    """
+
+    rounds: int = 3
+    steps_per_round: int = 100
+    primitives_per_class: int = 3
+    hidden: int = 64
+    embedding_dim: int = 32
+    input_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
+    pool_scales: list = field(default_factory=lambda: [0.3, 1.0])
+    learning_rate: float = 3e-3
+    temperature: float = 1.0
+    max_train_voxels: int = 10000
+    scenes_per_step: int = 8
+    input_weight: float = 1.0
+    descriptor_weight: float = 0.0
+    network_colour: bool = False
+    kmeans_init: int = 1000
+    round_kmeans_init: int = 10
+    train_on: Literal["superpoints", "segments"] = "superpoints"
+    ensemble_rounds: bool = False
+    networks: int = 1
+    outline_distance: bool = False
+    colour_reference: Literal["scene", "absolute"] = "scene"
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
+                     "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init", "networks"):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
+        for name in ("input_scales", "pool_scales"):
+            value = getattr(self, name)
+            if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in value):
+                raise ConfigError(f"config key group.learned.{name} must be lengths > 0, got {value!r}")
+        if self.learning_rate <= 0 or self.temperature <= 0:
+            raise ConfigError("config keys group.learned.learning_rate and group.learned.temperature must be > 0")
+        for name in ("input_weight", "descriptor_weight"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("ensemble_rounds", "outline_distance"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"config key group.learned.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.colour_reference not in ("scene", "absolute"):
+            raise ConfigError(
+                f"config key group.learned.colour_reference must be 'scene' or 'absolute', got {self.colour_reference!r}"
+            )
+        if self.train_on not in ("superpoints", "segments"):
+            raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")
