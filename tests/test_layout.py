@@ -1,4 +1,5 @@
-"""The package's layout: no import circles, no import against the data flow, no module too big to know.
+"""The package's layout: no import circles, no import against the layers, no stage importing another stage, no module
+too big to know.
 
 The imports are those :func:`pointgs_stages.provenance.module_hash` follows (anywhere in a module: at the top,
 inside functions, under ``TYPE_CHECKING``), so what this test checks is what decides which stages rerun.
@@ -15,8 +16,10 @@ from pointgs_stages.pipeline import stages
 
 PACKAGE_DIR = Path(provenance.__file__).resolve().parent
 
-#: The stages in data-flow order (pointgs_stages.pipeline.stages, which the rule files read too). A stage may import
-#: from itself and from stages before it, never from a later one.
+#: The stages in data-flow order (pointgs_stages.pipeline.stages, which the rule files read too). A stage imports from
+#: itself and the lower layers only, never from another stage, not even one before it: what two stages share lives
+#: below them (io/ readers and writers, geometry/ maths, splat/ the rasterizer and the Gaussian model), so that a
+#: stage's code hash covers its own code and what is shared, and no other stage's.
 STAGE_ORDER = list(stages.STAGE_ORDER)
 #: Below every stage: they import no stage.
 LOWER_LAYERS = {"errors", "numerics", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "pipeline"}
@@ -75,7 +78,8 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def wrong_way_imports(graph: dict[str, set[str]]) -> list[str]:
-    """``a -> b`` for every import that goes against the layers or the data flow."""
+    """``a -> b`` for every import that goes against the layers or the data flow (an import between two stages is
+    :func:`cross_stage_imports`' to report as well)."""
     known = set(STAGE_ORDER) | LOWER_LAYERS | UPPER_LAYERS | {""}
     wrong = []
     for module, imported in sorted(graph.items()):
@@ -98,6 +102,18 @@ def wrong_way_imports(graph: dict[str, set[str]]) -> list[str]:
     return wrong
 
 
+def cross_stage_imports(graph: dict[str, set[str]]) -> list[str]:
+    """``a -> b`` for every import of one stage's module by another stage's (report, ablation and the glue package
+    may import any stage)."""
+    stages_ = set(STAGE_ORDER)
+    return [
+        f"{module} -> {target_module}"
+        for module, imported in sorted(graph.items())
+        for target_module in sorted(imported)
+        if top_level(module) in stages_ and top_level(target_module) in stages_ - {top_level(module)}
+    ]
+
+
 def test_every_module_is_in_a_layer_and_parsed():
     modules = all_modules()
     assert "pointgs_stages.segment.stage" in modules and "pointgs_stages.report.figures" in modules
@@ -112,6 +128,11 @@ def test_no_import_against_the_data_flow():
     assert wrong_way_imports(import_graph()) == []
 
 
+def test_no_stage_imports_another_stage():
+    """What two stages use lives in a lower layer (io/, geometry/, splat/), and each imports it from there."""
+    assert cross_stage_imports(import_graph()) == []
+
+
 def test_the_checks_catch_a_circle_and_a_backward_import():
     graph = {
         "pointgs_stages.cluster": {"pointgs_stages.distill.scale_gate"},
@@ -124,6 +145,30 @@ def test_the_checks_catch_a_circle_and_a_backward_import():
     assert wrong_way_imports(graph) == [
         "pointgs_stages.distill.scale_gate -> pointgs_stages.cluster",
         "pointgs_stages.geometry.cameras -> pointgs_stages.project",
+    ]
+    assert cross_stage_imports(graph) == [
+        "pointgs_stages.cluster -> pointgs_stages.distill.scale_gate",
+        "pointgs_stages.distill.scale_gate -> pointgs_stages.cluster",
+    ]
+
+
+def test_the_check_catches_a_stage_importing_another_stage():
+    """Earlier or later in the data flow, a module or a package's ``__init__``: any other stage is refused; the
+    stage's own modules, the lower layers, and report, ablation and the glue importing stages are not."""
+    graph = {
+        "pointgs_stages.transfer": {"pointgs_stages.align", "pointgs_stages.io.h5", "pointgs_stages.geometry"},
+        "pointgs_stages.render": {"pointgs_stages.fit.model", "pointgs_stages.splat.model"},
+        "pointgs_stages.baseline": {"pointgs_stages.group"},
+        "pointgs_stages.distill.stage": {"pointgs_stages.distill.config", "pointgs_stages.cli"},
+        "pointgs_stages.report.figures": {"pointgs_stages.evaluate", "pointgs_stages.project"},
+        "pointgs_stages.ablation.vote": {"pointgs_stages.segment.masks_file"},
+        "pointgs_stages.pipeline.variants": {"pointgs_stages.pipeline.stages"},
+        "pointgs_stages.geometry.cameras": {"pointgs_stages.errors"},
+    }
+    assert cross_stage_imports(graph) == [
+        "pointgs_stages.baseline -> pointgs_stages.group",
+        "pointgs_stages.render -> pointgs_stages.fit.model",
+        "pointgs_stages.transfer -> pointgs_stages.align",
     ]
 
 
