@@ -58,7 +58,8 @@ def test_the_snakefile_applies_every_patch(tmp_path):
         f"    main(['-s', {str(REPO / 'Snakefile')!r}, '-d', {str(tmp_path)!r}, '--list-rules'])\n"
         "except SystemExit:\n"
         "    pass\n"
-        "print('PATCHED', b.BENCHMARK_INTERVAL_SHORT, getattr(js.JobScheduler._schedule_reevalutation, 'pointgs_patch', None))\n"
+        "patched = getattr(js.JobScheduler._schedule_reevalutation, 'pointgs_patch', None)\n"
+        "print('PATCHED', b.BENCHMARK_INTERVAL_SHORT, patched)\n"
     )
     proc = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=dict(os.environ)
@@ -97,7 +98,7 @@ def test_upstream_scheduler_wakes_once_per_request():
 
 
 def test_scheduler_keeps_one_pending_wakeup(undo):
-    """With the patch, requests while a wake-up is pending arm nothing: one wake-up, then the next request arms again."""
+    """With the patch, requests while a wake-up is pending arm nothing: one wake-up, then a new request arms again."""
     patches.one_pending_wakeup()
     schedule = job_scheduler.JobScheduler._schedule_reevalutation
     assert schedule is not UPSTREAM_REEVALUATION

@@ -131,8 +131,10 @@ def test_unknown_variant_key_is_refused(tmp_path):
 
 def _rules_by_file() -> dict[str, set[str]]:
     """workflow/rules/<file>.smk -> the rules (and checkpoints) it defines; "Snakefile" for the top-level file."""
-    files = {"Snakefile": REPO / "Snakefile", **{p.stem: p for p in sorted((REPO / "workflow" / "rules").glob("*.smk"))}}
-    return {name: set(re.findall(r"^(?:rule|checkpoint) (\w+):", path.read_text(), re.M)) for name, path in files.items()}
+    files = {"Snakefile": REPO / "Snakefile"}
+    files.update((path.stem, path) for path in sorted((REPO / "workflow" / "rules").glob("*.smk")))
+    pattern = re.compile(r"^(?:rule|checkpoint) (\w+):", re.M)
+    return {name: set(pattern.findall(path.read_text())) for name, path in files.items()}
 
 
 def test_each_stage_has_its_rule_file():

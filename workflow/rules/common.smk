@@ -171,7 +171,7 @@ def gaussians_ply(ds, sc, p):
 
 
 def gt_files(w):
-    """Every scene's gt.h5: read by the rules that score classes, the figures and the viewer, never by a method stage."""
+    """Every scene's gt.h5: the rules that score classes, the figures and the viewer read it; no method stage does."""
     return [scene_path(w.ds, "ingest", sc, "gt.h5") for sc in scenes(w.ds)]
 
 

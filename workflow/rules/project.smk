@@ -5,8 +5,8 @@
 # One checkpoint for the dataset, not one per room: Snakemake re-evaluates its whole DAG each time a checkpoint
 # finishes, so a checkpoint per room cost the scheduler O(rooms) per job and O(rooms^2) in all (snakemake issues
 # 292, 3003, 3981; measured: docs/PERFORMANCE.md, Scale). The rooms' partition jobs are ordinary jobs; `partitions`
-# waits for all of them and is the one re-evaluation. A room's parts.h5 is what it was (same rule, same stage): only the order changes, every
-# room's ingest and partition before the first projection.
+# waits for all of them and is the one re-evaluation. So every room's ingest and partition run before the first
+# projection; a room's parts.h5 does not depend on that order.
 
 
 def partition_config(w):
