@@ -8,7 +8,8 @@ import pytest
 
 from pointgs_stages import baseline, evaluate
 from pointgs_stages.geometry.features3d import voxelise
-from pointgs_stages.geometry.superpoints import felzenszwalb_reference, felzenszwalb_segments, knn_graph
+from pointgs_stages.geometry.felzenszwalb import felzenszwalb_levels_reference
+from pointgs_stages.geometry.superpoints import felzenszwalb_segments, knn_graph
 from pointgs_stages.io import labels, read_h5, write_h5
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -50,7 +51,9 @@ def _config(**kwargs):
     return baseline.BaselineConfig(num_classes=4, kmeans_init=3, **kwargs)
 
 
-def test_felzenszwalb_kernel_matches_reference():
+def test_felzenszwalb_segments_are_one_level_of_the_reference():
+    """The superpoints' segmentation: one level of the shared kernel on the edges sorted stably by weight, its roots
+    numbered in order of first appearance."""
     rng = np.random.default_rng(0)
     for trial in range(12):
         nodes = int(rng.integers(5, 60))
@@ -60,8 +63,12 @@ def test_felzenszwalb_kernel_matches_reference():
         threshold = float(rng.choice([0.05, 0.5, 3.0]))
         min_size = int(rng.integers(1, 6))
         fast = felzenszwalb_segments(nodes, edges, weights, threshold, min_size)
-        slow = felzenszwalb_reference(nodes, edges.tolist(), weights.tolist(), threshold, min_size)
-        np.testing.assert_array_equal(fast, slow)
+        order = np.argsort(weights, kind="stable")
+        (roots,) = felzenszwalb_levels_reference(nodes, edges[order, 0], edges[order, 1], weights[order], [threshold],
+                                                 min_size)  # fmt: skip
+        first_seen = {root: i for i, root in reversed(list(enumerate(roots.tolist())))}
+        rank = {root: r for r, root in enumerate(sorted(first_seen, key=first_seen.get))}
+        np.testing.assert_array_equal(fast, [rank[root] for root in roots.tolist()])
 
 
 def test_felzenszwalb_separates_two_cliques():

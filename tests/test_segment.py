@@ -16,13 +16,8 @@ from pointgs_stages.geometry.cameras import backproject, camera_to_world
 from pointgs_stages.io.h5 import read_h5, write_h5
 from pointgs_stages.segment.config import SegmentConfig, valid_pixels
 from pointgs_stages.segment.depth_geometry import depth_normals, depth_normals_fast
-from pointgs_stages.segment.felzenszwalb import (
-    felzenszwalb_levels,
-    felzenszwalb_levels_reference,
-    merge_regions,
-    merge_regions_reference,
-    region_boundaries,
-)
+from pointgs_stages.geometry.felzenszwalb import felzenszwalb_levels, felzenszwalb_levels_reference
+from pointgs_stages.segment.felzenszwalb import merge_regions, merge_regions_reference, region_boundaries
 from pointgs_stages.segment.graph_masker import (
     edge_features,
     edge_weights_reference,
@@ -267,7 +262,8 @@ def test_edge_kernel_matches_reference():
     assert np.all(np.diff(np.floor(edge_w.astype(np.float64) * 8192)) >= 0)
 
 
-def test_union_find_matches_reference():
+def test_union_find_matches_reference_on_a_render():
+    """The pixel graph of a render, as the segment stage builds it (float32 weights, bucket-sorted)."""
     view = room_view(size=40, seed=4)
     valid = valid_pixels(view["depth"], view["alpha"])
     edge_a, edge_b, edge_w, barrier = graph_edges(
@@ -278,9 +274,7 @@ def test_union_find_matches_reference():
     fast = felzenszwalb_levels(40 * 40, edge_a[keep], edge_b[keep], edge_w[keep], ks, min_size)
     slow = felzenszwalb_levels_reference(40 * 40, edge_a[keep], edge_b[keep], edge_w[keep], ks, min_size)
     for level_fast, level_slow in zip(fast, slow):
-        # Same partition: the pair (fast root, slow root) is a bijection.
-        pairs = np.unique(np.stack([level_fast, level_slow], 1), axis=0)
-        assert len(pairs) == len(np.unique(level_fast)) == len(np.unique(level_slow))
+        np.testing.assert_array_equal(level_fast, level_slow)  # the same roots, not only the same partition
     assert len(np.unique(fast[0])) > len(np.unique(fast[-1])) > 1
 
 

@@ -4,6 +4,8 @@
   of depth maps), the camera trajectories of the project stage and the checks of given cameras (fit, render).
 - :mod:`~pointgs_stages.geometry.project_config`: the project stage's parameters, which the render stage reads to
   place its cameras.
+- :mod:`~pointgs_stages.geometry.felzenszwalb`: Felzenszwalb-Huttenlocher's union-find over a weighted edge list,
+  one kernel (beside its explicit-set reference) for the segment stage's pixel graphs and the superpoints.
 - :mod:`~pointgs_stages.geometry.features3d`: point-cloud geometry (k-NN, local PCA, normals, floor/ceiling,
   per-segment statistics, neighbourhood context) used by the grouping and the geometric baseline.
 - :mod:`~pointgs_stages.geometry.learned_grouping`: the learned dataset-level grouping (a network trained across

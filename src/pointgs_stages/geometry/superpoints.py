@@ -1,9 +1,9 @@
 """Superpoints: Felzenszwalb-Huttenlocher segmentation of a scene's voxel graph (as the ScanNet segmentator, on a
 kNN graph of 5 cm voxels instead of mesh edges).
 
-The geometric baseline's segments, and what the learned grouping (:mod:`pointgs_stages.geometry.learned_grouping`) trains on:
-hundreds of small, geometrically coherent regions per scene, each a pseudo-label target, as GrowSP trains on its
-superpoints. Edge weight = ``1 - |n_i . n_j|`` (normal change) + ``colour_weight * ||Lab_i - Lab_j|| / 100``
+The geometric baseline's segments, and what the learned grouping (:mod:`pointgs_stages.geometry.learned_grouping`)
+trains on: hundreds of small, geometrically coherent regions per scene, each a pseudo-label target, as GrowSP trains
+on its superpoints. Edge weight = ``1 - |n_i . n_j|`` (normal change) + ``colour_weight * ||Lab_i - Lab_j|| / 100``
 (colour change); two regions merge when the edge is no heavier than either region's internal difference plus
 ``threshold / size``; regions under ``min_superpoint_voxels`` are then merged into a neighbour.
 """
@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from pointgs_stages.geometry import features3d
+from pointgs_stages.geometry.felzenszwalb import felzenszwalb_levels
 
 
 @dataclass
@@ -44,54 +44,11 @@ class SuperpointParams:
     up_axis: int = 2
 
 
-@njit(cache=True)
-def _find(parent: np.ndarray, i: int) -> int:
-    root = i
-    while parent[root] != root:
-        root = parent[root]
-    while parent[i] != root:
-        parent[i], i = root, parent[i]
-    return root
-
-
-@njit(cache=True)
-def _felzenszwalb_kernel(
-    num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
-) -> np.ndarray:
-    order = np.argsort(weights, kind="mergesort")
-    parent = np.arange(num_nodes)
-    size = np.ones(num_nodes, dtype=np.int64)
-    internal = np.full(num_nodes, threshold)
-    for e in order:
-        a = _find(parent, edges[e, 0])
-        b = _find(parent, edges[e, 1])
-        if a == b:
-            continue
-        w = weights[e]
-        if w <= internal[a] and w <= internal[b]:
-            if size[a] < size[b]:
-                a, b = b, a
-            parent[b] = a
-            size[a] += size[b]
-            internal[a] = w + threshold / size[a]
-    for e in order:
-        a = _find(parent, edges[e, 0])
-        b = _find(parent, edges[e, 1])
-        if a != b and (size[a] < min_size or size[b] < min_size):
-            if size[a] < size[b]:
-                a, b = b, a
-            parent[b] = a
-            size[a] += size[b]
-    roots = np.empty(num_nodes, dtype=np.int64)
-    for i in range(num_nodes):
-        roots[i] = _find(parent, i)
-    return roots
-
-
 def felzenszwalb_segments(
     num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
 ) -> np.ndarray:
-    """Felzenszwalb-Huttenlocher graph segmentation (numba kernel).
+    """Felzenszwalb-Huttenlocher graph segmentation, one level of
+    :func:`pointgs_stages.geometry.felzenszwalb.felzenszwalb_levels` with ``k = threshold``.
 
     Edges are visited by increasing weight (stable order); an edge joins its two regions when its weight is at
     most ``internal(R) = max edge weight inside R + threshold / |R|`` of both. A second pass over the same order
@@ -111,41 +68,12 @@ def felzenszwalb_segments(
         return np.zeros(0, np.int64)
     edges = np.ascontiguousarray(edges, dtype=np.int64).reshape(-1, 2)
     weights = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
-    roots = _felzenszwalb_kernel(num_nodes, edges, weights, float(threshold), int(min_size))
+    order = np.argsort(weights, kind="mergesort")
+    roots = felzenszwalb_levels(num_nodes, edges[order, 0], edges[order, 1], weights[order], [float(threshold)],
+                                int(min_size))[0]  # fmt: skip
     _, first, inverse = np.unique(roots, return_index=True, return_inverse=True)
     rank = np.argsort(np.argsort(first))
     return rank[inverse].astype(np.int64)
-
-
-def felzenszwalb_reference(
-    num_nodes: int, edges: np.ndarray, weights: np.ndarray, threshold: float, min_size: int
-) -> np.ndarray:
-    """Plain-Python version of :func:`felzenszwalb_segments` (explicit region sets), for tests on small graphs."""
-    region = list(range(num_nodes))
-    members = {i: {i} for i in range(num_nodes)}
-    internal = {i: float(threshold) for i in range(num_nodes)}
-    order = sorted(range(len(weights)), key=lambda e: (weights[e], e))
-
-    def join(a: int, b: int) -> int:
-        if len(members[a]) < len(members[b]):
-            a, b = b, a
-        for node in members[b]:
-            region[node] = a
-        members[a] |= members.pop(b)
-        internal.pop(b)
-        return a
-
-    for e in order:
-        a, b = region[edges[e][0]], region[edges[e][1]]
-        if a != b and weights[e] <= internal[a] and weights[e] <= internal[b]:
-            kept = join(a, b)
-            internal[kept] = weights[e] + threshold / len(members[kept])
-    for e in order:
-        a, b = region[edges[e][0]], region[edges[e][1]]
-        if a != b and (len(members[a]) < min_size or len(members[b]) < min_size):
-            join(a, b)
-    relabel: dict[int, int] = {}
-    return np.array([relabel.setdefault(region[i], len(relabel)) for i in range(num_nodes)], dtype=np.int64)
 
 
 def knn_graph(xyz: np.ndarray, k: int, max_length: float, threads: int = 1) -> np.ndarray:

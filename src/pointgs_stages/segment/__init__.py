@@ -40,8 +40,9 @@ Modules:
   maskers share.
 - :mod:`~pointgs_stages.segment.depth_geometry`: normals of the rendered depth (numpy reference, numba kernel).
 - :mod:`~pointgs_stages.segment.mask_scales`: the 3D scale of a mask, or of every region of a partition at once.
-- :mod:`~pointgs_stages.segment.felzenszwalb`: union-find graph segmentation on an edge list and the region-level
-  merge of the coarser levels (numba kernels beside their pure-Python references).
+- :mod:`~pointgs_stages.segment.felzenszwalb`: the region-level merge of the coarser levels (numba kernel beside its
+  pure-Python reference); the pixel level's union-find is :mod:`pointgs_stages.geometry.felzenszwalb`, the kernel the
+  superpoints share.
 - :mod:`~pointgs_stages.segment.graph_masker`: edge weights on colour and geometry, the nested partitions of a view
   and its masks (``masker: graph``).
 - :mod:`~pointgs_stages.segment.sam`: the SAM adapter (``masker: sam``).

@@ -2,8 +2,9 @@
 
 Edges join 8-neighbour surface pixels; their weight combines the CIE Lab difference, a depth-discontinuity term and
 a normal-change term (:func:`graph_edges`; numba kernel beside :func:`edge_weights_reference`). Level 0 is the
-Felzenszwalb segmentation of the pixel graph, each coarser level a region merge of the previous one
-(:mod:`pointgs_stages.segment.felzenszwalb`); :func:`graph_view_masks` turns the levels into masks with 3D scales.
+Felzenszwalb segmentation of the pixel graph (:mod:`pointgs_stages.geometry.felzenszwalb`), each coarser level a
+region merge of the previous one (:mod:`pointgs_stages.segment.felzenszwalb`); :func:`graph_view_masks` turns the
+levels into masks with 3D scales.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from pointgs_stages.segment.config import (
     valid_pixels,
 )
 from pointgs_stages.segment.depth_geometry import depth_normals, depth_normals_fast
-from pointgs_stages.segment.felzenszwalb import _compact_labels, felzenszwalb_levels, merge_regions
+from pointgs_stages.geometry.felzenszwalb import felzenszwalb_levels
+from pointgs_stages.segment.felzenszwalb import _compact_labels, merge_regions
 from pointgs_stages.segment.mask_scales import partition_scales_fast
 
 
