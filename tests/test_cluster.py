@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -84,12 +85,29 @@ def test_all_noise_falls_back_to_one_cluster(tmp_path, caplog):
     np.testing.assert_array_equal(data["labels"], 0)
 
 
-def test_deterministic_and_seed_changes_sample():
-    feats, _ = _blobs(300, 4, 0.08, seed=1)
+def test_deterministic_and_seed_changes_sample(monkeypatch):
+    """The same seed draws the same subset and gives the same labels; another seed draws another subset (of the
+    same size), which on blobs this far apart finds the same four clusters."""
+    feats, truth = _blobs(300, 4, 0.08, seed=1)
+    samples = []
+    hdbscan = cluster.run_hdbscan
+
+    def recording(sample, config):
+        samples.append(sample.copy())
+        return hdbscan(sample, config)
+
+    monkeypatch.setattr(cluster, "run_hdbscan", recording)
     config = ClusterConfig(sample_fraction=0.2, min_samples_count=50)
     a = cluster.cluster_features(feats, config)[0]
     b = cluster.cluster_features(feats, config)[0]
+    other = cluster.cluster_features(feats, dataclasses.replace(config, seed=config.seed + 1))[0]
     np.testing.assert_array_equal(a, b)
+    assert len(samples) == 3 and len(samples[0]) == 240 < len(feats)
+    np.testing.assert_array_equal(samples[0], samples[1])
+    assert samples[2].shape == samples[0].shape and not np.array_equal(samples[2], samples[0])
+    for labels in (a, other):  # each blob one cluster, four clusters
+        pairs = np.unique(np.stack([labels, truth], 1), axis=0)
+        assert len(pairs) == len(np.unique(labels)) == 4
 
 
 def test_sample_size_rules():
