@@ -13,13 +13,13 @@ import os
 __version__ = "0.1.0"
 
 # Stages alternate torch ops and numba kernels: two thread pools whose idle threads spin for a while after every
-# parallel region and, on a machine other jobs also use, take the cores from each other (distill on a shared 2-core
-# machine: 0.33 s/iteration spinning against 0.19 passive; equal on an idle one). The OpenMP runtimes read the
-# policy when they load, so it is set here, before any stage module imports torch (`python -m pointgs_stages.<stage>`
-# runs this first). A user's own setting wins.
+# parallel region and, on a machine other jobs also use, take the cores from each other (measured in
+# docs/PERFORMANCE.md, "Figures behind the code"). The OpenMP runtimes read the policy when they load, so it is set
+# here, before any stage module imports torch (`python -m pointgs_stages.<stage>` runs this first). A user's own
+# setting wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# numba keeps its default (OpenMP) threading layer: with the passive policy its launches are cheap, and a
-# 100-iteration fit on 2 idle cores ran at 11.4 it/s with it against 7.1 it/s with the workqueue layer.
+# numba keeps its default (OpenMP) threading layer: with the passive policy its launches are cheap, and it runs the
+# fit faster than the workqueue layer.
 
 # Portable numerics (pointgs_stages.numerics): every numeric library reads its instruction-set switch when it loads,
 # so the mode is applied here, before any stage module imports numpy, numba or torch.

@@ -154,8 +154,8 @@ def peak_rss_mb() -> float:
 def set_threads(threads: int) -> None:
     """Caps torch, numba and BLAS threads to what the scheduler gave this job, without importing torch or numba.
 
-    A stage that uses neither (ingest, partition, cluster, transfer, evaluate, the reports) should not pay for
-    their import: torch alone costs 1.5-2 CPU-s per job, and the demo's DAG starts about 50 such jobs. Where a
+    A stage that uses neither (ingest, partition, cluster, transfer, evaluate, the reports) should not pay for their
+    import, torch's above all (docs/PERFORMANCE.md, "Figures behind the code"), in every one of its jobs. Where a
     library is already imported (the stage's module imports it, or tests run several stages in one process) its
     thread count is set directly; where it is not, its environment variable is, which it reads when imported.
     """
@@ -293,13 +293,12 @@ def logged_usage(log_path: str | os.PathLike) -> tuple[float, float] | None:
 def exit_process(status: int) -> NoReturn:
     """Ends a stage's process with ``status`` once its outputs are in place, skipping the interpreter's teardown.
 
-    Tearing down a process that loaded torch and numba (freeing every module, running their finalisers) takes
-    0.5-0.7 s of CPU after the work is done: ``import pointgs_stages.fit.stage`` alone takes 2.8 s to run and exit
-    and 2.1 s when it ends this way, and a dataset's DAG runs ~8 such jobs per part. Every output was written to a
-    temporary name and renamed and every file closed before ``main`` returned; what is left is flushing the log
-    handlers and the standard streams. For the stages' ``__main__`` only: in-process callers (tests) use ``main``.
-    Under a profiler or tracer (``python -m cProfile -m pointgs_stages.fit``, coverage) the process exits the
-    ordinary way, so that they can write their results at exit.
+    Tearing down a process that loaded torch and numba (freeing every module, running their finalisers) costs CPU
+    after the work is done, in every such job of a part (docs/PERFORMANCE.md, "Figures behind the code"). Every
+    output was written to a temporary name and renamed and every file closed before ``main`` returned; what is left
+    is flushing the log handlers and the standard streams. For the stages' ``__main__`` only: in-process callers
+    (tests) use ``main``. Under a profiler or tracer (``python -m cProfile -m pointgs_stages.fit``, coverage) the
+    process exits the ordinary way, so that they can write their results at exit.
     """
     if sys.getprofile() is not None or sys.gettrace() is not None:
         sys.exit(status)

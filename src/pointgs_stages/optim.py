@@ -1,9 +1,9 @@
 """A dense Adam with ``torch.optim.Adam``'s arithmetic, for the stages' few small parameter sets.
 
 ``torch.optim.Optimizer`` imports ``torch._dynamo`` on its first call (its methods are wrapped in
-``torch._disable_dynamo``), about 1.5 s of every stage process that builds one: a tenth of a distill job's setup
-for a gate of 64 numbers. :class:`Adam` does the same single-tensor update (``foreach=False``, no weight decay, no
-amsgrad) in the same order of operations, so its results equal torch's bit for bit (tested).
+``torch._disable_dynamo``), which every stage process that builds one pays, a gate of 64 numbers included
+(docs/PERFORMANCE.md, "Figures behind the code"). :class:`Adam` does the same single-tensor update (``foreach=False``,
+no weight decay, no amsgrad) in the same order of operations, so its results equal torch's bit for bit (tested).
 """
 
 from __future__ import annotations

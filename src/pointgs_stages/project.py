@@ -10,12 +10,11 @@ depths go to the smaller point index.
 Occlusion: cameras orbiting outside a room look through its near walls. Besides the partition into halves seen from
 above/below, ``backface_cull`` removes, per view, points whose normal (PCA of the ``normal_knn`` neighbours, oriented
 towards the part's interior point) faces away from the camera, which opens the near walls like a dollhouse. It is
-OFF by default, chosen by the coverage numbers of ``bench/project.py`` (V = 150, 256x256, fraction of points in >= 3
-views, union over parts): the real S3DIS room 91.8 % without vs 77.6 % with culling (walls and boards are then seen
-only from inside, from far away); the demo rooms (100k points) 95.7 / 91.5 / 94.0 % without vs 95.7 / 91.5 / 94.5 %
-with. Culled views are also inconsistent with one opaque scene (a wall shows from one side only), which 3D-GS cannot
-represent. At this resolution coverage is limited by points competing for pixels more than by occlusion (the S3DIS
-room reaches about 98 % at 512x512).
+OFF by default, chosen by the coverage of ``bench/project.py`` (the fraction of points seen in at least
+``coverage_min_views`` views), which culling lowers on the real S3DIS room: walls and boards are then seen only
+from inside, from far away (docs/RESULTS.md, "Fit"). Culled views are also inconsistent with one opaque scene (a
+wall shows from one side only), which 3D-GS cannot represent. At this resolution coverage is limited by points
+competing for pixels more than by occlusion.
 
 The z-buffer kernel is numba (parallel over views, projection fused in); :func:`render_depth_index_reference` (numpy)
 is the plain version it is tested against.

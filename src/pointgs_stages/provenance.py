@@ -34,7 +34,7 @@ def _module_file(name: str) -> Path | None:
 def _import_nodes(body: list[ast.stmt]):
     """The import statements in ``body`` and in every statement block nested in it (functions, classes, if, try,
     with, loops, match). Imports are statements, so expressions are not walked: ``ast.walk`` over every node made
-    hashing the stages ~2.7 s of each Snakemake start."""
+    hashing the stages a large part of each Snakemake start (docs/PERFORMANCE.md, "Figures behind the code")."""
     todo = list(body)
     while todo:
         node = todo.pop()

@@ -117,7 +117,7 @@ def cameras_from_views(path: Path) -> Cameras:
     """
     data, attrs = read_h5(path, "project", ["K", "world_to_camera"])
     K, world_to_camera = data["K"].astype(np.float64), data["world_to_camera"].astype(np.float64)
-    with open_h5(path, "project") as f:  # the images' shape only: decompressing them is ~0.2 s of nothing
+    with open_h5(path, "project") as f:  # the images' shape only: decompressing them would be work for nothing
         if "rgb" not in f:
             raise InputError(f"{path}: dataset 'rgb' missing (written by an incompatible version?)")
         rgb_shape = f["rgb"].shape

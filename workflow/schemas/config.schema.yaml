@@ -337,7 +337,7 @@ properties:
       log_every:
         type: integer
         default: 100
-        description: log the loss every this many iterations (and at least every ~10 s).
+        description: log the loss every this many iterations (and at least every ten seconds).
   render:
     type: object
     additionalProperties: false
@@ -641,8 +641,8 @@ properties:
       min_samples_count:
         type: integer
         default: 12000
-        description: At least this many samples (or all Gaussians when fewer); on 3000 the cluster seed alone moved the
-          demo's mIoU by 5.9 (std over 3 seeds), on 12000 by 0.3.
+        description: At least this many samples (or all Gaussians when fewer); with fewer the cluster seed alone
+          decides the segments (docs/RESULTS.md, "Seeds").
         minimum: 1
       max_samples_count:
         type:
@@ -859,9 +859,8 @@ properties:
       kmeans_init:
         type: integer
         default: 1000
-        description: k-means restarts (the lowest inertia wins); with 10 the group seed alone moved the demo's mIoU
-          by 4.9 (std over seeds 0-2; descriptors without context), with 100 by 0.2; with context columns 100 still
-          end in different optima (demo std 2.2 over group seeds), 1000 in the same one.
+        description: k-means restarts (the lowest inertia wins); with fewer, different group seeds end in different
+          optima (docs/RESULTS.md, "Seeds").
         minimum: 1
       voxel_size:
         type: number
@@ -1081,8 +1080,8 @@ properties:
           max_train_voxels:
             type: integer
             minimum: 1
-            description: per scene, the voxels a round trains on (a fixed random sample). 10000 trains in a third of
-              the time of 30000 and varied less over seeds (LearnedConfig has the figures).
+            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and
+              CHANGELOG.md (1a8d9bc) have what it costs and gives against more.
           scenes_per_step:
             type: integer
             minimum: 1
@@ -1108,7 +1107,7 @@ properties:
             type: integer
             minimum: 1
             description: restarts of each round's k-means into primitives (pseudo-labels need not be the best
-              optimum; the 10 restarts take 0.1-0.3 s on the ScanNet sample's superpoints).
+              optimum, so few restarts do).
           train_on:
             type: string
             enum: [superpoints, segments]
@@ -1120,9 +1119,8 @@ properties:
             type: boolean
             description: the final k-means clusters every round's learned features of the grouped segments side
               by side (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the
-              rounds); false (default), the last round's alone. Group seeds 0-2 on the same segments, demo
-              60.15 +- 0.14 mIoU against 58.31 +- 2.16, but the ScanNet sample 27.16 +- 3.86 against 29.29 +- 2.14
-              (30.58, 30.46, 26.82).
+              rounds); false (default), the last round's alone, since on the real ScanNet sample it widened the group
+              seeds' spread (docs/RESULTS.md, "Grouping").
           networks:
             type: integer
             minimum: 1

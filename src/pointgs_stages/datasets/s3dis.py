@@ -50,8 +50,7 @@ def annotation_class(path: Path) -> str:
 def read_points_txt(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Parses one ``x y z r g b`` text file.
 
-    The fast path is pandas' C tokenizer (about 0.7 s per million lines); when it fails or the values are
-    invalid, a line-by-line pass finds the first bad line so that the error names it.
+    The fast path is pandas' C tokenizer; when it fails or the values are invalid, a line-by-line pass finds the first bad line so that the error names it.
 
     Args:
         path: the text file.

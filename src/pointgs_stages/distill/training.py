@@ -89,7 +89,7 @@ def train_features(
         gate.linear.weight.copy_((torch.rand((dim, 1), generator=generator) * 2 - 1) * bound)
         gate.linear.bias.copy_((torch.rand(dim, generator=generator) * 2 - 1) * bound)
     feature_opt = LazyAdam(raw, config.lr)
-    gate_opt = Adam(gate.parameters(), lr=config.lr)  # torch.optim.Adam's arithmetic, without its 1.5 s import
+    gate_opt = Adam(gate.parameters(), lr=config.lr)  # torch.optim.Adam's arithmetic, without importing torch._dynamo
 
     usable = [i for i, vw in enumerate(view_weights) if len(vw.pixels) and vw.row_ptr[-1] > 0]
     if not usable:

@@ -69,8 +69,8 @@ Modules:
   others (``gt.h5`` and ``classes.h5`` themselves are read by :mod:`pointgs_stages.io.labels`), the unlabelled
   summary, the PNGs, the JSON files, ``run`` and ``main``.
 
-This ``__init__`` re-exports the public names of those modules (``from pointgs_stages.evaluate import evaluate_labels``,
-``evaluate.evaluate_dataset``), as the single module ``evaluate.py`` that it replaces held them.
+This ``__init__`` re-exports the public names of those modules (``from pointgs_stages.evaluate import
+evaluate_labels``, ``evaluate.evaluate_dataset``).
 """
 
 from pointgs_stages.evaluate.fragments import (

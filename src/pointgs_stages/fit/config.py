@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 from pointgs_stages.errors import ConfigError
 
-# psnr_train is measured on this many training views spread over the trajectory (all of them cost a render each:
-# ~3 s of a ScanNet part's fit for a number that only says how well the fit fits what it saw); here, not in
-# training, so that the report's column label reads it without importing torch
+# psnr_train is measured on this many training views spread over the trajectory (all of them would cost a render
+# each, for a number that only says how well the fit fits what it saw); here, not in training, so that the report's
+# column label reads it without importing torch
 TRAIN_PSNR_VIEWS = 16
 
 
@@ -65,7 +65,7 @@ class FitConfig:
         backend: rasterizer backend ("auto", "cpu", "reference", "gsplat").
         seed: random seed (view order, split sampling).
         background: background colour RGB in [0, 1].
-        log_every: log the loss every this many iterations (and at least every ~10 s).
+        log_every: log the loss every this many iterations (and at least every ten seconds).
     """
 
     iterations: int = 500

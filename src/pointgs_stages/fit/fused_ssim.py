@@ -1,8 +1,8 @@
 """SSIM in two fused numba passes with its analytic gradient: the D-SSIM term of fit's loss on the CPU.
 
 The torch form (:func:`pointgs_stages.fit.losses.ssim`, the reference this is tested against) runs five blurred
-moment images through autograd: ~40 tensor ops and two depthwise convolutions per step whose backward alone took a
-third of a CPU training iteration (256x256, 3 channels: 32 ms of ~96). Here the forward blurs the five moments
+moment images through autograd: ~40 tensor ops and two depthwise convolutions per step, whose backward is a large
+share of a CPU training iteration (docs/PERFORMANCE.md, "Figures behind the code"). Here the forward blurs the five moments
 (separable 11-tap Gaussian, zero padding) and computes SSIM and its three partial derivatives per pixel; the
 backward blurs the three partials scaled by the incoming gradient (the zero-padded symmetric blur is its own
 adjoint) and combines them:

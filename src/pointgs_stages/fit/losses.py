@@ -95,8 +95,8 @@ def photometric_loss(image: torch.Tensor, target: torch.Tensor, ssim_weight: flo
         target: Reference image, same shape.
         ssim_weight: lambda.
         ssim_fn: The mean-SSIM function, :func:`ssim` (the torch form) by default; fit's training passes
-            :func:`pointgs_stages.fit.fused_ssim.ssim_for`'s choice (the fused numba SSIM on the CPU, ~4x faster
-            with its gradient; it treats the target as a constant).
+            :func:`pointgs_stages.fit.fused_ssim.ssim_for`'s choice (the fused numba SSIM on the CPU, faster with
+            its gradient; it treats the target as a constant).
 
     Returns:
         The loss (a scalar tensor).

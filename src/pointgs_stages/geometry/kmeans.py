@@ -1,10 +1,9 @@
 """Weighted k-means with greedy k-means++ seeding, its restarts run side by side (numba).
 
 The grouping clusters a few hundred to a few thousand segments with many restarts (the learned grouping's final
-k-means 1000, its rounds 10 each): scikit-learn's ``KMeans`` runs them one after the other with a few ms of Python
-and OpenMP overhead each, and the learned grouping's final k-means of the ScanNet sample (232 segments, 104
-columns, K = 20, 1000 restarts) took 4.1-5.5 s there, serial, at the end of the DAG. :func:`kmeans` runs the same
-algorithm with the restarts spread over the threads (bench/kmeans.py prints the two side by side):
+k-means 1000, its rounds 10 each): scikit-learn's ``KMeans`` runs them one after the other, with Python and OpenMP
+overhead each, serially at the end of the DAG (docs/PERFORMANCE.md, "Figures behind the code"). :func:`kmeans` runs
+the same algorithm with the restarts spread over the threads (bench/kmeans.py prints the two side by side):
 
 * seeding: greedy k-means++ (Arthur and Vassilvitskii 2007, scikit-learn's variant): the first centre drawn with
   probability proportional to the weights, each next one the best of ``2 + int(log K)`` candidates drawn with

@@ -29,8 +29,8 @@ class LearnedConfig:
         learning_rate: Adam step size.
         temperature: of the cosine classifier's logits.
         max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
-            embedded for the clustering. 10000, about a fifth of a 100k-point room's 5 cm voxels, trains in a third
-            of the time of 30000 and varies less from seed to seed (docs/RESULTS.md).
+            embedded for the clustering. 10000 is about a fifth of a 100k-point room's 5 cm voxels; what it costs and
+            gives against more is in docs/RESULTS.md and CHANGELOG.md (1a8d9bc).
         scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
         input_weight: weight of the standardised input statistics beside the learned features in the final
             k-means (0 clusters the learned features alone).
@@ -40,11 +40,10 @@ class LearnedConfig:
             and colour enters the grouping only through the segments' input statistics (``input_weight``).
         kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
         round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
-            the best optimum (the network only learns which superpoints are alike); on the ScanNet sample a
-            round's 10 restarts over its 1,594 superpoints into 60 primitives take 0.1-0.3 s.
+            the best optimum (the network only learns which superpoints are alike), so few restarts do.
         train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
             :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
-            ``segments`` (the segments being grouped, as before). The baseline's segments are its superpoints, so
+            ``segments`` (the segments being grouped). The baseline's segments are its superpoints, so
             for it the two are the same.
         ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
             side (each round's network after its training, the blocks over the square root of the rounds, so

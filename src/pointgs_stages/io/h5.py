@@ -81,9 +81,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 def _chunks(array: np.ndarray) -> tuple[int, ...] | bool:
     """Chunk shape of a compressed dataset: one leading-axis entry per chunk for per-view image stacks.
 
-    Readers take one view at a time (the segment stage opens the file per view): with h5py's automatic chunks
-    (10 x 32 x 32 for 150 views of 256 x 256) every view read decompressed the chunks of ten views, 6 of a demo
-    segment job's 15 s. Stacks whose entries are small (``world_to_camera``) or huge keep h5py's choice.
+    Readers take one view at a time (the segment stage opens the file per view): with h5py's automatic chunks (10 x
+    32 x 32 for 150 views of 256 x 256) every view read decompresses the chunks of ten views. Stacks whose entries
+    are small (``world_to_camera``) or huge keep h5py's choice.
     """
     if array.ndim >= 3 and array.shape[0] > 0:
         entry_bytes = array.nbytes // array.shape[0]
@@ -106,10 +106,9 @@ def write_h5(
         path: destination ``.h5`` file.
         stage: name of the writing stage; must be a key of :data:`SCHEMA_VERSIONS`.
         datasets: name -> array. Names may contain ``/`` to create groups (``"scenes/room_1/pred"``). Arrays of
-            more than 1 KiB are gzip-compressed at level 1 (chunked) unless ``compression`` is None. Level 1
-            against h5py's default 4, on a demo part's renders.h5 (127 MB raw): 41.7 MB against 41.1, written in
-            1.60 s against 2.12 and read in 0.64 s against 0.83 (views.h5: 15.6 MB against 14.1, 0.86 / 0.52 s
-            against 1.37 / 0.63).
+            more than 1 KiB are gzip-compressed at level 1 (chunked) unless ``compression`` is None: against
+            h5py's default 4, about the same size, written and read faster (docs/PERFORMANCE.md, "Figures behind
+            the code").
         params: the stage's parameters, stored as JSON in the ``params`` attribute.
         attrs: extra root attributes (dicts and lists are stored as JSON strings).
         compression: h5py compression filter for large arrays ("gzip" at level 1; another filter at its default).

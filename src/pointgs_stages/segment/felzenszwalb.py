@@ -121,9 +121,9 @@ def merge_regions(
     Boundaries are weighted with the MEAN weight of the pixel edges along them (robust where a boundary has a few
     weak pixels, unlike the pixel level's minimum) and visited in ascending order; two regions merge when
     ``mean <= k / max(|A|, |B|)``, Felzenszwalb's threshold tau = k/|C| on both sides. Unlike the pixel level,
-    no internal-difference term is added: raising a region's Int with every boundary it absorbs let merges chain
-    (wall -> strip -> floor) and cost about 0.1-0.2 of area-weighted purity at the coarse levels on real S3DIS
-    renders. Boundaries made mostly of depth-break edges never merge.
+    no internal-difference term is added: raising a region's Int with every boundary it absorbs lets merges chain
+    (wall -> strip -> floor) and costs purity at the coarse levels (docs/RESULTS.md, "Figures behind the
+    code"). Boundaries made mostly of depth-break edges never merge.
 
     Args:
         labels: region id per pixel (-1 none). [N] int32, ids 0..n-1.

@@ -562,9 +562,8 @@ def composite_weights(means2d, conics, opacities, depths, radii, width, height, 
 
     Triplets are grouped by tile and, within a pixel, ordered front to back. With ``pixels``, the forward composites
     only those pixels (the others start saturated and leave no record), and passes over footprint rows and whole
-    footprints that cover no open pixel (a bit per tile pixel) without solving their spans; the binning remains.
-    A demo part's 256x256 view once took 31 ms for a quarter of the pixels and 22 ms for 1/16, against 47; on a
-    ScanNet part with distill's pool of 8,192 pixels the row bits take the forward from 23.8 to 20.7 ms a view.
+    footprints that cover no open pixel (a bit per tile pixel) without solving their spans; the binning remains,
+    so the forward costs less with fewer pixels, not in proportion (docs/PERFORMANCE.md, "Figures behind the code").
     """
     p = _Prepared(means2d, conics, opacities, depths, radii, width, height)
     n_tiles = len(p.offsets) - 1

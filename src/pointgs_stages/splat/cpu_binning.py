@@ -155,10 +155,9 @@ def _bin_kernel(ranges, depths, tiles_x, tiles_y):  # pragma: no cover - numba
     A Gaussian's home tile is the middle tile of its range (where its footprint's centre lies). Compact indices
     group the Gaussians by home tile, in depth order within one, so the parameter rows of the Gaussians centred on
     a tile lie side by side: a tile's walk reads most of its rows from one contiguous block instead of one row
-    per entry scattered over the whole depth order (a cache miss each). On a ScanNet part (45k Gaussians, 95k
-    entries a view) the forward kernel took 23 ms a view instead of 27 (medians of five runs), the fit 41 CPU-s
-    instead of 45 and distill's compositing weights 8.2 s instead of 8.9, with the same bits: every tile's list is
-    still front to back and every Gaussian's slots are still in row-major tile order.
+    per entry scattered over the whole depth order (a cache miss each); what it saves is in docs/PERFORMANCE.md
+    ("Figures behind the code"). The bits are the same: every tile's list is still front to back and every
+    Gaussian's slots are still in row-major tile order.
 
     Returns:
         order: Gaussian id of each compact index. [M] int64.
@@ -256,8 +255,8 @@ def _gather_rows(values, order):  # pragma: no cover - numba
     return out
 
 
-# Below this many tile-list entries the kernels run on one thread: a parallel launch (thread wake-up, ~0.01 ms on an
-# idle machine but ~10-20 ms on an oversubscribed one) costs more than it saves.
+# Below this many tile-list entries the kernels run on one thread: a parallel launch (thread wake-up, cheap on an
+# idle machine but slow on an oversubscribed one) costs more than it saves.
 PARALLEL_MIN_ENTRIES = 4096
 
 

@@ -1,7 +1,7 @@
 """CPU projection: the EWA projection of ``projection.project_gaussians`` as numba kernels with a hand-written backward.
 
 The torch version builds ~150 autograd nodes on [N] tensors; on a CPU their dispatch and temporaries cost more
-than the maths (30k Gaussians: ~15 ms forward + ~11 ms backward against ~1 ms here). The formulas are the torch
+than the maths (docs/PERFORMANCE.md, "Figures behind the code"). The formulas are the torch
 version's, step by step, so that values and gradients agree with it (tested in tests/test_splat.py, including the
 culled, clamped and non-positive-definite branches):
 
