@@ -7,6 +7,7 @@ inside functions, under ``TYPE_CHECKING``), so what this test checks is what dec
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -249,9 +250,9 @@ def test_import_scan_sees_nested_and_relative_imports(tmp_path):
     assert provenance._imports(source, "pointgs_stages.probe") == {"pointgs_stages.errors"}
 
 
-# Stage modules whose jobs never use torch: importing them must not import it (1.4-2 CPU-s per job; the demo's DAG
-# runs ~50 such jobs). The geometric baseline imports the learned grouping, and with it torch, only when its
-# grouping is "learned".
+# Stage modules whose jobs never use torch: importing them must not import it (its cost per job is in
+# docs/PERFORMANCE.md, "Figures behind the code"). The geometric baseline imports the learned grouping, and with it
+# torch, only when its grouping is "learned".
 TORCH_FREE_STAGES = (
     "ingest", "partition", "project", "segment", "cluster", "align", "transfer", "evaluate",
     "baseline", "group.config", "report.figures", "report.metrics_table",
@@ -271,3 +272,103 @@ def test_stages_that_do_not_use_torch_do_not_import_it():
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+# ------------------------------------------------------------------ measurements stay out of the code
+# A measurement (a timing, a share of the run time, an mIoU) goes stale in a docstring, a comment or a setting's
+# description: it lives in docs/PERFORMANCE.md, docs/RESULTS.md or CHANGELOG.md, and the code says what it does and
+# why. Lengths, angles and settings (0.05 m, 7.5°, 1e-3, min_size) are no measurements and pass.
+
+_NUMBER = r"(?<![\w.])\d+(?:[.,]\d+)?"
+_MEASUREMENT = re.compile("|".join(f"(?:{pattern})" for pattern in (
+    _NUMBER + r"\s*(?:ms|secs?|seconds?|mins?|minutes?|hrs?|hours?|CPU-[sh]|CPU-seconds?|CPU-hours?|it/s)(?![\w-])",
+    _NUMBER + r"[ \u00a0]+[sh](?![\w-])",  # "0.2 s", "3 h"; not "3h", "0s, 1s" or "2 h5"
+    r"\bmIoU\b\s*(?:of|by|to|from|at|is|was|about|=|:)?\s*~?[+\-\u2212]?\d",
+    _NUMBER + r"\s*(?:%\s*|points?\s+)?mIoU\b",
+    _NUMBER + r"\s*(?:\u00b1|\+/-|\+-)\s*\d",
+    _NUMBER + r"\s*%\s+of\s+(?:the\s+|its\s+|an?\s+)?(?:[\w'-]+\s+){0,3}(?:time|runtime|run\s+time|wall|CPU)\b",
+)))  # fmt: skip
+REPO = PACKAGE_DIR.parents[1]
+
+
+def measurements_in(text: str) -> list[str]:
+    return [match.group(0) for match in _MEASUREMENT.finditer(text)]
+
+
+def _comments_and_docstrings(path: Path) -> list[tuple[int, str]]:
+    """``(line, text)`` of every ``#`` comment of a Python or Snakemake file and every docstring of a Python one."""
+    import ast
+    import io
+    import tokenize
+
+    source = path.read_text()
+    found = []
+    try:
+        found += [(t.start[0], t.string) for t in tokenize.generate_tokens(io.StringIO(source).readline)
+                  if t.type == tokenize.COMMENT]  # fmt: skip
+    except (tokenize.TokenError, SyntaxError):  # a Snakemake construct tokenize refuses: line by line
+        found += [(n, line[line.index("#"):]) for n, line in enumerate(source.splitlines(), 1) if "#" in line]
+    if path.suffix == ".py":
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+                docstring = ast.get_docstring(node, clean=False)
+                if docstring:
+                    found.append((node.body[0].lineno, docstring))
+    return found
+
+
+def _descriptions(node, where: str = ""):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "description" and isinstance(value, str):
+                yield where, value
+            else:
+                yield from _descriptions(value, f"{where}.{key}" if where else str(key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _descriptions(value, f"{where}[{i}]")
+
+
+def test_the_measurement_check_catches_figures_and_lets_settings_pass():
+    caught = {
+        "A view once took 31 ms": ["31 ms"], "decompressing them is ~0.2 s of nothing": ["0.2 s"],
+        "the fit took 3 minutes": ["3 minutes"], "torch costs 1.4-2 CPU-s": ["2 CPU-s"], "2 hours": ["2 hours"],
+        "0.33 s/iteration": ["0.33 s"], "at 11.4 it/s": ["11.4 it/s"], "mIoU 28.5": ["mIoU 2"],
+        "moved the demo's mIoU by 5.9": ["mIoU by 5"], "28.5 mIoU": ["28.5 mIoU"], "49.3 ± 1.1": ["49.3 ± 1"],
+        "60.15 +- 0.14": ["60.15 +- 0"], "40 % of the stage's time": ["40 % of the stage's time"],
+        "10ms": ["10ms"], "5 min.": ["5 min"],
+    }  # fmt: skip
+    for text, expected in caught.items():
+        assert measurements_in(text) == expected, text
+    passed = (
+        "lr 1e-3", "within 0.05 m", "azimuth_step_deg 7.5°", "5 cm voxels", "min_size 8", "the 3 min_size",
+        "3h neighbourhood, exp(-d^2 / 2h^2)", "runs alternate 0s, 1s, ...", "the 2 h5 files", "v3 of x86-64-v3",
+        "mIoU in percent", "Sec. 3.3", "splat_knn: 8", "16x16 tiles", "90 % of its points",
+        "at least every ten seconds",
+    )  # fmt: skip
+    for text in passed:
+        assert measurements_in(text) == [], text
+
+
+def _code_texts():
+    files = [*sorted(PACKAGE_DIR.rglob("*.py")), *sorted((REPO / "workflow" / "scripts").glob("*.py")),
+             *sorted((REPO / "workflow" / "rules").glob("*.smk")), REPO / "Snakefile"]  # fmt: skip
+    for path in files:
+        if path.is_file() and "__pycache__" not in path.parts:
+            for line, text in _comments_and_docstrings(path):
+                yield f"{path.relative_to(REPO)}:{line}", text
+    import yaml
+
+    for path in sorted((REPO / "workflow" / "schemas").glob("*.yaml")):
+        for where, text in _descriptions(yaml.safe_load(path.read_text())):
+            yield f"{path.relative_to(REPO)}: {where}", text
+
+
+def test_no_measurement_in_comments_docstrings_or_descriptions():
+    """Comments and docstrings of src/, workflow/scripts/ and workflow/rules/, and the schemas' descriptions."""
+    texts = list(_code_texts())
+    kinds = (".py:", ".smk:", "Snakefile:", ".yaml: ")
+    assert {kind for where, _ in texts for kind in kinds if kind in where} == set(kinds)  # none of them skipped
+    found = [f"{where}: {figure!r}" for where, text in texts for figure in measurements_in(text)]
+    where_to = "docs/PERFORMANCE.md, docs/RESULTS.md or CHANGELOG.md"
+    assert found == [], f"move these figures to {where_to}:\n" + "\n".join(found)
