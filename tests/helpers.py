@@ -45,14 +45,11 @@ def run_snakemake(workdir: Path, *args: str, check: bool = True, timeout: int = 
 
 
 def rule_memory_mb() -> dict[str, int]:
-    """MEM_MB of workflow/rules/common.smk: the MB each rule's jobs ask for on their first attempt."""
-    import ast
+    """The MB each rule's jobs ask for on their first attempt (their stage records, pointgs_stages.pipeline.stages,
+    which workflow/rules/common.smk hands out as MEM_MB)."""
+    from pointgs_stages.pipeline.stages import MEM_MB
 
-    tree = ast.parse((REPO / "workflow" / "rules" / "common.smk").read_text())
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and [getattr(t, "id", None) for t in node.targets] == ["MEM_MB"]:
-            return ast.literal_eval(node.value)
-    raise AssertionError("workflow/rules/common.smk defines no MEM_MB")
+    return dict(MEM_MB)
 
 
 def planned_rules(proc: subprocess.CompletedProcess) -> dict[str, int]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import re
 import shutil
@@ -15,25 +14,11 @@ import pytest
 import yaml
 from helpers import REPO, planned_rules, rule_memory_mb, run_snakemake
 
+from pointgs_stages.pipeline import stages
 
-# stage section -> (module, config dataclass)
-STAGE_CONFIGS = {
-    "partition": ("partition", "PartitionConfig"),
-    "project": ("project", "ProjectConfig"),
-    "fit": ("fit.config", "FitConfig"),
-    "render": ("render", "RenderConfig"),
-    "segment": ("segment.config", "SegmentConfig"),
-    "distill": ("distill.config", "DistillConfig"),
-    "cluster": ("cluster", "ClusterConfig"),
-    "vote": ("ablation.vote", "VoteConfig"),
-    "align": ("align", "AlignConfig"),
-    "transfer": ("transfer", "TransferConfig"),
-    "group": ("group.config", "GroupConfig"),
-    "evaluate": ("evaluate", "EvaluateConfig"),
-    "baseline": ("baseline", "BaselineConfig"),
-    "figures": ("report.figures", "FiguresConfig"),
-    "viewer": ("report.viewer", "ViewerConfig"),
-}
+
+# stage section -> "module:Class" of its config dataclass: the stage records' (pointgs_stages.pipeline.stages)
+STAGE_CONFIGS = stages.CONFIG_CLASSES
 
 
 def snakemake(workdir: Path, *args: str, check: bool = True, timeout: int = 900):
@@ -49,18 +34,18 @@ def _schema():
 
 
 def test_every_stage_section_has_its_dataclass_here():
-    """STAGE_CONFIGS names every section a variant may override (pointgs_stages.pipeline.stages), figures and the
-    viewer."""
-    from pointgs_stages.pipeline.stages import VARIANT_STAGES
-
-    assert set(STAGE_CONFIGS) == set(VARIANT_STAGES) | {"figures", "viewer"}
+    """Every stage section of the schema has its stage record's dataclass: each section a variant may override
+    (pointgs_stages.pipeline.stages), figures and the viewer."""
+    sections = {name for name, prop in _schema()["properties"].items() if "properties" in prop}
+    assert sections == set(STAGE_CONFIGS)
+    assert set(STAGE_CONFIGS) == set(stages.VARIANT_STAGES) | {"figures", "viewer"}
 
 
 @pytest.mark.parametrize("section", sorted(STAGE_CONFIGS))
 def test_schema_defaults_match_stage_dataclasses(section):
     """The schema's defaults and keys are the stage dataclass's: one source of truth, checked."""
-    module, cls_name = STAGE_CONFIGS[section]
-    cls = getattr(importlib.import_module(f"pointgs_stages.{module}"), cls_name)
+    cls = stages.config_class(section)
+    cls_name = cls.__name__
     schema = _schema()["properties"][section]
     assert schema.get("additionalProperties") is False, f"{section}: unknown keys must be refused"
     fields = {f.name: f for f in dataclasses.fields(cls)}

@@ -43,10 +43,11 @@ rule ablation:
         "logs/{ds}/ablation.log",
     benchmark:
         "benchmarks/{ds}/ablation.tsv"
-    threads: 1
+    priority: PRIORITY["ablation"]
+    threads: THREADS["ablation"]
     resources:
         mem_mb=memory_mb("ablation"),
-        runtime=5,
+        runtime=RUNTIME["ablation"],
     shell:
         "{PY}.report.sweep --metrics {input.metrics} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
 
@@ -67,10 +68,11 @@ rule segment_views:
         log_path("segment_views", per_part=True),
     benchmark:
         bench_path("segment_views", per_part=True)
-    threads: 2
+    priority: PRIORITY["segment_views"]
+    threads: THREADS["segment_views"]
     resources:
         mem_mb=memory_mb("segment_views"),
-        runtime=30,
+        runtime=RUNTIME["segment_views"],
     shell:
         "{PY}.segment --renders {input.views} --masks {output.masks} --contact-sheet {output.sheet}"
         " --config {params.cfg:q} --threads {threads} --log {log}"
@@ -100,10 +102,11 @@ rule project_labels:
         log_path("project_labels"),
     benchmark:
         bench_path("project_labels")
-    threads: 1
+    priority: PRIORITY["project_labels"]
+    threads: THREADS["project_labels"]
     resources:
         mem_mb=memory_mb("project_labels"),
-        runtime=20,
+        runtime=RUNTIME["project_labels"],
     # the part list comes from the partitions checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
         "{PY}.ablation.project_labels {params.files} --config {params.cfg:q} --threads {threads} --log {log}"
@@ -123,10 +126,11 @@ rule group_projection:
         "logs/{ds}/group_projection.log",
     benchmark:
         "benchmarks/{ds}/group_projection.tsv"
-    threads: 2
+    priority: PRIORITY["group_projection"]
+    threads: THREADS["group_projection"]
     resources:
         mem_mb=memory_mb("group_projection"),
-        runtime=30,
+        runtime=RUNTIME["group_projection"],
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
         " --model {output.model}"
@@ -154,9 +158,10 @@ rule evaluate_projection:
         "logs/{ds}/evaluate_projection.log",
     benchmark:
         "benchmarks/{ds}/evaluate_projection.tsv"
-    threads: 1
+    priority: PRIORITY["evaluate_projection"]
+    threads: THREADS["evaluate_projection"]
     resources:
         mem_mb=memory_mb("evaluate_projection"),
-        runtime=10,
+        runtime=RUNTIME["evaluate_projection"],
     shell:
         EVALUATE_SHELL

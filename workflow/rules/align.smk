@@ -19,10 +19,10 @@ rule align:
     benchmark:
         bench_path("align", per_part=True)
     priority: PRIORITY["align"]
-    threads: PART_THREADS
+    threads: THREADS["align"]
     resources:
         mem_mb=memory_mb("align"),
-        runtime=20,
+        runtime=RUNTIME["align"],
     shell:
         "{PY}.align --gaussians {input.gaussians} --points {input.points} --parts {input.parts} --part {wildcards.p}"
         " --alignment {output.alignment} --aligned {output.aligned} --config {params.cfg:q}"

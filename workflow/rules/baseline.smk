@@ -18,10 +18,10 @@ rule baseline:
     # one: its default descriptors grouping runs its k-means restarts on one thread, and a sweep runs two baselines
     # side by side
     priority: PRIORITY["baseline"]
-    threads: 1
+    threads: THREADS["baseline"]
     resources:
         mem_mb=memory_mb("baseline"),
-        runtime=30,
+        runtime=RUNTIME["baseline"],
     shell:
         "{PY}.baseline --points {input.points} --classes {output.classes} --model {output.model}"
         " --config {params.cfg:q}"
@@ -50,9 +50,9 @@ rule evaluate_baseline:
     benchmark:
         "benchmarks/{ds}/evaluate_baseline.tsv"
     priority: PRIORITY["evaluate_baseline"]
-    threads: 1
+    threads: THREADS["evaluate_baseline"]
     resources:
         mem_mb=memory_mb("evaluate_baseline"),
-        runtime=10,
+        runtime=RUNTIME["evaluate_baseline"],
     shell:
         EVALUATE_SHELL

@@ -39,9 +39,9 @@ rule cluster:
     benchmark:
         bench_path("cluster", per_part=True)
     priority: PRIORITY["cluster"]
-    threads: PART_THREADS
+    threads: THREADS["cluster"]
     resources:
         mem_mb=memory_mb("cluster"),
-        runtime=30,
+        runtime=RUNTIME["cluster"],
     shell:
         "{PY}.{params.module} {params.files} --config {params.cfg:q} --threads {threads} --log {log}"

@@ -31,7 +31,7 @@ if numerics.STATE.reason:
 
 from pointgs_stages.datasets.scene import CLASS_SETS
 from pointgs_stages.provenance import module_hash
-from pointgs_stages.pipeline import snakemake_patches
+from pointgs_stages.pipeline import snakemake_patches, stages
 from pointgs_stages.pipeline.variants import Variants, check_moved, deep_merge, stage_keys
 
 # libyaml's loader where PyYAML has it: the same documents, read faster than by the pure-Python one
@@ -186,36 +186,13 @@ def bench_path(rule, per_part=False):
 # The interpreter running Snakemake runs the stages too: no reliance on which `python` comes first on PATH.
 PY = f"POINTGS_NUMERICS={NUMERICS} {shlex.quote(sys.executable)} -m pointgs_stages"
 
-# Threads of every per-part and per-scene job (project, fit, render, segment, distill, cluster, align, transfer):
-# one, so that `-j2` runs two parts side by side and no job's serial phase leaves a core idle. Two such jobs slow each
-# other through the shared cache about as much as one job loses on two threads, so the gain is in the serial phases
-# (measured: docs/PERFORMANCE.md, Scheduling). `--set-threads <rule>=2` for a dataset of one single-part scene.
-PART_THREADS = 1
-
-# Scheduling priority of a rule's jobs: about the CPU time on its longest path to the dataset's metrics (from the
-# per-job CPU time of the demo's cold run, docs/PERFORMANCE.md, Scheduling), so that with 2 cores the long per-part
-# chains start first (longest path first). Without it Snakemake started the ScanNet sample's last fit after other
-# parts' distills, and that part's whole chain (fit, render, segment, distill, cluster) ran alone at the end.
-PRIORITY = {
-    "project": 180, "fit": 175, "render": 125, "segment": 112, "distill": 102, "cluster": 58, "align": 56,
-    "transfer": 50, "group": 47, "baseline": 18, "evaluate": 3, "evaluate_baseline": 3,
-}  # fmt: skip
-
-# Memory a job asks for, in MB (the `mem_mb` resource: Slurm's --mem; locally only with `--resources mem_mb=N`),
-# times the attempt, so that a retry after running out asks for twice as much (the Slurm profile retries once).
-# About twice the largest peak RSS the stages' logs state in cold runs of the demo and the ScanNet sample and at the
-# sizes of the benches (bench/distill.py at fit's max_gaussians, bench/align.py; the peaks: docs/PERFORMANCE.md,
-# Memory budgets). The Gaussian stages (fit, render, segment, distill, cluster) are bounded by fit's caps on the
-# Gaussians and by the views' count and size; project, align and transfer grow with a part's or a scene's raw
-# points, and ingest, partition and the dataset-level rules with data sizes no run here measured, so they keep wider
-# budgets. A CUDA process holds more host memory: the Slurm profile's set-resources asks for more for the GPU jobs.
-MEM_MB = {
-    "synthesize": 2000, "ingest": 4000, "partition": 4000, "project": 2000, "fit": 2000, "render": 2000,
-    "segment": 1000, "mask_diagnostics": 4000, "distill": 2500, "cluster": 1000, "align": 2000, "transfer": 4000,
-    "group": 8000, "baseline": 8000, "evaluate": 4000, "evaluate_baseline": 4000, "figures_scene": 4000,
-    "metrics_table": 1000, "viewer": 4000, "figures": 500, "sweep": 1000, "seed_spread": 500, "ablation": 1000,
-    "segment_views": 1000, "project_labels": 4000, "group_projection": 8000, "evaluate_projection": 4000,
-}  # fmt: skip
+# What each rule's jobs ask for (threads, priority, mem_mb, runtime) is its record in pointgs_stages.pipeline.stages,
+# one per stage, with why each figure is what it is; the rule files read these tables, tests/test_stage_registry.py
+# checks that every rule Snakemake loads asks for what its record says.
+THREADS = stages.THREADS
+PRIORITY = stages.PRIORITY
+MEM_MB = stages.MEM_MB
+RUNTIME = stages.RUNTIME
 
 
 def memory_mb(rule):

@@ -16,10 +16,10 @@ rule distill:
     benchmark:
         bench_path("distill", per_part=True)
     priority: PRIORITY["distill"]
-    threads: PART_THREADS
+    threads: THREADS["distill"]
     resources:
         mem_mb=memory_mb("distill"),
-        runtime=60,
+        runtime=RUNTIME["distill"],
         gpu=lambda w: gpu_resource(w.ds, "distill"),
     shell:
         "{PY}.distill --gaussians {input.gaussians} --renders {input.renders} --masks {input.masks}"

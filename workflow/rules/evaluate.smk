@@ -31,9 +31,9 @@ rule evaluate:
     benchmark:
         "benchmarks/{ds}/evaluate.tsv"
     priority: PRIORITY["evaluate"]
-    threads: 1
+    threads: THREADS["evaluate"]
     resources:
         mem_mb=memory_mb("evaluate"),
-        runtime=10,
+        runtime=RUNTIME["evaluate"],
     shell:
         EVALUATE_SHELL

@@ -15,12 +15,11 @@ rule fit:
         log_path("fit", per_part=True),
     benchmark:
         bench_path("fit", per_part=True)
-    # (fit: two parts at once beat one part on two threads, measured with bench/fit.py --part all)
     priority: PRIORITY["fit"]
-    threads: PART_THREADS
+    threads: THREADS["fit"]
     resources:
         mem_mb=memory_mb("fit"),
-        runtime=120,
+        runtime=RUNTIME["fit"],
         gpu=lambda w: gpu_resource(w.ds, "fit"),
     shell:
         "{PY}.fit --points {input.points} --views {input.views} --gaussians {output.gaussians}"

@@ -21,13 +21,11 @@ rule group:
         "logs/{ds}/group.log",
     benchmark:
         "benchmarks/{ds}/group.tsv"
-    # two: the learned grouping trains the scenes of a step on its threads, one worker per scene (the same bits as on
-    # one thread), and it runs at the end of the DAG with nothing beside it
     priority: PRIORITY["group"]
-    threads: 2
+    threads: THREADS["group"]
     resources:
         mem_mb=memory_mb("group"),
-        runtime=30,
+        runtime=RUNTIME["group"],
     shell:
         "{PY}.group --points {input.points} --point-labels {input.point_labels} --classes {output.classes}"
         " --model {output.model}"

@@ -12,10 +12,11 @@ rule synthesize:
         "logs/{ds}/synthesize.log",
     benchmark:
         "benchmarks/{ds}/synthesize.tsv"
-    threads: 1
+    priority: PRIORITY["synthesize"]
+    threads: THREADS["synthesize"]
     resources:
         mem_mb=memory_mb("synthesize"),
-        runtime=10,
+        runtime=RUNTIME["synthesize"],
     shell:
         "{PY}.datasets.synthetic --manifest {output.manifest} --config {params.cfg:q} --log {log}"
 
@@ -48,10 +49,11 @@ rule ingest:
         bench_path("ingest")
     wildcard_constraints:
         ds=r"[^/~]+",
-    threads: 1
+    priority: PRIORITY["ingest"]
+    threads: THREADS["ingest"]
     resources:
         mem_mb=memory_mb("ingest"),
-        runtime=20,
+        runtime=RUNTIME["ingest"],
     shell:
         "{PY}.ingest --points {output.points} --gt {output.gt} --scene {wildcards.sc} --config {params.cfg:q}"
         " --log {log}"

@@ -28,10 +28,11 @@ rule partition:
         log_path("partition"),
     benchmark:
         bench_path("partition")
-    threads: 1
+    priority: PRIORITY["partition"]
+    threads: THREADS["partition"]
     resources:
         mem_mb=memory_mb("partition"),
-        runtime=10,
+        runtime=RUNTIME["partition"],
     shell:
         "{PY}.partition --points {input.points} --parts {output.parts} --config {params.cfg:q} --log {log}"
 
@@ -42,7 +43,8 @@ checkpoint partitions:
     output:
         done="results/{ds}/partitions.done",
     localrule: True
-    threads: 1
+    priority: PRIORITY["partitions"]
+    threads: THREADS["partitions"]
     shell:
         "touch {output.done}"
 
@@ -68,13 +70,10 @@ rule project:
     benchmark:
         bench_path("project", per_part=True)
     priority: PRIORITY["project"]
-    threads: PART_THREADS
-    # projections first: one scheduled between fits leaves a part's fit to run alone at the end (seen on a 4-part
-    # demo room when projections took both cores: p1's projection waited for p0's fit, then p1 fitted alone)
-    priority: 1
+    threads: THREADS["project"]
     resources:
         mem_mb=memory_mb("project"),
-        runtime=20,
+        runtime=RUNTIME["project"],
     shell:
         "{PY}.project --points {input.points} --parts {input.parts} --part {wildcards.p} --views {output.views}"
         " --contact-sheet {output.sheet} --config {params.cfg:q} --threads {threads} --log {log}"

@@ -37,10 +37,10 @@ rule render:
     benchmark:
         bench_path("render", per_part=True)
     priority: PRIORITY["render"]
-    threads: PART_THREADS
+    threads: THREADS["render"]
     resources:
         mem_mb=memory_mb("render"),
-        runtime=30,
+        runtime=RUNTIME["render"],
         gpu=lambda w: gpu_resource(w.ds, "render"),
     shell:
         "{PY}.render --gaussians {input.gaussians} {params.views} --renders {output.renders}"

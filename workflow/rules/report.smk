@@ -44,10 +44,11 @@ rule figures_scene:
         "logs/{ds}/figures/{method}/{sc}.log",
     benchmark:
         "benchmarks/{ds}/figures/{method}/{sc}.tsv"
-    threads: 1
+    priority: PRIORITY["figures_scene"]
+    threads: THREADS["figures_scene"]
     resources:
         mem_mb=memory_mb("figures_scene"),
-        runtime=10,
+        runtime=RUNTIME["figures_scene"],
     shell:
         "{PY}.report.figures --points {input.points} --gt {input.gt} --classes {input.classes} --metrics {input.metrics}"
         " --figure {output.figure} --config {params.cfg:q} --threads {threads} --log {log}"
@@ -85,10 +86,11 @@ rule metrics_table:
         "logs/{ds}/metrics_table.log",
     benchmark:
         "benchmarks/{ds}/metrics_table.tsv"
-    threads: 1
+    priority: PRIORITY["metrics_table"]
+    threads: THREADS["metrics_table"]
     resources:
         mem_mb=memory_mb("metrics_table"),
-        runtime=5,
+        runtime=RUNTIME["metrics_table"],
     shell:
         "{PY}.report.metrics_table --metrics {input.metrics} --baseline {input.baseline} {params.fit_flags}"
         " --table {output.table} --summary {output.summary} --config {params.cfg:q} --log {log}"
@@ -126,10 +128,11 @@ rule viewer:
         "logs/{ds}/viewer.log",
     benchmark:
         "benchmarks/{ds}/viewer.tsv"
-    threads: 1
+    priority: PRIORITY["viewer"]
+    threads: THREADS["viewer"]
     resources:
         mem_mb=memory_mb("viewer"),
-        runtime=10,
+        runtime=RUNTIME["viewer"],
     shell:
         "{PY}.report.viewer --points {input.points} --gt {input.gt} --classes {input.classes}"
         " --metrics {input.metrics} --baseline-classes {input.baseline_classes}"
@@ -164,9 +167,10 @@ rule figures:
         "logs/{ds}/figures.log",
     benchmark:
         "benchmarks/{ds}/figures.tsv"
-    threads: 1
+    priority: PRIORITY["figures"]
+    threads: THREADS["figures"]
     resources:
         mem_mb=memory_mb("figures"),
-        runtime=1,
+        runtime=RUNTIME["figures"],
     shell:
         "echo 'report items of {wildcards.ds}: {input}' > {log}"

@@ -21,10 +21,10 @@ rule segment:
     benchmark:
         bench_path("segment", per_part=True)
     priority: PRIORITY["segment"]
-    threads: PART_THREADS
+    threads: THREADS["segment"]
     resources:
         mem_mb=memory_mb("segment"),
-        runtime=30,
+        runtime=RUNTIME["segment"],
     shell:
         "{PY}.segment --renders {input.renders} --masks {output.masks} --contact-sheet {output.sheet}"
         " --config {params.cfg:q} --threads {threads} --log {log}"
@@ -44,10 +44,11 @@ rule mask_diagnostics:
         log_path("mask_diagnostics", per_part=True),
     benchmark:
         bench_path("mask_diagnostics", per_part=True)
-    threads: 1
+    priority: PRIORITY["mask_diagnostics"]
+    threads: THREADS["mask_diagnostics"]
     resources:
         mem_mb=memory_mb("mask_diagnostics"),
-        runtime=10,
+        runtime=RUNTIME["mask_diagnostics"],
     shell:
         "{PY}.report.mask_diagnostics --masks {input.masks} --views {input.views} --gt {input.gt}"
         " --report {output.report} --log {log}"

@@ -60,10 +60,11 @@ rule sweep:
         "logs/{ds}/sweep/{name}.log",
     benchmark:
         "benchmarks/{ds}/sweep/{name}.tsv"
-    threads: 1
+    priority: PRIORITY["sweep"]
+    threads: THREADS["sweep"]
     resources:
         mem_mb=memory_mb("sweep"),
-        runtime=5,
+        runtime=RUNTIME["sweep"],
     shell:
         "{PY}.report.sweep {params.files} --table {output.table} --plot {output.plot} --config {params.cfg:q} --log {log}"
 
@@ -84,9 +85,10 @@ rule seed_spread:
         "logs/{ds}/sweep/seed_spread.log",
     benchmark:
         "benchmarks/{ds}/sweep/seed_spread.tsv"
-    threads: 1
+    priority: PRIORITY["seed_spread"]
+    threads: THREADS["seed_spread"]
     resources:
         mem_mb=memory_mb("seed_spread"),
-        runtime=5,
+        runtime=RUNTIME["seed_spread"],
     shell:
         "{PY}.report.sweep spread --tables {input.tables} --spread {output.spread} --config {params.cfg:q} --log {log}"

@@ -30,10 +30,10 @@ rule transfer:
     benchmark:
         bench_path("transfer")
     priority: PRIORITY["transfer"]
-    threads: PART_THREADS
+    threads: THREADS["transfer"]
     resources:
         mem_mb=memory_mb("transfer"),
-        runtime=20,
+        runtime=RUNTIME["transfer"],
     # the part list comes from the partitions checkpoint: the flags are built by cli_flags (see common.smk)
     shell:
         "{PY}.transfer {params.files} --config {params.cfg:q} --threads {threads} --log {log}"

@@ -6,8 +6,8 @@ The rule files (``workflow/rules/*.smk``) call into this package; it imports no 
 
 Modules:
 
-* ``stages``: the stages in data-flow order and the artifacts each is computed from (one definition, read by the
-  rule files and by ``tests/test_layout.py``).
+* ``stages``: one record per stage, in data-flow order: its config section's dataclass, the stages its artifacts
+  are computed from, and its rules' threads, memory, run time and priority (read by the rule files and the tests).
 * ``variants``: the variant mini-language (``demo~cluster.scale_gate=0.3``), the merged config section of a stage
   for a dataset variant, and the directory that holds a stage's artifacts.
 * ``sweeps``: the sweep files (``config/sweeps/*.yaml``) and the ablation (``config/ablation.yaml``) as rows of

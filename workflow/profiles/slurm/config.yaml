@@ -10,7 +10,8 @@ show-failed-logs: true
 # Clusters without Slurm accounting (no sacct) must poll squeue; keep MinJobAge well above the poll interval.
 slurm-status-command: squeue
 # Each job asks for its rule's threads as CPUs (1 for the per-part and per-scene jobs, 2 for the learned grouping)
-# and its rule's mem_mb (MEM_MB in workflow/rules/common.smk: about twice the measured peak, doubled on the retry),
+# and its rule's mem_mb (its record in pointgs_stages.pipeline.stages: about twice the measured peak, doubled on the
+# retry),
 # so a node holds as many jobs as it has cores. No cpus_per_task here: it would override every rule's threads.
 default-resources:
   slurm_partition: "<partition>"
