@@ -23,7 +23,7 @@ PACKAGE_DIR = Path(provenance.__file__).resolve().parent
 #: stage's code hash covers its own code and what is shared, and no other stage's.
 STAGE_ORDER = list(stages.STAGE_ORDER)
 #: Below every stage: they import no stage.
-LOWER_LAYERS = {"errors", "numerics", "provenance", "cli", "io", "geometry", "splat", "datasets", "optim", "pipeline"}
+LOWER_LAYERS = {"errors", "numerics", "provenance", "bounds", "cli", "io", "geometry", "splat", "datasets", "optim", "pipeline"}
 #: Above every stage: they may import any stage; no stage or lower layer imports them.
 UPPER_LAYERS = {"report", "ablation"}
 MAX_LINES = 700

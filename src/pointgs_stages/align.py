@@ -45,6 +45,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.geometry.transforms import decompose_similarity
@@ -90,12 +91,12 @@ class AlignConfig:
     kde_bandwidth_factor: float = 2.0
     density_threshold: float | None = None
     density_threshold_factor: float = 0.1
-    diameter_samples: int = 1024
+    diameter_samples: int = bounded(1024, minimum=2)
     icp_voxel: float = 0.02
     icp_refine_voxel: float = 0.005
     icp_max_correspondence: float = 0.1
     icp_refine_max_correspondence: float = 0.015
-    icp_iterations: int = 30
+    icp_iterations: int = bounded(30, minimum=1)
     orientations: int = 24
     icp_finalists: int = 4
     refine_scale: bool = True
@@ -103,6 +104,7 @@ class AlignConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_bounds(self, "align")
         positive = ["kde_bandwidth_factor", "icp_voxel", "icp_refine_voxel", "icp_max_correspondence",
                     "icp_refine_max_correspondence"]  # fmt: skip
         for key in positive:

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Iterable, Iterator, Literal, Sequence
 
 import numpy as np
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import InputError
 from pointgs_stages.geometry import features3d
@@ -84,7 +85,7 @@ class BaselineConfig(SuperpointParams):
         learned: parameters of the learned grouping (the workflow passes the group stage's ``learned``).
     """
 
-    num_classes: int = 13
+    num_classes: int = bounded(13, minimum=2)
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
     kmeans_init: int = 1000
     seed: int = 0
@@ -92,6 +93,7 @@ class BaselineConfig(SuperpointParams):
     learned: LearnedConfig = field(default_factory=LearnedConfig)
 
     def __post_init__(self) -> None:
+        check_bounds(self, "baseline")
         if self.num_classes < 1:
             raise ValueError("num_classes must be >= 1")
         if self.voxel_size <= 0:

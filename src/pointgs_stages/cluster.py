@@ -32,9 +32,11 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.geometry.scale_gate import gated_features
@@ -63,16 +65,17 @@ class ClusterConfig:
             ablation rows before "+ affinity features"; its parameters are the ``vote`` section).
     """
 
-    scale_gate: float = 0.4
-    min_cluster_size: int = 40
-    cluster_selection_epsilon: float = 0.01
-    sample_fraction: float = 0.02
-    min_samples_count: int = 12000
+    scale_gate: float = bounded(0.4, minimum=0, maximum=1)
+    min_cluster_size: int = bounded(40, minimum=2)
+    cluster_selection_epsilon: float = bounded(0.01, minimum=0)
+    sample_fraction: float = bounded(0.02, maximum=1, exclusive_minimum=0)
+    min_samples_count: int = bounded(12000, minimum=1)
     max_samples_count: int | None = 50000
     seed: int = 0
-    method: str = "affinity"
+    method: Literal["affinity", "vote"] = "affinity"
 
     def __post_init__(self) -> None:
+        check_bounds(self, "cluster")
         if self.method not in ("affinity", "vote"):
             raise ConfigError(f"config key cluster.method must be affinity or vote, got {self.method!r}")
         if not 0.0 <= self.scale_gate <= 1.0:

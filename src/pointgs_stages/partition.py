@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.geometry.cameras import check_points
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError
@@ -54,13 +55,14 @@ class PartitionConfig:
     """
 
     mode: Literal["auto", "halves", "none"] = "auto"
-    max_length_m: float = 7.0
-    min_piece_m: float = 4.0
-    max_piece_m: float = 7.0
+    max_length_m: float = bounded(7.0, exclusive_minimum=0)
+    min_piece_m: float = bounded(4.0, exclusive_minimum=0)
+    max_piece_m: float = bounded(7.0, exclusive_minimum=0)
     half_elevation_deg: float = 45.0
     robust_percentile: float = 0.1
 
     def validate(self) -> None:
+        check_bounds(self, "partition")
         if self.mode not in ("auto", "halves", "none"):
             raise ConfigError(f"config key partition.mode: {self.mode!r} is not one of auto, halves, none")
         if not self.max_piece_m > 0 or not self.min_piece_m > 0:

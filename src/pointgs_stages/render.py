@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import Progress, config_from_dict, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.geometry.cameras import check_cameras, check_in_front
@@ -69,11 +70,12 @@ class RenderConfig:
     depth_alpha_threshold: float = 0.5
     contact_sheet_views: int = 8
     consistency_check: bool = True
-    consistency_window: int = 3
-    consistency_min_contrib: float = 0.0
+    consistency_window: int = bounded(3, minimum=1)
+    consistency_min_contrib: float = bounded(0.0, minimum=0)
     trajectory: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        check_bounds(self, "render")
         if len(self.background) != 3:
             raise ConfigError(f"config key render.background must hold 3 numbers, got {self.background}")
         if self.sh_degree is not None and not 0 <= self.sh_degree <= 3:

@@ -38,6 +38,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.geometry.transforms import decompose_similarity
@@ -62,13 +63,14 @@ class TransferConfig:
     """
 
     filter: bool = True
-    filter_knn: int = 20
-    filter_min_agreement: float = 0.8
-    component_knn: int = 50
+    filter_knn: int = bounded(20, minimum=1)
+    filter_min_agreement: float = bounded(0.8, minimum=0, maximum=1)
+    component_knn: int = bounded(50, minimum=1)
     min_component_size: int = 30
     export_segments: bool = False
 
     def __post_init__(self) -> None:
+        check_bounds(self, "transfer")
         for key in ("filter_knn", "component_knn", "min_component_size"):
             if getattr(self, key) < 1:
                 raise ConfigError(f"config key transfer.{key} must be >= 1, got {getattr(self, key)}")

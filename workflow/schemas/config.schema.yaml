@@ -102,7 +102,7 @@ properties:
         type: number
         default: 0.5
         description: 'elevation change per view (paper: 0.5).'
-        minimum: 0
+        exclusiveMinimum: 0
       azimuth_step_deg:
         type: number
         default: 7.5
@@ -204,7 +204,7 @@ properties:
         description: optimisation steps (one training view each), the most a fit runs; it stops earlier when the
           validation PSNR stops improving (validate_every, stop_min_gain_db). The learning-rate schedule runs over
           all of them.
-        minimum: 0
+        minimum: 1
       max_init_gaussians:
         type: integer
         default: 60000
@@ -445,7 +445,7 @@ properties:
         description: regions smaller than this share of the image are merged into a neighbour, and masks smaller than it
           are dropped (64 px at 256x256 = 1/1024).
         minimum: 0
-        maximum: 1
+        exclusiveMaximum: 1
       sigma:
         type: number
         default: 0.8
@@ -541,7 +541,7 @@ properties:
         type: integer
         default: 10
         description: Scales per iteration, including the smallest mask's and one above the largest.
-        minimum: 1
+        minimum: 2
       pair_block_size:
         type: integer
         default: 250
@@ -559,6 +559,8 @@ properties:
         type: number
         default: 0.5
         description: 'Fraction of the neighbours used per training iteration (SAGA: 0.5); the output uses all.'
+        exclusiveMinimum: 0
+        maximum: 1
       norm_weight:
         type: number
         default: 1.0
@@ -575,15 +577,18 @@ properties:
         type: integer
         default: 1001
         description: Q, the number of stored scale quantiles (scale at quantile i / (Q - 1)).
+        minimum: 2
       pixel_pool_per_view:
         type: integer
         default: 8192
         description: 'Mask-covered pixels per view whose compositing weights are kept (a random subset; all covered pixels
           when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup: only the pool is composited.'
+        minimum: 1
       max_entries_per_pixel:
         type: integer
         default: 16
         description: The heaviest compositing entries kept per pixel (the rest carry little weight).
+        minimum: 1
       min_weight:
         type: number
         default: 0.00392156862745098
@@ -609,6 +614,7 @@ properties:
         type: number
         default: 10.0
         description: 'Pair weights range over [1, max_pair_weight] (SAGA: 10); 1 disables the small-mask emphasis.'
+        minimum: 1
   cluster:
     type: object
     additionalProperties: false

@@ -37,13 +37,14 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Literal
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import read_gaussians_ply, write_h5
@@ -76,15 +77,16 @@ class VoteConfig:
         min_weight: Compositing weights below this are ignored (1/255, as 3D-GS).
     """
 
-    level: int = 3
+    level: int = bounded(3, minimum=0)
     overlap_threshold: float = 0.5
     min_overlap: int = 5
     min_view_weight: float = 0.05
     min_segment_size: int = 10
-    backend: str = "auto"
+    backend: Literal["auto", "cpu", "reference", "gsplat"] = "auto"  # splat.BACKENDS
     min_weight: float = 1.0 / 255.0
 
     def __post_init__(self) -> None:
+        check_bounds(self, "vote")
         if self.level < 0:
             raise ConfigError(f"config key vote.level must be >= 0, got {self.level}")
         if not 0.0 < self.overlap_threshold <= 1.0:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 
 
@@ -45,43 +46,31 @@ class DistillConfig:
         max_pair_weight: Pair weights range over [1, max_pair_weight] (SAGA: 10); 1 disables the small-mask emphasis.
     """
 
-    feature_dim: int = 32
-    iterations: int = 1000
-    lr: float = 0.0025
-    pixels_per_iter: int = 1000
-    scales_per_iter: int = 10
-    pair_block_size: int = 250
-    knn_smooth: int = 16
-    smooth_dropout: float = 0.5
+    feature_dim: int = bounded(32, minimum=1)
+    iterations: int = bounded(1000, minimum=1)
+    lr: float = bounded(0.0025, exclusive_minimum=0)
+    # two: a pixel forms pairs with the others of its iteration (one pixel has none)
+    pixels_per_iter: int = bounded(1000, minimum=2)
+    # two: the smallest mask's scale and one above the largest are always drawn (pair_loss.sample_scales)
+    scales_per_iter: int = bounded(10, minimum=2)
+    pair_block_size: int = bounded(250, minimum=1)
+    knn_smooth: int = bounded(16, minimum=1)
+    smooth_dropout: float = bounded(0.5, exclusive_minimum=0, maximum=1)
     norm_weight: float = 1.0
     seed: int = 0
     backend: str = "auto"
-    quantile_bins: int = 1001
-    pixel_pool_per_view: int = 8192
-    max_entries_per_pixel: int = 16
+    quantile_bins: int = bounded(1001, minimum=2)
+    pixel_pool_per_view: int = bounded(8192, minimum=1)
+    max_entries_per_pixel: int = bounded(16, minimum=1)
     min_weight: float = 1.0 / 255.0
     init_std: float = 0.1
     clamp_positive: bool = True
     hard_positive_below: float = 0.75
     hard_negative_above: float = 0.5
-    max_pair_weight: float = 10.0
+    max_pair_weight: float = bounded(10.0, minimum=1)
 
     def __post_init__(self) -> None:
-        positive = ("feature_dim", "iterations", "pixels_per_iter", "knn_smooth", "quantile_bins",
-                    "pixel_pool_per_view", "max_entries_per_pixel", "pair_block_size")  # fmt: skip
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ConfigError(f"config key distill.{name} must be >= 1, got {getattr(self, name)}")
-        if self.scales_per_iter < 2:
-            raise ConfigError(f"config key distill.scales_per_iter must be >= 2, got {self.scales_per_iter}")
-        if self.quantile_bins < 2:
-            raise ConfigError(f"config key distill.quantile_bins must be >= 2, got {self.quantile_bins}")
-        if not 0.0 < self.smooth_dropout <= 1.0:
-            raise ConfigError(f"config key distill.smooth_dropout must be in (0, 1], got {self.smooth_dropout}")
-        if self.lr <= 0:
-            raise ConfigError(f"config key distill.lr must be > 0, got {self.lr}")
-        if self.max_pair_weight < 1:
-            raise ConfigError(f"config key distill.max_pair_weight must be >= 1, got {self.max_pair_weight}")
+        check_bounds(self, "distill")
         from pointgs_stages.splat import BACKENDS
 
         if self.backend not in BACKENDS:

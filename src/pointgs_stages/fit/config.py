@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 
 # psnr_train is measured on this many training views spread over the trajectory (all of them would cost a render
@@ -68,29 +69,29 @@ class FitConfig:
         log_every: log the loss every this many iterations (and at least every ten seconds).
     """
 
-    iterations: int = 500
-    max_init_gaussians: int = 60000
+    iterations: int = bounded(500, minimum=1)
+    max_init_gaussians: int = bounded(60000, minimum=1)
     sh_degree: int = 0
     init_opacity: float = 0.5
-    lr_means: float = 1.6e-4
+    lr_means: float = bounded(1.6e-4, minimum=0)
     lr_means_final: float = 1.6e-6
-    lr_sh: float = 0.0025
-    lr_opacity: float = 0.05
-    lr_scales: float = 0.005
-    lr_quats: float = 0.001
-    ssim_weight: float = 0.2
+    lr_sh: float = bounded(0.0025, minimum=0)
+    lr_opacity: float = bounded(0.05, minimum=0)
+    lr_scales: float = bounded(0.005, minimum=0)
+    lr_quats: float = bounded(0.001, minimum=0)
+    ssim_weight: float = bounded(0.2, minimum=0, maximum=1)
     densify_from: int = 100
     densify_until: int = 300
     densify_every: int = 100
     densify_grad_threshold: float = 0.0002
     densify_percent_dense: float = 0.01
-    max_gaussians: int = 100000
+    max_gaussians: int = bounded(100000, minimum=1)
     opacity_prune_threshold: float = 0.005
     prune_max_scale_fraction: float = 0.1
     opacity_reset_every: int = 0
-    holdout_every: int = 8
-    validate_every: int = 50
-    stop_min_gain_db: float = 0.05
+    holdout_every: int = bounded(8, minimum=0)
+    validate_every: int = bounded(50, minimum=0)
+    stop_min_gain_db: float = bounded(0.05, minimum=0)
     hole_close_px: int = 2
     backend: str = "auto"
     seed: int = 0
@@ -98,6 +99,7 @@ class FitConfig:
     log_every: int = 100
 
     def __post_init__(self) -> None:
+        check_bounds(self, "fit")
         positive = ("iterations", "max_init_gaussians", "densify_every", "max_gaussians")
         for name in positive:
             if getattr(self, name) < 1:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 
 
@@ -65,29 +66,30 @@ class LearnedConfig:
             absolute colour the final k-means gives one room's walls a class and another room's walls another.
     """
 
-    rounds: int = 3
-    steps_per_round: int = 100
-    primitives_per_class: int = 3
-    hidden: int = 64
-    embedding_dim: int = 32
-    input_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
-    pool_scales: list = field(default_factory=lambda: [0.3, 1.0])
-    learning_rate: float = 3e-3
-    temperature: float = 1.0
-    max_train_voxels: int = 10000
-    scenes_per_step: int = 8
-    input_weight: float = 1.0
-    descriptor_weight: float = 0.0
+    rounds: int = bounded(3, minimum=1)
+    steps_per_round: int = bounded(100, minimum=1)
+    primitives_per_class: int = bounded(3, minimum=1)
+    hidden: int = bounded(64, minimum=1)
+    embedding_dim: int = bounded(32, minimum=1)
+    input_scales: list = bounded(default_factory=lambda: [0.15, 0.4, 1.0], exclusive_minimum=0, items=True)
+    pool_scales: list = bounded(default_factory=lambda: [0.3, 1.0], exclusive_minimum=0, items=True)
+    learning_rate: float = bounded(3e-3, exclusive_minimum=0)
+    temperature: float = bounded(1.0, exclusive_minimum=0)
+    max_train_voxels: int = bounded(10000, minimum=1)
+    scenes_per_step: int = bounded(8, minimum=1)
+    input_weight: float = bounded(1.0, minimum=0)
+    descriptor_weight: float = bounded(0.0, minimum=0)
     network_colour: bool = False
-    kmeans_init: int = 1000
-    round_kmeans_init: int = 10
+    kmeans_init: int = bounded(1000, minimum=1)
+    round_kmeans_init: int = bounded(10, minimum=1)
     train_on: Literal["superpoints", "segments"] = "superpoints"
     ensemble_rounds: bool = False
-    networks: int = 1
+    networks: int = bounded(1, minimum=1)
     outline_distance: bool = False
     colour_reference: Literal["scene", "absolute"] = "scene"
 
     def __post_init__(self) -> None:
+        check_bounds(self, "group.learned")
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
                      "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init", "networks"):  # fmt: skip
             value = getattr(self, name)

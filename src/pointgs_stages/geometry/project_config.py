@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 
 
@@ -43,16 +44,16 @@ class ProjectConfig:
     """
 
     trajectory: Literal["surround", "tiled"] = "surround"
-    num_views: int = 150
-    elevation_step_deg: float = 0.5
+    num_views: int = bounded(150, minimum=1)
+    elevation_step_deg: float = bounded(0.5, exclusive_minimum=0)
     azimuth_step_deg: float = 7.5
     elevation_start_deg: float = 0.0
     elevation_end_deg: float | None = 45.0
     up_axis: str = "auto"
-    width: int = 256
-    height: int = 256
-    fov_deg: float = 60.0
-    fill_fraction: float = 0.95
+    width: int = bounded(256, minimum=1)
+    height: int = bounded(256, minimum=1)
+    fov_deg: float = bounded(60.0, exclusive_minimum=0, exclusive_maximum=180)
+    fill_fraction: float = bounded(0.95, maximum=1, exclusive_minimum=0)
     radius_scale: float = 1.0
     tiled_tilt_deg: float = 30.0
     tiled_overlap: float = 1.5
@@ -62,12 +63,13 @@ class ProjectConfig:
     near_m: float = 0.05
     backface_cull: bool = False
     normal_knn: int = 16
-    coverage_min_views: int = 3
+    coverage_min_views: int = bounded(3, minimum=1)
     views_per_chunk: int = 16
     contact_sheet_views: int = 12
 
     def validate(self) -> None:
         """Raises ConfigError naming the first invalid key."""
+        check_bounds(self, "project")
         positive_ints = ("num_views", "width", "height", "splat_knn", "normal_knn", "views_per_chunk")
         for key in positive_ints:
             if getattr(self, key) <= 0:

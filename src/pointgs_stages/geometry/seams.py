@@ -32,6 +32,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 
 
@@ -51,11 +52,12 @@ class SeamParams:
     """
 
     enabled: bool = True
-    max_angle_deg: float = 30.0
-    min_share: float = 0.5
-    min_contacts: int = 3
+    max_angle_deg: float = bounded(30.0, exclusive_minimum=0, exclusive_maximum=90)
+    min_share: float = bounded(0.5, maximum=1, exclusive_minimum=0)
+    min_contacts: int = bounded(3, minimum=1)
 
     def __post_init__(self) -> None:
+        check_bounds(self, "group.seams")
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"config key group.seams.enabled must be true or false, got {self.enabled!r}")
         if not 0 < self.max_angle_deg < 90:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pointgs_stages.bounds import bounded
 from pointgs_stages.geometry import features3d
 from pointgs_stages.geometry.felzenszwalb import felzenszwalb_levels
 
@@ -34,7 +35,7 @@ class SuperpointParams:
         up_axis: index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).
     """
 
-    voxel_size: float = 0.05
+    voxel_size: float = bounded(0.05, exclusive_minimum=0)
     normal_k: int = 16
     graph_k: int = 10
     colour_weight: float = 1.0

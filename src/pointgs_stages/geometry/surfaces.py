@@ -39,6 +39,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.geometry.superpoints import SceneGeometry
 
@@ -94,21 +95,22 @@ class SurfaceParams:
     """
 
     enabled: bool = True
-    min_area: float = 1.5
-    max_angle_deg: float = 10.0
-    max_offset: float = 0.05
-    max_thickness: float = 0.03
-    min_voxels: int = 10
-    colour_sigmas: float = 2.0
-    colour_slack: float = 10.0
+    min_area: float = bounded(1.5, exclusive_minimum=0)
+    max_angle_deg: float = bounded(10.0, exclusive_minimum=0, exclusive_maximum=90)
+    max_offset: float = bounded(0.05, exclusive_minimum=0)
+    max_thickness: float = bounded(0.03, exclusive_minimum=0)
+    min_voxels: int = bounded(10, minimum=3)
+    colour_sigmas: float = bounded(2.0, minimum=0)
+    colour_slack: float = bounded(10.0, minimum=0)
     vertical: bool = False
     boundaries: list = field(default_factory=lambda: ["floor", "ceiling"])
-    boundary_margin: float = 0.1
-    boundary_leak: float = 0.05
-    boundary_cell: float = 0.25
+    boundary_margin: float = bounded(0.1, exclusive_minimum=0)
+    boundary_leak: float = bounded(0.05, minimum=0, exclusive_maximum=1)
+    boundary_cell: float = bounded(0.25, exclusive_minimum=0)
     floor_layer: bool = False
 
     def __post_init__(self) -> None:
+        check_bounds(self, "group.surfaces")
         for name in ("enabled", "vertical", "floor_layer"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config key group.surfaces.{name} must be true or false, got {getattr(self, name)!r}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.errors import ConfigError
 from pointgs_stages.geometry.learned_config import LearnedConfig
 from pointgs_stages.geometry.seams import SeamParams
@@ -56,14 +57,14 @@ class GroupConfig:
             keeps as ``units`` beside the PointGS ``segments``.
     """
 
-    num_classes: int = 13
+    num_classes: int = bounded(13, minimum=2)
     seed: int = 0
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
-    kmeans_init: int = 1000
+    kmeans_init: int = bounded(1000, minimum=1)
     voxel_size: float = 0.05
     normal_k: int = 16
     up_axis: int = 2
-    context_scales: list = field(default_factory=lambda: [0.15, 0.4, 1.0])
+    context_scales: list = bounded(default_factory=lambda: [0.15, 0.4, 1.0], exclusive_minimum=0, items=True)
     method: Literal["descriptors", "learned"] = "learned"
     learned: LearnedConfig = field(default_factory=LearnedConfig)
     seams: SeamParams = field(default_factory=SeamParams)
@@ -75,6 +76,7 @@ class GroupConfig:
         return {**DEFAULT_FEATURE_WEIGHTS, **self.feature_weights}
 
     def __post_init__(self) -> None:
+        check_bounds(self, "group")
         if self.num_classes < 1:
             raise ConfigError(f"config key group.num_classes must be >= 1, got {self.num_classes}")
         if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in self.context_scales):

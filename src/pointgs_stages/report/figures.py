@@ -29,6 +29,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -94,7 +95,7 @@ class FiguresConfig:
     panel_width: int = 360
     panel_height: int = 280
     fov_deg: float = 40.0
-    up_axis: str = "z"
+    up_axis: Literal["auto", "x", "y", "z"] = "z"
     cut_height_fraction: float = 0.8
     oblique_elevation_deg: float = 50.0
     oblique_azimuth_deg: float = 225.0

@@ -11,6 +11,8 @@ from typing import Literal
 
 import numpy as np
 
+from pointgs_stages.bounds import bounded, check_bounds
+
 
 #: Pixel count at which ``SegmentConfig.levels`` are given; k scales with the image area (Felzenszwalb's k is a
 #: region size in pixels, so the same objects need k * (H*W / 256^2) at another resolution).
@@ -68,7 +70,7 @@ class SegmentConfig:
     depth_weight: float = 4.0
     normal_weight: float = 0.2
     depth_break: float | None = 0.1
-    min_area_fraction: float = 64.0 / REFERENCE_PIXELS
+    min_area_fraction: float = bounded(64.0 / REFERENCE_PIXELS, minimum=0, exclusive_maximum=1)
     sigma: float = 0.8
     normal_sigma: float = 1.0
     normal_depth_tolerance: float = 0.02
@@ -85,6 +87,7 @@ class SegmentConfig:
     contact_sheet_views: int = 4
 
     def __post_init__(self) -> None:
+        check_bounds(self, "segment")
         if not self.levels:
             raise ValueError("segment.levels must list at least one k value")
         if any(k <= 0 for k in self.levels) or any(b <= a for a, b in zip(self.levels, self.levels[1:])):
