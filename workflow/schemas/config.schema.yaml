@@ -1,6 +1,6 @@
 $schema: https://json-schema.org/draft/2020-12/schema
 description: PointGS workflow configuration (config/config.yaml). Stage sections mirror the stages' Config dataclasses;
-  tests/test_workflow.py checks that keys and defaults agree.
+  tests/test_workflow.py and tests/test_config_bounds.py check that keys, types, defaults and bounds agree.
 type: object
 additionalProperties: false
 properties:
