@@ -159,6 +159,8 @@ def test_check_bounds_messages():
         share: float = bounded(0.5, exclusive_minimum=0, maximum=1)
         lengths: list = bounded(default_factory=lambda: [1.0], exclusive_minimum=0, items=True)
         free: int = -5
+        mode: typing.Literal["a", "b"] = "a"
+        maybe: typing.Optional[typing.Literal["x"]] = None
 
         def __post_init__(self):
             check_bounds(self, "demo")
@@ -170,6 +172,11 @@ def test_check_bounds_messages():
         Section(share=0.0)
     with pytest.raises(ConfigError, match=r"every item of config key demo.lengths must be > 0, got \[1.0, 0.0\]"):
         Section(lengths=[1.0, 0.0])
+    with pytest.raises(ConfigError, match=r"^config key demo.mode: 'c' is not one of \['a', 'b'\]$"):
+        Section(mode="c")
+    Section(maybe="x")
+    with pytest.raises(ConfigError, match="demo.maybe"):
+        Section(maybe="y")
     assert schema_bounds(dataclasses.fields(Section)[1]) == ({"maximum": 1, "exclusiveMinimum": 0}, {})
     assert schema_bounds(dataclasses.fields(Section)[2]) == ({}, {"exclusiveMinimum": 0})
     with pytest.raises(TypeError):

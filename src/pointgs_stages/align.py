@@ -47,7 +47,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
-from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.errors import InputError
 from pointgs_stages.geometry.transforms import decompose_similarity
 from pointgs_stages.io import atomic_path, read_gaussians_ply, read_h5, write_h5
 
@@ -87,45 +87,24 @@ class AlignConfig:
     """
 
     enabled: bool = True
-    kde_bandwidth: float | None = None
-    kde_bandwidth_factor: float = 2.0
-    density_threshold: float | None = None
-    density_threshold_factor: float = 0.1
+    kde_bandwidth: float | None = bounded(None, exclusive_minimum=0)
+    kde_bandwidth_factor: float = bounded(2.0, exclusive_minimum=0)
+    density_threshold: float | None = bounded(None, minimum=0)
+    density_threshold_factor: float = bounded(0.1, minimum=0)
     diameter_samples: int = bounded(1024, minimum=2)
-    icp_voxel: float = 0.02
-    icp_refine_voxel: float = 0.005
-    icp_max_correspondence: float = 0.1
-    icp_refine_max_correspondence: float = 0.015
+    icp_voxel: float = bounded(0.02, exclusive_minimum=0)
+    icp_refine_voxel: float = bounded(0.005, exclusive_minimum=0)
+    icp_max_correspondence: float = bounded(0.1, exclusive_minimum=0)
+    icp_refine_max_correspondence: float = bounded(0.015, exclusive_minimum=0)
     icp_iterations: int = bounded(30, minimum=1)
-    orientations: int = 24
-    icp_finalists: int = 4
+    orientations: int = bounded(24, minimum=1, maximum=24)
+    icp_finalists: int = bounded(4, minimum=1)
     refine_scale: bool = True
-    identity_tolerance: float = 0.05
+    identity_tolerance: float = bounded(0.05, minimum=0)
     seed: int = 0
 
     def __post_init__(self) -> None:
         check_bounds(self, "align")
-        positive = ["kde_bandwidth_factor", "icp_voxel", "icp_refine_voxel", "icp_max_correspondence",
-                    "icp_refine_max_correspondence"]  # fmt: skip
-        for key in positive:
-            if not getattr(self, key) > 0:
-                raise ConfigError(f"config key align.{key} must be > 0, got {getattr(self, key)}")
-        if self.kde_bandwidth is not None and not self.kde_bandwidth > 0:
-            raise ConfigError(f"config key align.kde_bandwidth must be > 0 or null, got {self.kde_bandwidth}")
-        if self.density_threshold is not None and self.density_threshold < 0:
-            raise ConfigError(f"config key align.density_threshold must be >= 0 or null, got {self.density_threshold}")
-        if self.density_threshold_factor < 0:
-            raise ConfigError(f"config key align.density_threshold_factor must be >= 0, got {self.density_threshold_factor}")
-        if self.diameter_samples < 2:
-            raise ConfigError(f"config key align.diameter_samples must be >= 2, got {self.diameter_samples}")
-        if self.icp_iterations < 1:
-            raise ConfigError(f"config key align.icp_iterations must be >= 1, got {self.icp_iterations}")
-        if not 1 <= self.orientations <= 24:
-            raise ConfigError(f"config key align.orientations must be in 1..24, got {self.orientations}")
-        if self.icp_finalists < 1:
-            raise ConfigError(f"config key align.icp_finalists must be >= 1, got {self.icp_finalists}")
-        if self.identity_tolerance < 0:
-            raise ConfigError(f"config key align.identity_tolerance must be >= 0, got {self.identity_tolerance}")
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -94,12 +94,6 @@ class BaselineConfig(SuperpointParams):
 
     def __post_init__(self) -> None:
         check_bounds(self, "baseline")
-        if self.num_classes < 1:
-            raise ValueError("num_classes must be >= 1")
-        if self.voxel_size <= 0:
-            raise ValueError("voxel_size must be > 0")
-        if self.normal_k < 3 or self.graph_k < 1:
-            raise ValueError("normal_k must be >= 3 and graph_k >= 1")
         unknown = set(self.feature_weights) - set(FEATURE_GROUPS)
         if unknown:
             raise ValueError(f"unknown feature_weights key(s) {sorted(unknown)}; known {list(FEATURE_GROUPS)}")

@@ -6,17 +6,20 @@ A stage's config dataclass declares a bounded key as::
     sample_fraction: float = bounded(0.02, exclusive_minimum=0, maximum=1)
     context_scales: list[float] = bounded(default_factory=lambda: [0.15, 0.4], items=True, exclusive_minimum=0)
 
-and calls :func:`check_bounds` first in its ``__post_init__``. The same declaration gives the JSON-schema keywords
-(:func:`schema_bounds`, ``minimum``, ``exclusiveMinimum``, ...) that ``workflow/schemas/config.schema.yaml`` must
-state for the key: ``tests/test_config_bounds.py`` compares, for every stage section and every key, the schema's
-type, default, enum and bounds with the dataclass's and fails on any difference. Cross-key rules (one key below
-another) stay in ``__post_init__``.
+and calls :func:`check_bounds` first in its ``__post_init__``, which also refuses a value outside a key's ``Literal``
+choices (the choices' one declaration, which ``cli.config_from_dict`` reads as well). The same declaration gives
+the JSON-schema keywords (:func:`schema_bounds`, ``minimum``, ``exclusiveMinimum``, ...) that
+``workflow/schemas/config.schema.yaml`` must state for the key: ``tests/test_config_bounds.py`` compares, for every
+stage section and every key, the schema's type, default, enum and bounds with the dataclass's and fails on any
+difference. Cross-key rules (one key below another) and type checks stay in ``__post_init__``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import typing
 from dataclasses import MISSING, dataclass
 from typing import Any
 
@@ -63,8 +66,10 @@ class Bounds:
 
     def schema(self) -> dict[str, float]:
         """The JSON-schema keywords of these bounds (of the items' schema when ``items``)."""
-        pairs = (("minimum", self.minimum), ("maximum", self.maximum),
-                 ("exclusiveMinimum", self.exclusive_minimum), ("exclusiveMaximum", self.exclusive_maximum))  # fmt: skip
+        pairs = (
+            ("minimum", self.minimum), ("maximum", self.maximum),
+            ("exclusiveMinimum", self.exclusive_minimum), ("exclusiveMaximum", self.exclusive_maximum),
+        )  # fmt: skip
         return {name: value for name, value in pairs if value is not None}
 
 
@@ -102,16 +107,35 @@ def schema_bounds(field: dataclasses.Field) -> tuple[dict[str, float], dict[str,
     return ({}, bounds.schema()) if bounds.items else (bounds.schema(), {})
 
 
+@functools.lru_cache(maxsize=None)
+def _choices(cls: type) -> dict[str, tuple]:
+    """Field name -> the values of its ``Literal`` type (``Optional[Literal]`` adds None), for a dataclass type."""
+    found = {}
+    for name, hint in typing.get_type_hints(cls).items():
+        args = typing.get_args(hint)
+        if typing.get_origin(hint) is typing.Literal:
+            found[name] = args
+        elif type(None) in args and any(typing.get_origin(a) is typing.Literal for a in args):
+            found[name] = (None,) + next(typing.get_args(a) for a in args if typing.get_origin(a) is typing.Literal)
+    return found
+
+
 def check_bounds(config: Any, where: str) -> None:
-    """Refuses a config dataclass whose keys lie outside their declared bounds.
+    """Refuses a config dataclass whose keys lie outside their declared bounds or ``Literal`` choices.
 
     Args:
         config: the config dataclass instance (called from its ``__post_init__``).
         where: its section's name in messages (``"distill"``, ``"group.learned"``).
 
     Raises:
-        ConfigError: ``config key distill.scales_per_iter must be >= 2, got 1``.
+        ConfigError: ``config key distill.scales_per_iter must be >= 2, got 1``;
+            ``config key cluster.method: 'x' is not one of ['affinity', 'vote']``.
     """
+    for name, choices in _choices(type(config)).items():
+        value = getattr(config, name)
+        if value not in choices:
+            named = [c for c in choices if c is not None]
+            raise ConfigError(f"config key {where}.{name}: {value!r} is not one of {named}")
     for field in dataclasses.fields(config):
         bounds = bounds_of(field)
         if bounds is None:

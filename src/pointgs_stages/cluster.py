@@ -76,16 +76,6 @@ class ClusterConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "cluster")
-        if self.method not in ("affinity", "vote"):
-            raise ConfigError(f"config key cluster.method must be affinity or vote, got {self.method!r}")
-        if not 0.0 <= self.scale_gate <= 1.0:
-            raise ConfigError(f"config key cluster.scale_gate must be a quantile in [0, 1], got {self.scale_gate}")
-        if self.min_cluster_size < 2:
-            raise ConfigError(f"config key cluster.min_cluster_size must be >= 2, got {self.min_cluster_size}")
-        if not 0.0 < self.sample_fraction <= 1.0:
-            raise ConfigError(f"config key cluster.sample_fraction must be in (0, 1], got {self.sample_fraction}")
-        if self.cluster_selection_epsilon < 0:
-            raise ConfigError("config key cluster.cluster_selection_epsilon must be >= 0")
         if self.max_samples_count is not None and self.max_samples_count < self.min_cluster_size:
             raise ConfigError("config key cluster.max_samples_count must be >= cluster.min_cluster_size")
 

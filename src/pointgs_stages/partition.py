@@ -58,29 +58,15 @@ class PartitionConfig:
     max_length_m: float = bounded(7.0, exclusive_minimum=0)
     min_piece_m: float = bounded(4.0, exclusive_minimum=0)
     max_piece_m: float = bounded(7.0, exclusive_minimum=0)
-    half_elevation_deg: float = 45.0
-    robust_percentile: float = 0.1
+    half_elevation_deg: float = bounded(45.0, exclusive_minimum=0, exclusive_maximum=90)
+    robust_percentile: float = bounded(0.1, minimum=0, exclusive_maximum=50)
 
     def validate(self) -> None:
         check_bounds(self, "partition")
-        if self.mode not in ("auto", "halves", "none"):
-            raise ConfigError(f"config key partition.mode: {self.mode!r} is not one of auto, halves, none")
-        if not self.max_piece_m > 0 or not self.min_piece_m > 0:
-            raise ConfigError("config keys partition.min_piece_m/max_piece_m: must be positive")
         if self.min_piece_m > self.max_piece_m:
             raise ConfigError(
                 f"config key partition.min_piece_m ({self.min_piece_m}) exceeds partition.max_piece_m "
                 f"({self.max_piece_m})"
-            )
-        if not self.max_length_m > 0:
-            raise ConfigError(f"config key partition.max_length_m: must be positive, got {self.max_length_m}")
-        if not 0.0 < self.half_elevation_deg < 90.0:
-            raise ConfigError(
-                f"config key partition.half_elevation_deg: must lie in (0, 90), got {self.half_elevation_deg}"
-            )
-        if not 0.0 <= self.robust_percentile < 50.0:
-            raise ConfigError(
-                f"config key partition.robust_percentile: must lie in [0, 50), got {self.robust_percentile}"
             )
 
 

@@ -66,9 +66,9 @@ class RenderConfig:
 
     backend: str = "auto"
     background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    sh_degree: int | None = None
-    depth_alpha_threshold: float = 0.5
-    contact_sheet_views: int = 8
+    sh_degree: int | None = bounded(None, minimum=0, maximum=3)
+    depth_alpha_threshold: float = bounded(0.5, exclusive_minimum=0, maximum=1)
+    contact_sheet_views: int = bounded(8, minimum=1)
     consistency_check: bool = True
     consistency_window: int = bounded(3, minimum=1)
     consistency_min_contrib: float = bounded(0.0, minimum=0)
@@ -78,18 +78,6 @@ class RenderConfig:
         check_bounds(self, "render")
         if len(self.background) != 3:
             raise ConfigError(f"config key render.background must hold 3 numbers, got {self.background}")
-        if self.sh_degree is not None and not 0 <= self.sh_degree <= 3:
-            raise ConfigError(f"config key render.sh_degree must be 0..3 or null, got {self.sh_degree}")
-        if not 0.0 < self.depth_alpha_threshold <= 1.0:
-            raise ConfigError(f"config key render.depth_alpha_threshold must be in (0, 1], got "
-                              f"{self.depth_alpha_threshold}")  # fmt: skip
-        if self.contact_sheet_views < 1:
-            raise ConfigError(f"config key render.contact_sheet_views must be >= 1, got {self.contact_sheet_views}")
-        if self.consistency_window < 1:
-            raise ConfigError(f"config key render.consistency_window must be >= 1, got {self.consistency_window}")
-        if self.consistency_min_contrib < 0:
-            raise ConfigError(f"config key render.consistency_min_contrib must be >= 0, got "
-                              f"{self.consistency_min_contrib}")  # fmt: skip
 
 
 @dataclass

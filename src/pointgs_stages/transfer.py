@@ -40,7 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import config_to_dict, exit_process, run_stage
-from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.errors import InputError
 from pointgs_stages.geometry.transforms import decompose_similarity
 from pointgs_stages.io import GaussianCloud, read_gaussians_ply, read_h5, write_gaussians_ply, write_h5
 from pointgs_stages.io.h5 import atomic_path
@@ -66,16 +66,11 @@ class TransferConfig:
     filter_knn: int = bounded(20, minimum=1)
     filter_min_agreement: float = bounded(0.8, minimum=0, maximum=1)
     component_knn: int = bounded(50, minimum=1)
-    min_component_size: int = 30
+    min_component_size: int = bounded(30, minimum=1)
     export_segments: bool = False
 
     def __post_init__(self) -> None:
         check_bounds(self, "transfer")
-        for key in ("filter_knn", "component_knn", "min_component_size"):
-            if getattr(self, key) < 1:
-                raise ConfigError(f"config key transfer.{key} must be >= 1, got {getattr(self, key)}")
-        if not 0.0 <= self.filter_min_agreement <= 1.0:
-            raise ConfigError(f"config key transfer.filter_min_agreement must be in [0, 1], got {self.filter_min_agreement}")
 
 
 # ---------------------------------------------------------------------------------------------------------------

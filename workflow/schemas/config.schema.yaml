@@ -76,11 +76,15 @@ properties:
         default: 45.0
         description: 'elevation range of the halves: the lower part is viewed from 0 to +this, the upper part from 0 to
           -this.'
+        exclusiveMinimum: 0
+        exclusiveMaximum: 90
       robust_percentile:
         type: number
         default: 0.1
         description: extents are measured between this percentile and its complement, so a few stray points do not change
           the number of pieces or the split axis.
+        minimum: 0
+        exclusiveMaximum: 50
   project:
     type: object
     additionalProperties: false
@@ -147,6 +151,7 @@ properties:
         type: number
         default: 1.0
         description: extra factor on the orbit radius.
+        exclusiveMinimum: 0
       tiled_tilt_deg:
         type: number
         default: 30.0
@@ -159,18 +164,22 @@ properties:
         type: integer
         default: 8
         description: the point spacing is the distance to this neighbour.
+        minimum: 1
       splat_scale:
         type: number
         default: 0.6
         description: disc radius in units of the point spacing.
+        exclusiveMinimum: 0
       max_splat_px:
         type: number
         default: 6.0
         description: cap on the disc radius in pixels.
+        exclusiveMinimum: 0
       near_m:
         type: number
         default: 0.05
         description: points closer to the camera than this are not drawn.
+        exclusiveMinimum: 0
       backface_cull:
         type: boolean
         default: false
@@ -179,6 +188,7 @@ properties:
         type: integer
         default: 16
         description: neighbours for the PCA normals (backface culling only).
+        minimum: 1
       coverage_min_views:
         type: integer
         default: 3
@@ -188,10 +198,12 @@ properties:
         type: integer
         default: 16
         description: views rendered together (z-buffer memory 12 bytes x pixels x chunk).
+        minimum: 1
       contact_sheet_views:
         type: integer
         default: 12
         description: views shown on the contact sheet.
+        minimum: 0
   fit:
     type: object
     additionalProperties: false
@@ -215,11 +227,15 @@ properties:
         default: 0
         description: 'degree of the view-dependent colour (0: one RGB per Gaussian). Higher degrees are trained from the
           start (no progressive degree schedule).'
+        minimum: 0
+        maximum: 3
       init_opacity:
         type: number
         default: 0.5
         description: opacity of every initial Gaussian (3D-GS starts SfM points at 0.1; our points are dense surface
           samples, and 0.5 fits as well and faster, see FitConfig).
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
       lr_means:
         type: number
         default: 0.00016
@@ -259,14 +275,17 @@ properties:
         type: integer
         default: 100
         description: first iteration at which densification runs.
+        minimum: 0
       densify_until:
         type: integer
         default: 300
         description: last iteration at which densification runs.
+        minimum: 0
       densify_every:
         type: integer
         default: 100
         description: densification interval in iterations.
+        minimum: 1
       densify_grad_threshold:
         type: number
         default: 0.0002
@@ -294,6 +313,7 @@ properties:
         type: integer
         default: 0
         description: interval of the opacity reset (to at most 0.01); 0 disables it.
+        minimum: 0
       holdout_every:
         type: integer
         default: 8
@@ -317,6 +337,7 @@ properties:
         type: integer
         default: 2
         description: radius in pixels of the closing that tells holes (ignored) from background (fitted).
+        minimum: 0
       backend:
         type: string
         default: auto
@@ -363,14 +384,19 @@ properties:
         - 'null'
         default: null
         description: SH degree to evaluate; None = the file's degree (view-dependent colour), 0 = base colour only.
+        minimum: 0
+        maximum: 3
       depth_alpha_threshold:
         type: number
         default: 0.5
         description: pixels with accumulated alpha below this get depth 0 (no surface).
+        exclusiveMinimum: 0
+        maximum: 1
       contact_sheet_views:
         type: integer
         default: 8
         description: number of views (evenly spread over the trajectory) on the contact sheet.
+        minimum: 1
       consistency_check:
         type: boolean
         default: true
@@ -422,16 +448,19 @@ properties:
         type: number
         default: 1.0
         description: weight of the colour term (Euclidean CIE Lab distance / 100 of the pre-blurred render).
+        minimum: 0
       depth_weight:
         type: number
         default: 4.0
         description: 'weight of the geometry term: the relative depth difference of two neighbours after removing the local
           plane (point-to-plane distance / depth; a slanted wall gives ~0, an occlusion edge ~ the relative depth gap),
           capped at 1.'
+        minimum: 0
       normal_weight:
         type: number
         default: 0.2
         description: weight of the normal term ``1 - n_i . n_j`` (normals from back-projected depth gradients).
+        minimum: 0
       depth_break:
         type:
         - number
@@ -439,6 +468,7 @@ properties:
         default: 0.1
         description: geometry term above which an edge is cut for good (never merged at any level), e.g. 0.1 = a 10 % depth
           gap not explained by the local plane. None disables the hard cut.
+        exclusiveMinimum: 0
       min_area_fraction:
         type: number
         default: 0.0009765625
@@ -450,16 +480,19 @@ properties:
         type: number
         default: 0.8
         description: Gaussian pre-blur (pixels, at 256x256; scaled with resolution) of the render before the colour term.
+        minimum: 0
       normal_sigma:
         type: number
         default: 1.0
         description: spatial sigma (pixels at 256x256) of the bilateral smoothing of the depth before computing normals,
           which keeps rendering noise in the depth from turning into normal noise. 0 = raw depth.
+        minimum: 0
       normal_depth_tolerance:
         type: number
         default: 0.02
         description: 'range sigma of that bilateral filter, in log depth (0.02 = 2 % relative depth): pixels across a larger
           depth gap do not smooth each other.'
+        exclusiveMinimum: 0
       keep_duplicates:
         type: boolean
         default: false
@@ -506,10 +539,12 @@ properties:
         default: null
         description: segment only this many views, evenly spaced over the renders (None = all). Masks keep the renders'
           view indices.
+        minimum: 1
       contact_sheet_views:
         type: integer
         default: 4
         description: number of views shown in the contact sheet PNG.
+        minimum: 0
   distill:
     type: object
     additionalProperties: false
@@ -687,21 +722,26 @@ properties:
         default: 0.5
         description: two masks of different views merge when their shared elements are at least this share of each mask's
           elements seen by the other view (bidirectional overlap ratio).
+        exclusiveMinimum: 0
+        maximum: 1
       min_overlap:
         type: integer
         default: 5
         description: '... and when they share at least this many elements.'
+        minimum: 1
       min_view_weight:
         type: number
         default: 0.05
         description: an element votes in a view when its dominant mask holds at least this much of its compositing weight
           there (pixel units; a projected point weighs 1 per pixel where it is visible; dense Gaussians share each pixel's
           unit weight, so most hold well under one pixel per view).
+        minimum: 0
       min_segment_size:
         type: integer
         default: 10
         description: segments with fewer elements are dissolved; their elements take their nearest labelled neighbour's
           label.
+        minimum: 1
       backend:
         type: string
         enum:
@@ -715,6 +755,7 @@ properties:
         type: number
         default: 0.00392156862745098
         description: compositing weights below this are ignored (1/255, as 3D-GS).
+        minimum: 0
   align:
     type: object
     additionalProperties: false
@@ -733,21 +774,25 @@ properties:
         default: null
         description: kernel bandwidth ``h`` of the density (Eq. 7) in the Gaussians' own units; None = auto, ``kde_bandwidth_factor``
           x the median nearest-neighbour spacing of the centres.
+        exclusiveMinimum: 0
       kde_bandwidth_factor:
         type: number
         default: 2.0
         description: the auto bandwidth in median nearest-neighbour spacings.
+        exclusiveMinimum: 0
       density_threshold:
         type:
         - number
         - 'null'
         default: null
         description: absolute density threshold ``tau``; None = auto, ``density_threshold_factor`` x the median density.
+        minimum: 0
       density_threshold_factor:
         type: number
         default: 0.1
         description: the auto threshold as a fraction of the median density. Edges have about half and corners a quarter
           of the median; lone floaters nearly zero.
+        minimum: 0
       diameter_samples:
         type: integer
         default: 1024
@@ -758,19 +803,23 @@ properties:
         default: 0.02
         description: voxel size of the copies used for the coarse ICP and the 24 orientation candidates, as a fraction of
           the target's diameter.
+        exclusiveMinimum: 0
       icp_refine_voxel:
         type: number
         default: 0.005
         description: voxel size of the copies used to refine the winner, as a fraction of the diameter.
+        exclusiveMinimum: 0
       icp_max_correspondence:
         type: number
         default: 0.1
         description: ICP correspondence distance of the candidates, as a fraction of the diameter; also the clip distance
           of the score. A second ICP round runs at a third of it.
+        exclusiveMinimum: 0
       icp_refine_max_correspondence:
         type: number
         default: 0.015
         description: correspondence distance of the refinement, as a fraction of the diameter.
+        exclusiveMinimum: 0
       icp_iterations:
         type: integer
         default: 30
@@ -780,11 +829,14 @@ properties:
         type: integer
         default: 24
         description: how many of the 24 cube rotations to try (1 = only the coarse ICP's own orientation).
+        minimum: 1
+        maximum: 24
       icp_finalists:
         type: integer
         default: 4
         description: orientations (best first-round scores) that get the second ICP round at a third of the correspondence
           distance; the others keep their first-round result and score.
+        minimum: 1
       refine_scale:
         type: boolean
         default: true
@@ -794,6 +846,7 @@ properties:
         type: number
         default: 0.05
         description: keep the exact identity when its score is at most ``(1 + identity_tolerance)`` x the refined winner's.
+        minimum: 0
       seed:
         type: integer
         default: 0
@@ -828,6 +881,7 @@ properties:
         type: integer
         default: 30
         description: Gaussians in a same-label component for it to stay.
+        minimum: 1
       export_segments:
         type: boolean
         default: false
@@ -872,14 +926,18 @@ properties:
         type: number
         default: 0.05
         description: Voxel edge (metres) of the grid the point normals are estimated on.
+        exclusiveMinimum: 0
       normal_k:
         type: integer
         default: 16
         description: Voxels in each voxel normal's PCA neighbourhood.
+        minimum: 3
       up_axis:
         type: integer
         default: 2
         description: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
+        minimum: 0
+        maximum: 2
       context_scales:
         type: array
         items: {type: number, exclusiveMinimum: 0}
@@ -1181,10 +1239,12 @@ properties:
         type: integer
         default: 16
         description: voxels in the PCA neighbourhood of a voxel normal.
+        minimum: 3
       graph_k:
         type: integer
         default: 10
         description: nearest voxels each voxel is linked to in the superpoint graph.
+        minimum: 1
       colour_weight:
         type: number
         default: 1.0

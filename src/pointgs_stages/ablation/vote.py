@@ -46,14 +46,11 @@ from scipy.spatial import cKDTree
 
 from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import Progress, config_to_dict, exit_process, run_stage
-from pointgs_stages.errors import ConfigError, InputError
+from pointgs_stages.errors import InputError
 from pointgs_stages.io import read_gaussians_ply, write_h5
 from pointgs_stages.io.renders import cameras_of_renders
 
 log = logging.getLogger("pointgs.vote")
-
-BACKENDS = ("auto", "cpu", "reference", "gsplat")
-
 
 @dataclass
 class VoteConfig:
@@ -78,29 +75,15 @@ class VoteConfig:
     """
 
     level: int = bounded(3, minimum=0)
-    overlap_threshold: float = 0.5
-    min_overlap: int = 5
-    min_view_weight: float = 0.05
-    min_segment_size: int = 10
+    overlap_threshold: float = bounded(0.5, exclusive_minimum=0, maximum=1)
+    min_overlap: int = bounded(5, minimum=1)
+    min_view_weight: float = bounded(0.05, minimum=0)
+    min_segment_size: int = bounded(10, minimum=1)
     backend: Literal["auto", "cpu", "reference", "gsplat"] = "auto"  # splat.BACKENDS
-    min_weight: float = 1.0 / 255.0
+    min_weight: float = bounded(1.0 / 255.0, minimum=0)
 
     def __post_init__(self) -> None:
         check_bounds(self, "vote")
-        if self.level < 0:
-            raise ConfigError(f"config key vote.level must be >= 0, got {self.level}")
-        if not 0.0 < self.overlap_threshold <= 1.0:
-            raise ConfigError(f"config key vote.overlap_threshold must be in (0, 1], got {self.overlap_threshold}")
-        if self.min_overlap < 1:
-            raise ConfigError(f"config key vote.min_overlap must be >= 1, got {self.min_overlap}")
-        if self.min_view_weight < 0:
-            raise ConfigError(f"config key vote.min_view_weight must be >= 0, got {self.min_view_weight}")
-        if self.min_segment_size < 1:
-            raise ConfigError(f"config key vote.min_segment_size must be >= 1, got {self.min_segment_size}")
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"config key vote.backend: {self.backend!r} is not one of {list(BACKENDS)}")
-        if self.min_weight < 0:
-            raise ConfigError(f"config key vote.min_weight must be >= 0, got {self.min_weight}")
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -71,8 +71,8 @@ class FitConfig:
 
     iterations: int = bounded(500, minimum=1)
     max_init_gaussians: int = bounded(60000, minimum=1)
-    sh_degree: int = 0
-    init_opacity: float = 0.5
+    sh_degree: int = bounded(0, minimum=0, maximum=3)
+    init_opacity: float = bounded(0.5, exclusive_minimum=0, exclusive_maximum=1)
     lr_means: float = bounded(1.6e-4, minimum=0)
     lr_means_final: float = 1.6e-6
     lr_sh: float = bounded(0.0025, minimum=0)
@@ -80,19 +80,19 @@ class FitConfig:
     lr_scales: float = bounded(0.005, minimum=0)
     lr_quats: float = bounded(0.001, minimum=0)
     ssim_weight: float = bounded(0.2, minimum=0, maximum=1)
-    densify_from: int = 100
-    densify_until: int = 300
-    densify_every: int = 100
+    densify_from: int = bounded(100, minimum=0)
+    densify_until: int = bounded(300, minimum=0)
+    densify_every: int = bounded(100, minimum=1)
     densify_grad_threshold: float = 0.0002
     densify_percent_dense: float = 0.01
     max_gaussians: int = bounded(100000, minimum=1)
     opacity_prune_threshold: float = 0.005
     prune_max_scale_fraction: float = 0.1
-    opacity_reset_every: int = 0
+    opacity_reset_every: int = bounded(0, minimum=0)
     holdout_every: int = bounded(8, minimum=0)
     validate_every: int = bounded(50, minimum=0)
     stop_min_gain_db: float = bounded(0.05, minimum=0)
-    hole_close_px: int = 2
+    hole_close_px: int = bounded(2, minimum=0)
     backend: str = "auto"
     seed: int = 0
     background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -100,19 +100,5 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "fit")
-        positive = ("iterations", "max_init_gaussians", "densify_every", "max_gaussians")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ConfigError(f"config key fit.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0 <= self.sh_degree <= 3:
-            raise ConfigError(f"config key fit.sh_degree must be 0..3, got {self.sh_degree}")
-        if not 0.0 < self.init_opacity < 1.0:
-            raise ConfigError(f"config key fit.init_opacity must be in (0, 1), got {self.init_opacity}")
-        if not 0.0 <= self.ssim_weight <= 1.0:
-            raise ConfigError(f"config key fit.ssim_weight must be in [0, 1], got {self.ssim_weight}")
         if len(self.background) != 3:
             raise ConfigError(f"config key fit.background must hold 3 numbers, got {self.background}")
-        for name in ("holdout_every", "opacity_reset_every", "hole_close_px", "densify_from", "densify_until",
-                     "validate_every", "stop_min_gain_db"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"config key fit.{name} must be >= 0, got {getattr(self, name)}")

@@ -7,7 +7,7 @@ descriptors grouping, the workflow's schema checks) does not import torch throug
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 from pointgs_stages.bounds import bounded, check_bounds
@@ -93,23 +93,12 @@ class LearnedConfig:
         for name in ("rounds", "steps_per_round", "primitives_per_class", "hidden", "embedding_dim",
                      "max_train_voxels", "scenes_per_step", "kmeans_init", "round_kmeans_init", "networks"):  # fmt: skip
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"config key group.learned.{name} must be an integer >= 1, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"config key group.learned.{name} must be an integer, got {value!r}")
         for name in ("input_scales", "pool_scales"):
             value = getattr(self, name)
-            if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in value):
-                raise ConfigError(f"config key group.learned.{name} must be lengths > 0, got {value!r}")
-        if self.learning_rate <= 0 or self.temperature <= 0:
-            raise ConfigError("config keys group.learned.learning_rate and group.learned.temperature must be > 0")
-        for name in ("input_weight", "descriptor_weight"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"config key group.learned.{name} must be >= 0, got {getattr(self, name)}")
+            if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+                raise ConfigError(f"config key group.learned.{name} must be lengths, got {value!r}")
         for name in ("ensemble_rounds", "outline_distance"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config key group.learned.{name} must be true or false, got {getattr(self, name)!r}")
-        if self.colour_reference not in ("scene", "absolute"):
-            raise ConfigError(
-                f"config key group.learned.colour_reference must be 'scene' or 'absolute', got {self.colour_reference!r}"
-            )
-        if self.train_on not in ("superpoints", "segments"):
-            raise ConfigError(f"config key group.learned.train_on must be 'superpoints' or 'segments', got {self.train_on!r}")

@@ -54,39 +54,24 @@ class ProjectConfig:
     height: int = bounded(256, minimum=1)
     fov_deg: float = bounded(60.0, exclusive_minimum=0, exclusive_maximum=180)
     fill_fraction: float = bounded(0.95, maximum=1, exclusive_minimum=0)
-    radius_scale: float = 1.0
+    radius_scale: float = bounded(1.0, exclusive_minimum=0)
     tiled_tilt_deg: float = 30.0
     tiled_overlap: float = 1.5
-    splat_knn: int = 8
-    splat_scale: float = 0.6
-    max_splat_px: float = 6.0
-    near_m: float = 0.05
+    splat_knn: int = bounded(8, minimum=1)
+    splat_scale: float = bounded(0.6, exclusive_minimum=0)
+    max_splat_px: float = bounded(6.0, exclusive_minimum=0)
+    near_m: float = bounded(0.05, exclusive_minimum=0)
     backface_cull: bool = False
-    normal_knn: int = 16
+    normal_knn: int = bounded(16, minimum=1)
     coverage_min_views: int = bounded(3, minimum=1)
-    views_per_chunk: int = 16
-    contact_sheet_views: int = 12
+    views_per_chunk: int = bounded(16, minimum=1)
+    contact_sheet_views: int = bounded(12, minimum=0)
 
     def validate(self) -> None:
         """Raises ConfigError naming the first invalid key."""
         check_bounds(self, "project")
-        positive_ints = ("num_views", "width", "height", "splat_knn", "normal_knn", "views_per_chunk")
-        for key in positive_ints:
-            if getattr(self, key) <= 0:
-                raise ConfigError(f"config key project.{key}: must be positive, got {getattr(self, key)}")
         for key in ("max_splat_px", "splat_scale", "radius_scale", "near_m", "elevation_step_deg"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"config key project.{key}: must be positive, got {value}")
-        if self.trajectory not in ("surround", "tiled"):
-            raise ConfigError(f"config key project.trajectory: {self.trajectory!r} is not one of surround, tiled")
-        if not 0.0 < self.fov_deg < 180.0:
-            raise ConfigError(f"config key project.fov_deg: must lie in (0, 180), got {self.fov_deg}")
-        if not 0.0 < self.fill_fraction <= 1.0:
-            raise ConfigError(f"config key project.fill_fraction: must lie in (0, 1], got {self.fill_fraction}")
+            if not math.isfinite(getattr(self, key)):
+                raise ConfigError(f"config key project.{key}: must be finite, got {getattr(self, key)}")
         if self.up_axis not in ("auto", "x", "y", "z"):
             raise ConfigError(f"config key project.up_axis: {self.up_axis!r} is not one of auto, x, y, z")
-        if self.coverage_min_views < 1:
-            raise ConfigError(f"config key project.coverage_min_views: must be >= 1, got {self.coverage_min_views}")
-        if self.contact_sheet_views < 0:
-            raise ConfigError("config key project.contact_sheet_views: must be >= 0")

@@ -60,12 +60,8 @@ class SeamParams:
         check_bounds(self, "group.seams")
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"config key group.seams.enabled must be true or false, got {self.enabled!r}")
-        if not 0 < self.max_angle_deg < 90:
-            raise ConfigError(f"config key group.seams.max_angle_deg must be in (0, 90), got {self.max_angle_deg}")
-        if not 0 < self.min_share <= 1:
-            raise ConfigError(f"config key group.seams.min_share must be in (0, 1], got {self.min_share}")
-        if isinstance(self.min_contacts, bool) or not isinstance(self.min_contacts, int) or self.min_contacts < 1:
-            raise ConfigError(f"config key group.seams.min_contacts must be an integer >= 1, got {self.min_contacts!r}")
+        if isinstance(self.min_contacts, bool) or not isinstance(self.min_contacts, int):
+            raise ConfigError(f"config key group.seams.min_contacts must be an integer, got {self.min_contacts!r}")
 
 
 def part_of_segments(raw_segments: np.ndarray, part_offsets: np.ndarray) -> np.ndarray:

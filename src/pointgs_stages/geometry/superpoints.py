@@ -36,8 +36,8 @@ class SuperpointParams:
     """
 
     voxel_size: float = bounded(0.05, exclusive_minimum=0)
-    normal_k: int = 16
-    graph_k: int = 10
+    normal_k: int = bounded(16, minimum=3)
+    graph_k: int = bounded(10, minimum=1)
     colour_weight: float = 1.0
     threshold: float = 1.0
     min_superpoint_voxels: int = 8

@@ -118,18 +118,8 @@ class SurfaceParams:
             raise ConfigError(
                 f"config key group.surfaces.boundaries must be a list of {list(BOUNDARY_ROLES)}, got {self.boundaries!r}"
             )
-        if not 0 < self.max_angle_deg < 90:
-            raise ConfigError(f"config key group.surfaces.max_angle_deg must be in (0, 90), got {self.max_angle_deg}")
-        for name in ("min_area", "max_offset", "max_thickness", "boundary_margin", "boundary_cell"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"config key group.surfaces.{name} must be > 0, got {getattr(self, name)}")
-        if not 0 <= self.boundary_leak < 1:
-            raise ConfigError(f"config key group.surfaces.boundary_leak must be in [0, 1), got {self.boundary_leak}")
-        for name in ("colour_sigmas", "colour_slack"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"config key group.surfaces.{name} must be >= 0, got {getattr(self, name)}")
-        if isinstance(self.min_voxels, bool) or not isinstance(self.min_voxels, int) or self.min_voxels < 3:
-            raise ConfigError(f"config key group.surfaces.min_voxels must be an integer >= 3, got {self.min_voxels!r}")
+        if isinstance(self.min_voxels, bool) or not isinstance(self.min_voxels, int):
+            raise ConfigError(f"config key group.surfaces.min_voxels must be an integer, got {self.min_voxels!r}")
 
 
 @dataclass

@@ -61,9 +61,9 @@ class GroupConfig:
     seed: int = 0
     feature_weights: dict = field(default_factory=lambda: dict(DEFAULT_FEATURE_WEIGHTS))
     kmeans_init: int = bounded(1000, minimum=1)
-    voxel_size: float = 0.05
-    normal_k: int = 16
-    up_axis: int = 2
+    voxel_size: float = bounded(0.05, exclusive_minimum=0)
+    normal_k: int = bounded(16, minimum=3)
+    up_axis: int = bounded(2, minimum=0, maximum=2)
     context_scales: list = bounded(default_factory=lambda: [0.15, 0.4, 1.0], exclusive_minimum=0, items=True)
     method: Literal["descriptors", "learned"] = "learned"
     learned: LearnedConfig = field(default_factory=LearnedConfig)
@@ -77,18 +77,8 @@ class GroupConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self, "group")
-        if self.num_classes < 1:
-            raise ConfigError(f"config key group.num_classes must be >= 1, got {self.num_classes}")
-        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0 for v in self.context_scales):
-            raise ConfigError(f"config key group.context_scales must be lengths > 0, got {self.context_scales!r}")
-        if self.kmeans_init < 1:
-            raise ConfigError(f"config key group.kmeans_init must be >= 1, got {self.kmeans_init}")
-        if self.voxel_size <= 0 or self.normal_k < 3:
-            raise ConfigError("config keys group.voxel_size must be > 0 and group.normal_k >= 3")
-        if self.method not in ("descriptors", "learned"):
-            raise ConfigError(f"config key group.method must be 'descriptors' or 'learned', got {self.method!r}")
-        if self.up_axis not in (0, 1, 2):
-            raise ConfigError(f"config key group.up_axis must be 0, 1 or 2, got {self.up_axis}")
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in self.context_scales):
+            raise ConfigError(f"config key group.context_scales must be lengths, got {self.context_scales!r}")
         unknown = set(self.feature_weights) - set(FEATURE_GROUPS)
         if unknown:
             raise ConfigError(f"unknown config key group.feature_weights.{sorted(unknown)[0]}; known {list(FEATURE_GROUPS)}")

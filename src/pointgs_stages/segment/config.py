@@ -66,14 +66,14 @@ class SegmentConfig:
 
     masker: Literal["graph", "sam"] = "graph"
     levels: list[float] = field(default_factory=lambda: [0.5, 16.0, 64.0, 256.0, 512.0, 1024.0])
-    colour_weight: float = 1.0
-    depth_weight: float = 4.0
-    normal_weight: float = 0.2
-    depth_break: float | None = 0.1
+    colour_weight: float = bounded(1.0, minimum=0)
+    depth_weight: float = bounded(4.0, minimum=0)
+    normal_weight: float = bounded(0.2, minimum=0)
+    depth_break: float | None = bounded(0.1, exclusive_minimum=0)
     min_area_fraction: float = bounded(64.0 / REFERENCE_PIXELS, minimum=0, exclusive_maximum=1)
-    sigma: float = 0.8
-    normal_sigma: float = 1.0
-    normal_depth_tolerance: float = 0.02
+    sigma: float = bounded(0.8, minimum=0)
+    normal_sigma: float = bounded(1.0, minimum=0)
+    normal_depth_tolerance: float = bounded(0.02, exclusive_minimum=0)
     keep_duplicates: bool = False
     sam_checkpoint: str | None = None
     sam_model_type: str = "vit_h"
@@ -83,8 +83,8 @@ class SegmentConfig:
     sam_stability_score_thresh: float = 0.95
     sam_min_mask_region_area: int = 100
     sam_device: str = "auto"
-    max_views: int | None = None
-    contact_sheet_views: int = 4
+    max_views: int | None = bounded(None, minimum=1)
+    contact_sheet_views: int = bounded(4, minimum=0)
 
     def __post_init__(self) -> None:
         check_bounds(self, "segment")
@@ -92,19 +92,6 @@ class SegmentConfig:
             raise ValueError("segment.levels must list at least one k value")
         if any(k <= 0 for k in self.levels) or any(b <= a for a, b in zip(self.levels, self.levels[1:])):
             raise ValueError(f"segment.levels must be positive and strictly increasing, got {self.levels}")
-        for name in ("colour_weight", "depth_weight", "normal_weight", "sigma", "normal_sigma"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"segment.{name} must be >= 0, got {getattr(self, name)}")
-        if not 0 <= self.min_area_fraction < 1:
-            raise ValueError(f"segment.min_area_fraction must be in [0, 1), got {self.min_area_fraction}")
-        if self.normal_depth_tolerance <= 0:
-            raise ValueError(f"segment.normal_depth_tolerance must be > 0, got {self.normal_depth_tolerance}")
-        if self.depth_break is not None and self.depth_break <= 0:
-            raise ValueError(f"segment.depth_break must be > 0 or null, got {self.depth_break}")
-        if self.max_views is not None and self.max_views < 1:
-            raise ValueError(f"segment.max_views must be >= 1 or null, got {self.max_views}")
-        if self.contact_sheet_views < 0:
-            raise ValueError(f"segment.contact_sheet_views must be >= 0, got {self.contact_sheet_views}")
 
 
 @dataclass
