@@ -1,6 +1,7 @@
 $schema: https://json-schema.org/draft/2020-12/schema
-description: PointGS workflow configuration (config/config.yaml). Stage sections mirror the stages' Config dataclasses;
-  tests/test_workflow.py and tests/test_config_bounds.py check that keys, types, defaults and bounds agree.
+description: PointGS workflow configuration (config/config.yaml). The stage sections' keys, types, defaults and bounds
+  are written from the stages' config dataclasses by workflow/scripts/config_schema.py (their descriptions by hand); tests/test_config_schema.py
+  and tests/test_config_bounds.py fail where they differ.
 type: object
 additionalProperties: false
 properties:
@@ -10,15 +11,15 @@ properties:
     description: dataset run by `snakemake` with no target
   numerics:
     type: string
-    enum: [portable, native]
+    enum:
+    - portable
+    - native
     default: portable
-    description: >-
-      instruction set of every numeric library in every job. `portable` pins numba, torch (ATen, MKL, oneDNN),
-      OpenBLAS, numpy and OpenCV to x86-64-v3 (AVX2 + FMA), so the same commit and config give the same bits on
-      any x86-64 machine that has it; `native` lets each library use the host's widest instructions (AVX-512 where
-      present), whose results differ from machine to machine in the last bits and, through the grouping, in the
-      labels. On a CPU without x86-64-v3 (or not x86-64) portable falls back to native with a warning. See
-      docs/WORKFLOW.md, Reproducibility.
+    description: instruction set of every numeric library in every job. `portable` pins numba, torch (ATen, MKL, oneDNN),
+      OpenBLAS, numpy and OpenCV to x86-64-v3 (AVX2 + FMA), so the same commit and config give the same bits on any x86-64
+      machine that has it; `native` lets each library use the host's widest instructions (AVX-512 where present), whose
+      results differ from machine to machine in the last bits and, through the grouping, in the labels. On a CPU without
+      x86-64-v3 (or not x86-64) portable falls back to native with a warning. See docs/WORKFLOW.md, Reproducibility.
   datasets_dir:
     type: string
     default: config/datasets
@@ -34,8 +35,8 @@ properties:
   scannet_sample_root:
     type: string
     default: ../shared/data/scannet_sample
-    description: the four real ScanNet v2 scans of two rooms shipped beside the project (scans/ and scenes.txt),
-      referenced by config/datasets/scannet_sample.yaml as {scannet_sample_root}
+    description: the four real ScanNet v2 scans of two rooms shipped beside the project (scans/ and scenes.txt), referenced
+      by config/datasets/scannet_sample.yaml as {scannet_sample_root}
   datasets:
     type: object
     default: {}
@@ -54,8 +55,8 @@ properties:
         - halves
         - none
         default: auto
-        description: '``auto`` (pieces along the longest axis, then halves), ``halves`` (median split of the shortest axis
-          only) or ``none`` (one part).'
+        description: '``auto`` (pieces along the longest axis, then halves), ``halves`` (median split of the shortest
+          axis only) or ``none`` (one part).'
       max_length_m:
         type: number
         default: 7.0
@@ -145,8 +146,8 @@ properties:
         type: number
         default: 0.95
         description: the part's bounding sphere spans this fraction of the field of view.
-        exclusiveMinimum: 0
         maximum: 1
+        exclusiveMinimum: 0
       radius_scale:
         type: number
         default: 1.0
@@ -213,9 +214,8 @@ properties:
       iterations:
         type: integer
         default: 500
-        description: optimisation steps (one training view each), the most a fit runs; it stops earlier when the
-          validation PSNR stops improving (validate_every, stop_min_gain_db). The learning-rate schedule runs over
-          all of them.
+        description: optimisation steps (one training view each), the most a fit runs; it stops earlier when the validation
+          PSNR stops improving (validate_every, stop_min_gain_db). The learning-rate schedule runs over all of them.
         minimum: 1
       max_init_gaussians:
         type: integer
@@ -232,8 +232,8 @@ properties:
       init_opacity:
         type: number
         default: 0.5
-        description: opacity of every initial Gaussian (3D-GS starts SfM points at 0.1; our points are dense surface
-          samples, and 0.5 fits as well and faster, see FitConfig).
+        description: opacity of every initial Gaussian (3D-GS starts SfM points at 0.1; our points are dense surface samples,
+          and 0.5 fits as well and faster, see FitConfig).
         exclusiveMinimum: 0
         exclusiveMaximum: 1
       lr_means:
@@ -317,21 +317,21 @@ properties:
       holdout_every:
         type: integer
         default: 8
-        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none. With
-          validate_every, every second held-out view (n, 3n, ...) is the stopping rule's validation set and
-          psnr_heldout is measured on the others.
+        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none. With validate_every,
+          every second held-out view (n, 3n, ...) is the stopping rule's validation set and psnr_heldout is measured on
+          the others.
         minimum: 0
       validate_every:
         type: integer
         default: 50
-        description: after densify_until, the validation views' PSNR is measured every this many iterations; 0
-          measures none and runs all iterations.
+        description: after densify_until, the validation views' PSNR is measured every this many iterations; 0 measures
+          none and runs all iterations.
         minimum: 0
       stop_min_gain_db:
         type: number
         default: 0.05
-        description: the fit stops when the validation PSNR gained less than this (dB) since the previous
-          measurement; 0 stops only when it fell.
+        description: the fit stops when the validation PSNR gained less than this (dB) since the previous measurement;
+          0 stops only when it fell.
         minimum: 0
       hole_close_px:
         type: integer
@@ -390,8 +390,8 @@ properties:
         type: number
         default: 0.5
         description: pixels with accumulated alpha below this get depth 0 (no surface).
-        exclusiveMinimum: 0
         maximum: 1
+        exclusiveMinimum: 0
       contact_sheet_views:
         type: integer
         default: 8
@@ -441,9 +441,9 @@ properties:
         - 1024.0
         description: 'graph masker: Felzenszwalb ``k`` of each granularity level, finest first, strictly increasing, in
           pixels of a 256x256 render (scaled by H*W / 256^2). ``levels[0]`` is the pixel-graph segmentation; each further
-          level merges adjacent regions of the previous level when the mean edge weight along their boundary is <= k / (size
-          of the larger one), so masks are nested across levels. Edge weights are about "Lab distance / 100" plus the geometry
-          terms: k = 256 merges two regions of up to 1000 pixels across a boundary of mean weight 0.256.'
+          level merges adjacent regions of the previous level when the mean edge weight along their boundary is <= k /
+          (size of the larger one), so masks are nested across levels. Edge weights are about "Lab distance / 100" plus
+          the geometry terms: k = 256 merges two regions of up to 1000 pixels across a boundary of mean weight 0.256.'
       colour_weight:
         type: number
         default: 1.0
@@ -452,9 +452,9 @@ properties:
       depth_weight:
         type: number
         default: 4.0
-        description: 'weight of the geometry term: the relative depth difference of two neighbours after removing the local
-          plane (point-to-plane distance / depth; a slanted wall gives ~0, an occlusion edge ~ the relative depth gap),
-          capped at 1.'
+        description: 'weight of the geometry term: the relative depth difference of two neighbours after removing the
+          local plane (point-to-plane distance / depth; a slanted wall gives ~0, an occlusion edge ~ the relative depth
+          gap), capped at 1.'
         minimum: 0
       normal_weight:
         type: number
@@ -466,14 +466,14 @@ properties:
         - number
         - 'null'
         default: 0.1
-        description: geometry term above which an edge is cut for good (never merged at any level), e.g. 0.1 = a 10 % depth
-          gap not explained by the local plane. None disables the hard cut.
+        description: geometry term above which an edge is cut for good (never merged at any level), e.g. 0.1 = a 10 %
+          depth gap not explained by the local plane. None disables the hard cut.
         exclusiveMinimum: 0
       min_area_fraction:
         type: number
         default: 0.0009765625
-        description: regions smaller than this share of the image are merged into a neighbour, and masks smaller than it
-          are dropped (64 px at 256x256 = 1/1024).
+        description: regions smaller than this share of the image are merged into a neighbour, and masks smaller than
+          it are dropped (64 px at 256x256 = 1/1024).
         minimum: 0
         exclusiveMaximum: 1
       sigma:
@@ -490,8 +490,8 @@ properties:
       normal_depth_tolerance:
         type: number
         default: 0.02
-        description: 'range sigma of that bilateral filter, in log depth (0.02 = 2 % relative depth): pixels across a larger
-          depth gap do not smooth each other.'
+        description: 'range sigma of that bilateral filter, in log depth (0.02 = 2 % relative depth): pixels across a
+          larger depth gap do not smooth each other.'
         exclusiveMinimum: 0
       keep_duplicates:
         type: boolean
@@ -559,8 +559,9 @@ properties:
       iterations:
         type: integer
         default: 1000
-        description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 of 1,000
-          pixels (config/sweeps/distill_budget.yaml measures smaller budgets against the demo''s mIoU: they lose accuracy).'
+        description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 of
+          1,000 pixels (config/sweeps/distill_budget.yaml measures smaller budgets against the demo''s mIoU: they lose
+          accuracy).'
         minimum: 1
       lr:
         type: number
@@ -580,9 +581,9 @@ properties:
       pair_block_size:
         type: integer
         default: 250
-        description: 'The iteration''s pixels are split at random into blocks of at most this many and pairs are formed
-          within each block (the blocks'' losses averaged); >= pixels_per_iter forms all pairs (SAGA). The pair terms
-          cost pixels x block x scales instead of pixels^2 x scales.'
+        description: The iteration's pixels are split at random into blocks of at most this many and pairs are formed
+          within each block (the blocks' losses averaged); >= pixels_per_iter forms all pairs (SAGA). The pair terms cost
+          pixels x block x scales instead of pixels^2 x scales.
         minimum: 1
       knn_smooth:
         type: integer
@@ -594,8 +595,8 @@ properties:
         type: number
         default: 0.5
         description: 'Fraction of the neighbours used per training iteration (SAGA: 0.5); the output uses all.'
-        exclusiveMinimum: 0
         maximum: 1
+        exclusiveMinimum: 0
       norm_weight:
         type: number
         default: 1.0
@@ -635,8 +636,8 @@ properties:
       clamp_positive:
         type: boolean
         default: true
-        description: The paper's Eq. 4 uses max(Corr_f, 0) for positive pairs too; False uses Corr_f for positives as SAGA's
-          released code does (gradient also for positive pairs with negative similarity).
+        description: The paper's Eq. 4 uses max(Corr_f, 0) for positive pairs too; False uses Corr_f for positives as
+          SAGA's released code does (gradient also for positive pairs with negative similarity).
       hard_positive_below:
         type: number
         default: 0.75
@@ -677,13 +678,13 @@ properties:
         type: number
         default: 0.02
         description: 'Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).'
-        exclusiveMinimum: 0
         maximum: 1
+        exclusiveMinimum: 0
       min_samples_count:
         type: integer
         default: 12000
-        description: At least this many samples (or all Gaussians when fewer); with fewer the cluster seed alone
-          decides the segments (docs/RESULTS.md, "Seeds").
+        description: At least this many samples (or all Gaussians when fewer); with fewer the cluster seed alone decides
+          the segments (docs/RESULTS.md, "Seeds").
         minimum: 1
       max_samples_count:
         type:
@@ -702,28 +703,28 @@ properties:
         - vote
         default: affinity
         description: 'labeller of the cluster rule: affinity (HDBSCAN on the distilled features, PointGS) or vote (direct
-          multi-view mask voting, pointgs_stages.ablation.vote, no distill; the ablation rows before "+ affinity features"; its parameters
-          are the vote section).'
+          multi-view mask voting, pointgs_stages.ablation.vote, no distill; the ablation rows before "+ affinity features";
+          its parameters are the vote section).'
   vote:
     type: object
     additionalProperties: false
     default: {}
-    description: Direct multi-view mask voting (pointgs_stages.ablation.vote), used by cluster.method=vote and by the projection-only
-      ablation path (pointgs_stages.ablation.project_labels).
+    description: Direct multi-view mask voting (pointgs_stages.ablation.vote), used by cluster.method=vote and by the
+      projection-only ablation path (pointgs_stages.ablation.project_labels).
     properties:
       level:
         type: integer
-        minimum: 0
         default: 3
         description: mask granularity level whose per-view partition votes (graph masker, 0 = finest; a pixel takes the
           largest mask of level <= level). SAM masks (level -1) are used whatever the value.
+        minimum: 0
       overlap_threshold:
         type: number
         default: 0.5
         description: two masks of different views merge when their shared elements are at least this share of each mask's
           elements seen by the other view (bidirectional overlap ratio).
-        exclusiveMinimum: 0
         maximum: 1
+        exclusiveMinimum: 0
       min_overlap:
         type: integer
         default: 5
@@ -765,8 +766,8 @@ properties:
       enabled:
         type: boolean
         default: true
-        description: run the alignment. False writes the identity transform and keeps every Gaussian (the ablation row "3D-GS
-          without alignment").
+        description: run the alignment. False writes the identity transform and keeps every Gaussian (the ablation row
+          "3D-GS without alignment").
       kde_bandwidth:
         type:
         - number
@@ -801,8 +802,8 @@ properties:
       icp_voxel:
         type: number
         default: 0.02
-        description: voxel size of the copies used for the coarse ICP and the 24 orientation candidates, as a fraction of
-          the target's diameter.
+        description: voxel size of the copies used for the coarse ICP and the 24 orientation candidates, as a fraction
+          of the target's diameter.
         exclusiveMinimum: 0
       icp_refine_voxel:
         type: number
@@ -895,9 +896,9 @@ properties:
       num_classes:
         type: integer
         default: 13
-        description: K, the dataset's number of classes. Unless a dataset's overrides, a variant or the config
-          set it, the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet); this default
-          is the stage's own, for direct calls.
+        description: K, the dataset's number of classes. Unless a dataset's overrides, a variant or the config set it,
+          the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet); this default is the stage's
+          own, for direct calls.
         minimum: 2
       seed:
         type: integer
@@ -919,8 +920,8 @@ properties:
       kmeans_init:
         type: integer
         default: 1000
-        description: k-means restarts (the lowest inertia wins); with fewer, different group seeds end in different
-          optima (docs/RESULTS.md, "Seeds").
+        description: k-means restarts (the lowest inertia wins); with fewer, different group seeds end in different optima
+          (docs/RESULTS.md, "Seeds").
         minimum: 1
       voxel_size:
         type: number
@@ -940,26 +941,33 @@ properties:
         maximum: 2
       context_scales:
         type: array
-        items: {type: number, exclusiveMinimum: 0}
-        default: [0.15, 0.4, 1.0]
-        description: Grid cell edges (metres) of the ``context`` feature group (what surrounds a segment's points),
-          from part of an object to a piece of furniture.
+        items:
+          type: number
+          exclusiveMinimum: 0
+        default:
+        - 0.15
+        - 0.4
+        - 1.0
+        description: Grid cell edges (metres) of the ``context`` feature group (what surrounds a segment's points), from
+          part of an object to a piece of furniture.
       method:
         type: string
-        enum: [descriptors, learned]
+        enum:
+        - descriptors
+        - learned
         default: learned
-        description: How segments become the dataset's K classes. ``learned`` (the default), a small network
-          trained across all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style;
-          group.learned), then k-means of the segments' learned features beside their own input statistics;
-          ``descriptors``, k-means of handcrafted segment descriptors (the feature groups above).
+        description: How segments become the dataset's K classes. ``learned`` (the default), a small network trained across
+          all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style; group.learned), then k-means
+          of the segments' learned features beside their own input statistics; ``descriptors``, k-means of handcrafted
+          segment descriptors (the feature groups above).
       seams:
         type: object
         additionalProperties: false
-        description: The merge across the seams between a room's parts (pointgs_stages.geometry.seams.SeamParams).
-          Each part is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it
-          runs through into two segments; before the grouping, two segments of different parts merge again where
-          the cut is the only thing between them (their touching voxels across the seam continue one surface and
-          are most of each one's contacts there).
+        description: The merge across the seams between a room's parts (pointgs_stages.geometry.seams.SeamParams). Each
+          part is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it runs through
+          into two segments; before the grouping, two segments of different parts merge again where the cut is the only
+          thing between them (their touching voxels across the seam continue one surface and are most of each one's contacts
+          there).
         default:
           enabled: true
           max_angle_deg: 30.0
@@ -971,28 +979,28 @@ properties:
             description: whether segments cut in two by the seam between two parts are merged before the grouping.
           max_angle_deg:
             type: number
+            description: largest angle between two touching voxels' normals across the seam for the contact to continue
+              one surface (a real scan's voxel normals are noisy by 10-20 degrees; a corner is 60-90).
             exclusiveMinimum: 0
             exclusiveMaximum: 90
-            description: largest angle between two touching voxels' normals across the seam for the contact to
-              continue one surface (a real scan's voxel normals are noisy by 10-20 degrees; a corner is 60-90).
           min_share:
             type: number
-            exclusiveMinimum: 0
+            description: least share of each segment's seam contacts, the larger segment's included, that must continue
+              into the other for the two to merge; what merely touches across the seam (a chair under a table top, a board
+              on a wall) is a small share of the larger one's.
             maximum: 1
-            description: least share of each segment's seam contacts, the larger segment's included, that must
-              continue into the other for the two to merge; what merely touches across the seam (a chair under a
-              table top, a board on a wall) is a small share of the larger one's.
+            exclusiveMinimum: 0
           min_contacts:
             type: integer
-            minimum: 1
             description: fewest continuous contacts for a merge.
+            minimum: 1
       surfaces:
         type: object
         additionalProperties: false
-        description: Whole surfaces (pointgs_stages.geometry.surfaces.SurfaceParams). Before the grouping, each
-          scene's large horizontal planes (floor, ceiling; walls too with vertical), found from its flat geometric
-          superpoints and grown over the voxels on them, replace the PointGS segments they cut through, so a floor
-          is named as one unit; those that bound the room are named by their role.
+        description: Whole surfaces (pointgs_stages.geometry.surfaces.SurfaceParams). Before the grouping, each scene's
+          large horizontal planes (floor, ceiling; walls too with vertical), found from its flat geometric superpoints
+          and grown over the voxels on them, replace the PointGS segments they cut through, so a floor is named as one
+          unit; those that bound the room are named by their role.
         default:
           enabled: true
           min_area: 1.5
@@ -1003,7 +1011,9 @@ properties:
           colour_sigmas: 2.0
           colour_slack: 10.0
           vertical: false
-          boundaries: [floor, ceiling]
+          boundaries:
+          - floor
+          - ceiling
           boundary_margin: 0.1
           boundary_leak: 0.05
           boundary_cell: 0.25
@@ -1014,82 +1024,90 @@ properties:
             description: whether the room's large planes are kept whole before the grouping.
           min_area:
             type: number
+            description: least area (square metres) of a structural plane; walls and floors are several, a table top or
+              a shelf one or less.
             exclusiveMinimum: 0
-            description: least area (square metres) of a structural plane; walls and floors are several, a table
-              top or a shelf one or less.
           max_angle_deg:
             type: number
+            description: largest angle between a superpoint's (or a voxel's) normal and a plane's that still puts it on
+              the plane.
             exclusiveMinimum: 0
             exclusiveMaximum: 90
-            description: largest angle between a superpoint's (or a voxel's) normal and a plane's that still puts
-              it on the plane.
           max_offset:
             type: number
+            description: largest distance (metres) from a plane, along its normal, of a superpoint's centroid or a voxel;
+              about a voxel, below the 10-20 cm a cabinet front or a table stands off a wall or the floor.
             exclusiveMinimum: 0
-            description: largest distance (metres) from a plane, along its normal, of a superpoint's centroid or a
-              voxel; about a voxel, below the 10-20 cm a cabinet front or a table stands off a wall or the floor.
           max_thickness:
             type: number
-            exclusiveMinimum: 0
             description: thickest superpoint (standard deviation along its normal, metres) that counts as flat.
+            exclusiveMinimum: 0
           min_voxels:
             type: integer
-            minimum: 3
             description: fewest voxels a superpoint needs for its plane to be trusted.
+            minimum: 3
           colour_sigmas:
             type: number
+            description: a superpoint or voxel joins a plane only within this many of the plane's colour standard deviations
+              (Lab), so a picture or a board on a wall stays its own.
             minimum: 0
-            description: a superpoint or voxel joins a plane only within this many of the plane's colour standard
-              deviations (Lab), so a picture or a board on a wall stays its own.
           colour_slack:
             type: number
-            minimum: 0
             description: Lab units always allowed beyond that.
+            minimum: 0
           vertical:
             type: boolean
-            description: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones
-              (floors, ceilings, table tops). Off by default, since a wall's plane also holds what hangs flat on it
-              (a board or a door of the wall's own colour and texture joins it).
+            description: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
+              ceilings, table tops). Off by default, since a wall's plane also holds what hangs flat on it (a board or
+              a door of the wall's own colour and texture joins it).
           boundaries:
             type: array
-            items: {type: string, enum: [floor, wall, ceiling]}
-            description: the roles whose structural planes, where they bound the room (nothing of the scan beyond
-              them), are named by that role, one class per role over the dataset, instead of by the k-means; empty
-              for none. Walls are left out by default (on real scans the vertical planes with nothing behind them
-              are as often doors, windows and curtains).
+            items:
+              type: string
+              enum:
+              - floor
+              - wall
+              - ceiling
+            description: the roles whose structural planes, where they bound the room (nothing of the scan beyond them),
+              are named by that role, one class per role over the dataset, instead of by the k-means; empty for none.
+              Walls are left out by default (on real scans the vertical planes with nothing behind them are as often doors,
+              windows and curtains).
           boundary_margin:
             type: number
-            exclusiveMinimum: 0
             description: how far (metres) beyond a plane a voxel must lie to count as beyond it.
+            exclusiveMinimum: 0
           boundary_leak:
             type: number
+            description: the share of a plane's points that may lie beyond it with the plane still bounding the room.
             minimum: 0
             exclusiveMaximum: 1
-            description: the share of a plane's points that may lie beyond it with the plane still bounding the room.
           boundary_cell:
             type: number
-            exclusiveMinimum: 0
             description: grid cell edge (metres) over a plane's own area that decides what lies beyond it.
+            exclusiveMinimum: 0
           floor_layer:
             type: boolean
-            description: >-
-              the floor is one surface by where it lies: voxels within max_offset of the largest floor plane's
-              height join it whatever their colour, and where no flat superpoint found a floor (sparse scans) the
-              scan's lowest horizontal layer covering min_area is the floor.
-      learned: &learned_grouping
+            description: 'the floor is one surface by where it lies: voxels within max_offset of the largest floor plane''s
+              height join it whatever their colour, and where no flat superpoint found a floor (sparse scans) the scan''s
+              lowest horizontal layer covering min_area is the floor.'
+      learned:
         type: object
         additionalProperties: false
-        description: Parameters of the learned grouping
-          (pointgs_stages.geometry.learned_config.LearnedConfig), also used by the baseline with grouping set to
-          learned.
+        description: Parameters of the learned grouping (pointgs_stages.geometry.learned_config.LearnedConfig), also used
+          by the baseline with grouping set to learned.
         default:
           rounds: 3
           steps_per_round: 100
           primitives_per_class: 3
           hidden: 64
           embedding_dim: 32
-          input_scales: [0.15, 0.4, 1.0]
-          pool_scales: [0.3, 1.0]
+          input_scales:
+          - 0.15
+          - 0.4
+          - 1.0
+          pool_scales:
+          - 0.3
+          - 1.0
           learning_rate: 0.003
           temperature: 1.0
           max_train_voxels: 10000
@@ -1107,102 +1125,109 @@ properties:
         properties:
           rounds:
             type: integer
-            minimum: 1
             description: pseudo-label rounds (k-means of the segment features then training).
+            minimum: 1
           steps_per_round:
             type: integer
-            minimum: 1
             description: Adam steps per round.
+            minimum: 1
           primitives_per_class:
             type: integer
-            minimum: 1
             description: pseudo-classes per dataset class in each round.
+            minimum: 1
           hidden:
             type: integer
-            minimum: 1
             description: width of the network's layers.
+            minimum: 1
           embedding_dim:
             type: integer
-            minimum: 1
             description: size of the learned unit-length feature per voxel.
+            minimum: 1
           input_scales:
             type: array
-            items: {type: number, exclusiveMinimum: 0}
+            items:
+              type: number
+              exclusiveMinimum: 0
             description: grid cell edges (metres) of the input context statistics.
           pool_scales:
             type: array
-            items: {type: number, exclusiveMinimum: 0}
+            items:
+              type: number
+              exclusiveMinimum: 0
             description: grid cell edges (metres) the network mean-pools over.
           learning_rate:
             type: number
-            exclusiveMinimum: 0
             description: Adam step size.
+            exclusiveMinimum: 0
           temperature:
             type: number
-            exclusiveMinimum: 0
             description: temperature of the cosine classifier's logits.
+            exclusiveMinimum: 0
           max_train_voxels:
             type: integer
+            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and CHANGELOG.md
+              (1a8d9bc) have what it costs and gives against more.
             minimum: 1
-            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and
-              CHANGELOG.md (1a8d9bc) have what it costs and gives against more.
           scenes_per_step:
             type: integer
-            minimum: 1
             description: scenes in each step's batch.
+            minimum: 1
           input_weight:
             type: number
-            minimum: 0
             description: weight of the standardised input statistics beside the learned features in the final k-means.
+            minimum: 0
           descriptor_weight:
             type: number
+            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the baseline's)
+              beside the learned features in the final k-means.
             minimum: 0
-            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the
-              baseline's) beside the learned features in the final k-means.
           network_colour:
             type: boolean
-            description: whether the network sees the colour inputs (without, it learns from geometry and colour
-              enters through the segments' input statistics only).
+            description: whether the network sees the colour inputs (without, it learns from geometry and colour enters
+              through the segments' input statistics only).
           kmeans_init:
             type: integer
-            minimum: 1
             description: restarts of the final k-means.
+            minimum: 1
           round_kmeans_init:
             type: integer
+            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best optimum,
+              so few restarts do).
             minimum: 1
-            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best
-              optimum, so few restarts do).
           train_on:
             type: string
-            enum: [superpoints, segments]
-            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints
-              (pointgs_stages.geometry.superpoints, the baseline's defaults on this stage's voxel grid), many more
-              targets than PointGS's segments; ``segments``, the segments being grouped. The baseline's segments
-              are its superpoints, so for it both are the same.
+            enum:
+            - superpoints
+            - segments
+            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints (pointgs_stages.geometry.superpoints,
+              the baseline's defaults on this stage's voxel grid), many more targets than PointGS's segments; ``segments``,
+              the segments being grouped. The baseline's segments are its superpoints, so for it both are the same.
           ensemble_rounds:
             type: boolean
-            description: the final k-means clusters every round's learned features of the grouped segments side
-              by side (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the
-              rounds); false (default), the last round's alone, since on the real ScanNet sample it widened the group
-              seeds' spread (docs/RESULTS.md, "Grouping").
+            description: the final k-means clusters every round's learned features of the grouped segments side by side
+              (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the rounds); false
+              (default), the last round's alone, since on the real ScanNet sample it widened the group seeds' spread (docs/RESULTS.md,
+              "Grouping").
           networks:
             type: integer
+            description: independently trained grouping networks (own initialisation, samples and pseudo-labels) whose
+              final features the last k-means clusters side by side, each block over the square root of their count; an
+              ensemble against the training's seed-to-seed variance, at a cost linear in it.
             minimum: 1
-            description: independently trained grouping networks (own initialisation, samples and pseudo-labels)
-              whose final features the last k-means clusters side by side, each block over the square root of
-              their count; an ensemble against the training's seed-to-seed variance, at a cost linear in it.
           outline_distance:
             type: boolean
-            description: whether the network's inputs (and the segments' input statistics) carry each voxel's
-              distance from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance);
-              walls lie on it, what stands against them within a metre, the middle of the room far from it.
+            description: whether the network's inputs (and the segments' input statistics) carry each voxel's distance
+              from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance); walls lie
+              on it, what stands against them within a metre, the middle of the room far from it.
           colour_reference:
             type: string
-            enum: [scene, absolute]
-            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab
-              (over its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it
-              differs from its own room, whatever the room's paint, light, white balance and exposure; ``absolute``
-              keeps the raw Lab, with which one room's walls take one class and another room's walls another.
+            enum:
+            - scene
+            - absolute
+            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab (over
+              its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it differs from
+              its own room, whatever the room's paint, light, white balance and exposure; ``absolute`` keeps the raw Lab,
+              with which one room's walls take one class and another room's walls another.
   evaluate:
     type: object
     additionalProperties: false
@@ -1227,8 +1252,8 @@ properties:
       num_classes:
         type: integer
         default: 13
-        description: 'classes K of the dataset-level k-means. Unless a dataset''s overrides, a variant or the config
-          set it, the workflow takes it from the dataset''s class list (13 for S3DIS, 20 for ScanNet).'
+        description: classes K of the dataset-level k-means. Unless a dataset's overrides, a variant or the config set
+          it, the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet).
         minimum: 2
       voxel_size:
         type: number
@@ -1290,13 +1315,152 @@ properties:
         description: 'index of the up coordinate (2: z up, as in S3DIS, ScanNet and the synthetic rooms).'
       grouping:
         type: string
-        enum: [descriptors, learned]
+        enum:
+        - descriptors
+        - learned
         default: descriptors
-        description: How the superpoints become K classes. ``descriptors``, k-means of the handcrafted features;
-          ``learned``, the group stage's learned grouping on the superpoints (beside PointGS with the same grouping,
-          it shows what PointGS's segments contribute). With ``learned``, the workflow passes group.learned as
-          baseline.learned unless the config sets baseline.learned itself.
-      learned: *learned_grouping
+        description: How the superpoints become K classes. ``descriptors``, k-means of the handcrafted features; ``learned``,
+          the group stage's learned grouping on the superpoints (beside PointGS with the same grouping, it shows what
+          PointGS's segments contribute). With ``learned``, the workflow passes group.learned as baseline.learned unless
+          the config sets baseline.learned itself.
+      learned:
+        type: object
+        additionalProperties: false
+        description: Parameters of the learned grouping (pointgs_stages.geometry.learned_config.LearnedConfig), also used
+          by the baseline with grouping set to learned.
+        default:
+          rounds: 3
+          steps_per_round: 100
+          primitives_per_class: 3
+          hidden: 64
+          embedding_dim: 32
+          input_scales:
+          - 0.15
+          - 0.4
+          - 1.0
+          pool_scales:
+          - 0.3
+          - 1.0
+          learning_rate: 0.003
+          temperature: 1.0
+          max_train_voxels: 10000
+          scenes_per_step: 8
+          input_weight: 1.0
+          descriptor_weight: 0.0
+          network_colour: false
+          kmeans_init: 1000
+          round_kmeans_init: 10
+          train_on: superpoints
+          ensemble_rounds: false
+          networks: 1
+          outline_distance: false
+          colour_reference: scene
+        properties:
+          rounds:
+            type: integer
+            description: pseudo-label rounds (k-means of the segment features then training).
+            minimum: 1
+          steps_per_round:
+            type: integer
+            description: Adam steps per round.
+            minimum: 1
+          primitives_per_class:
+            type: integer
+            description: pseudo-classes per dataset class in each round.
+            minimum: 1
+          hidden:
+            type: integer
+            description: width of the network's layers.
+            minimum: 1
+          embedding_dim:
+            type: integer
+            description: size of the learned unit-length feature per voxel.
+            minimum: 1
+          input_scales:
+            type: array
+            items:
+              type: number
+              exclusiveMinimum: 0
+            description: grid cell edges (metres) of the input context statistics.
+          pool_scales:
+            type: array
+            items:
+              type: number
+              exclusiveMinimum: 0
+            description: grid cell edges (metres) the network mean-pools over.
+          learning_rate:
+            type: number
+            description: Adam step size.
+            exclusiveMinimum: 0
+          temperature:
+            type: number
+            description: temperature of the cosine classifier's logits.
+            exclusiveMinimum: 0
+          max_train_voxels:
+            type: integer
+            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and CHANGELOG.md
+              (1a8d9bc) have what it costs and gives against more.
+            minimum: 1
+          scenes_per_step:
+            type: integer
+            description: scenes in each step's batch.
+            minimum: 1
+          input_weight:
+            type: number
+            description: weight of the standardised input statistics beside the learned features in the final k-means.
+            minimum: 0
+          descriptor_weight:
+            type: number
+            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the baseline's)
+              beside the learned features in the final k-means.
+            minimum: 0
+          network_colour:
+            type: boolean
+            description: whether the network sees the colour inputs (without, it learns from geometry and colour enters
+              through the segments' input statistics only).
+          kmeans_init:
+            type: integer
+            description: restarts of the final k-means.
+            minimum: 1
+          round_kmeans_init:
+            type: integer
+            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best optimum,
+              so few restarts do).
+            minimum: 1
+          train_on:
+            type: string
+            enum:
+            - superpoints
+            - segments
+            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints (pointgs_stages.geometry.superpoints,
+              the baseline's defaults on this stage's voxel grid), many more targets than PointGS's segments; ``segments``,
+              the segments being grouped. The baseline's segments are its superpoints, so for it both are the same.
+          ensemble_rounds:
+            type: boolean
+            description: the final k-means clusters every round's learned features of the grouped segments side by side
+              (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the rounds); false
+              (default), the last round's alone, since on the real ScanNet sample it widened the group seeds' spread (docs/RESULTS.md,
+              "Grouping").
+          networks:
+            type: integer
+            description: independently trained grouping networks (own initialisation, samples and pseudo-labels) whose
+              final features the last k-means clusters side by side, each block over the square root of their count; an
+              ensemble against the training's seed-to-seed variance, at a cost linear in it.
+            minimum: 1
+          outline_distance:
+            type: boolean
+            description: whether the network's inputs (and the segments' input statistics) carry each voxel's distance
+              from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance); walls lie
+              on it, what stands against them within a metre, the middle of the room far from it.
+          colour_reference:
+            type: string
+            enum:
+            - scene
+            - absolute
+            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab (over
+              its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it differs from
+              its own room, whatever the room's paint, light, white balance and exposure; ``absolute`` keeps the raw Lab,
+              with which one room's walls take one class and another room's walls another.
   figures:
     type: object
     additionalProperties: false
@@ -1371,18 +1535,18 @@ properties:
     properties:
       dataset:
         type: string
-        default: ""
+        default: ''
         description: the dataset's name in the page's title (the workflow sets it).
       max_points:
         type: integer
         default: 200000
-        description: most points drawn of one scene; a larger scene is drawn with a random subsample of this many,
-          and the page says so (scores count every point).
+        description: most points drawn of one scene; a larger scene is drawn with a random subsample of this many, and
+          the page says so (scores count every point).
       max_page_points:
         type: integer
         default: 2000000
-        description: most points of the whole page (each scene gets at most this over the number of scenes), which
-          keeps a page under ~50 MB (~20 bytes a point).
+        description: most points of the whole page (each scene gets at most this over the number of scenes), which keeps
+          a page under ~50 MB (~20 bytes a point).
       seed:
         type: integer
         default: 0
@@ -1394,7 +1558,7 @@ properties:
       cut_height_fraction:
         type: number
         default: 0.8
-        description: points higher than this fraction of a scene's robust height range (1st to 99th percentile) are
-          hidden when the page opens, the ceiling, as in the pictures; a slider changes it, and 1 hides nothing.
+        description: points higher than this fraction of a scene's robust height range (1st to 99th percentile) are hidden
+          when the page opens, the ceiling, as in the pictures; a slider changes it, and 1 hides nothing.
 required:
 - default_dataset
