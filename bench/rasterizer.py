@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+# first: the package applies the numerics mode (POINTGS_NUMERICS) before numpy and numba load their dispatch
+import pointgs_stages  # noqa: F401, I001
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
