@@ -944,7 +944,7 @@ properties:
           boundary_margin: 0.1
           boundary_leak: 0.05
           boundary_cell: 0.25
-          floor_layer: false
+          floor_layer: true
         properties:
           enabled:
             type: boolean

@@ -106,7 +106,7 @@ class SurfaceParams:
     boundary_margin: float = 0.1
     boundary_leak: float = 0.05
     boundary_cell: float = 0.25
-    floor_layer: bool = False
+    floor_layer: bool = True
 
     def __post_init__(self) -> None:
         for name in ("enabled", "vertical", "floor_layer"):
