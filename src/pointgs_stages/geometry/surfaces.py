@@ -107,7 +107,7 @@ class SurfaceParams:
     boundary_margin: float = bounded(0.1, exclusive_minimum=0)
     boundary_leak: float = bounded(0.05, minimum=0, exclusive_maximum=1)
     boundary_cell: float = bounded(0.25, exclusive_minimum=0)
-    floor_layer: bool = False
+    floor_layer: bool = True
 
     def __post_init__(self) -> None:
         check_bounds(self, "group.surfaces")
