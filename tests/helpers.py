@@ -5,6 +5,7 @@ Tests import these (``from helpers import ...``); no test imports another test m
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import socket
@@ -22,6 +23,18 @@ from pointgs_stages.io import write_h5
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 TINY_TARGETS = ("results/tiny/miou.json", "results/tiny/baseline/miou.json")
+
+
+
+def load_script(relative: str):
+    """A script of the repository that is no package module (``bench/dag.py``, ``workflow/scripts/config_doc.py``),
+    imported from its path."""
+    path = REPO / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 # ------------------------------------------------------------------ workflow runs
 

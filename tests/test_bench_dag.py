@@ -1,20 +1,18 @@
 """``bench/dag.py``'s side-by-side comparison of two revisions (``--against``)."""
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from helpers import load_script
+
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 
 
 def _bench_dag():
-    spec = importlib.util.spec_from_file_location("bench_dag", BENCH / "dag.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('bench/dag.py')
 
 
 def test_ab_runs_alternate_which_code_goes_first():

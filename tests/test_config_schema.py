@@ -4,22 +4,18 @@ and must match them."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import typing
-from pathlib import Path
 
 import yaml
 
 from pointgs_stages.bounds import bounded
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import load_script
+
 
 
 def _generator():
-    spec = importlib.util.spec_from_file_location("config_schema", REPO / "workflow" / "scripts" / "config_schema.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('workflow/scripts/config_schema.py')
 
 
 def test_schema_is_up_to_date_with_the_dataclasses():

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from helpers import REPO, planned_rules, rule_memory_mb, run_snakemake
+from helpers import REPO, load_script, planned_rules, rule_memory_mb, run_snakemake
 
 from pointgs_stages.pipeline import stages
 
@@ -314,11 +314,7 @@ def test_end_to_end_tiny(tiny_run):
     assert list((tiny_run / "benchmarks/tiny").rglob("*.tsv"))
     assert list((tiny_run / "logs/tiny").rglob("*.log"))
     # and bench/dag.py reads each job's process CPU and peak RSS off its log's last line (not snakemake's samples)
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_dag", REPO / "bench" / "dag.py")
-    bench_dag = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench_dag)
+    bench_dag = load_script("bench/dag.py")
     measured = bench_dag.job_benchmarks(tiny_run, "tiny")
     assert {"fit", "distill", "group", "evaluate"} <= {rule for rule, _, _ in measured}
     for rule, path, row in measured:
