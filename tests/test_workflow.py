@@ -230,6 +230,17 @@ def test_dry_run_scannet_sample_plans_its_four_scans(tmp_path, shared_data):
     assert planned_num_classes(proc) == {("group", "scannet_sample"): 20, ("baseline", "scannet_sample"): 20}
 
 
+@pytest.mark.shared
+def test_dry_run_scannet_rooms_plans_its_ten_rooms(tmp_path, shared_data):
+    """The README's main ScanNet row: the ten distinct rooms of rooms.txt, one scan each, K = 20."""
+    rooms = (shared_data / "scannet_sample" / "rooms.txt").read_text().split()
+    targets = ["results/scannet_rooms/miou.json", "results/scannet_rooms/baseline/miou.json"]
+    proc = snakemake(tmp_path, "-n", "-p", *targets, "--config", f"scannet_sample_root={shared_data / 'scannet_sample'}")
+    assert len(rooms) == len(set(rooms)) == 10
+    assert planned_rules(proc)["ingest"] == 10
+    assert planned_num_classes(proc) == {("group", "scannet_rooms"): 20, ("baseline", "scannet_rooms"): 20}
+
+
 def test_dry_run_seed_sweeps_reuse_what_they_may(tmp_path):
     """seeds_group reruns only group and evaluate per extra seed; the whole-pipeline sweep refits."""
     group_only = planned_rules(snakemake(tmp_path, "-n", "results/tiny/sweeps/seeds_group.tsv"))
