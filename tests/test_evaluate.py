@@ -237,7 +237,10 @@ def test_cli_end_to_end(tmp_path):
     assert metrics["num_classes"] == 4
     assert set(metrics["per_class_iou"]) == {"ceiling", "floor", "wall", "clutter"}
     assert metrics["matching"] == {"0": "floor", "1": "ceiling", "2": "wall", "3": "clutter"}
-    assert set(metrics["per_scene_matched"]) == {"num_scenes", "segments", "pred"}
+    assert set(metrics["per_scene_matched"]) == {"num_scenes", "segments", "pred", "pred_strict"}
+    # room_b's clutter point (id 1) is wrong under the dataset's match and right under the scene's own
+    assert metrics["per_scene_miou"]["room_b"]["matched"] == pytest.approx(100.0)
+    assert metrics["per_scene_miou"]["room_b"]["strict"] < 100.0
     # segments: room_a [0,0 | 1,1 | 2 | 3,3(ignore)] and room_b [4,4 | 5 | 6] are each pure: the oracle is perfect
     assert metrics["oracle_grouping"]["oacc"] == pytest.approx(100.0)
     assert metrics["oracle_grouping"]["segments_per_scene"] == pytest.approx(3.5)
