@@ -69,7 +69,9 @@ class BaselineConfig(SuperpointParams):
     ``up_axis``, with their defaults) and these.
 
     Attributes:
-        num_classes: classes K of the dataset-level k-means (the ground-truth class count: 13 for S3DIS).
+        num_classes: classes K of the dataset-level k-means, the dataset's ground-truth class count. Unless a
+            dataset's overrides, a variant or the config set it, the workflow takes it from the dataset's class list
+            (13 for S3DIS, 20 for ScanNet).
         feature_weights: multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``):
             ``verticality`` (|n_z| of the superpoint normal and of its voxels), ``height`` (normalised centroid
             height), ``extent_up`` (normalised bottom and top), ``colour`` (Lab), ``planarity``, ``size`` (log
@@ -79,10 +81,14 @@ class BaselineConfig(SuperpointParams):
         kmeans_init: k-means restarts (the best inertia wins); as many as the group stage's, so neither side's
             classes depend more on its seed than the other's.
         seed: random seed of k-means.
-        grouping: how the superpoints become K classes: ``descriptors`` (k-means of the features above) or
-            ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.geometry.learned_grouping`, on these
-            superpoints; with it, the baseline against PointGS measures what PointGS's segments contribute).
-        learned: parameters of the learned grouping (the workflow passes the group stage's ``learned``).
+        grouping: how the superpoints become K classes: ``descriptors`` (k-means of the handcrafted features above)
+            or ``learned`` (the group stage's learned grouping, :mod:`pointgs_stages.geometry.learned_grouping`, on
+            these superpoints; beside PointGS with the same grouping, it shows what PointGS's segments contribute).
+            With ``learned``, the workflow passes ``group.learned`` as ``baseline.learned`` unless the config sets
+            ``baseline.learned`` itself.
+        learned: parameters of the learned grouping (:class:`pointgs_stages.geometry.learned_config.LearnedConfig`)
+            when ``grouping`` is ``learned``; the workflow passes the group stage's ``learned`` unless the config
+            sets ``baseline.learned`` itself.
     """
 
     num_classes: int = bounded(13, minimum=2)

@@ -57,12 +57,14 @@ class ClusterConfig:
         cluster_selection_epsilon: HDBSCAN's merge distance (SAGA: 0.01).
         sample_fraction: Fraction of the Gaussians HDBSCAN clusters (SAGA: 2 %).
         min_samples_count: At least this many samples (or all Gaussians when fewer). The subset is what makes the
-            segments depend on the cluster seed; 12000 keeps the seed from deciding them (docs/RESULTS.md, "Seeds").
+            segments depend on the cluster seed: with fewer samples the seed alone decides them, and 12000 keeps it
+            from deciding them (docs/RESULTS.md, "Seeds").
         max_samples_count: At most this many samples (None: no cap); bounds HDBSCAN's time on huge scenes.
         seed: Seed of the subset.
-        method: Which labeller the workflow's cluster rule runs: ``affinity`` (this module: HDBSCAN on the distilled
-            features) or ``vote`` (:mod:`pointgs_stages.ablation.vote`, direct multi-view mask voting without features, the
-            ablation rows before "+ affinity features"; its parameters are the ``vote`` section).
+        method: Which labeller the workflow's cluster rule runs: ``affinity`` (PointGS: HDBSCAN on the distilled
+            features) or ``vote`` (:mod:`pointgs_stages.ablation.vote`, direct multi-view mask voting without
+            features or distill, the ablation rows before "+ affinity features"; its parameters are the ``vote``
+            section).
     """
 
     scale_gate: float = bounded(0.4, minimum=0, maximum=1)

@@ -1,7 +1,8 @@
 $schema: https://json-schema.org/draft/2020-12/schema
-description: PointGS workflow configuration (config/config.yaml). The stage sections' keys, types, defaults and bounds
-  are written from the stages' config dataclasses by workflow/scripts/config_schema.py (their descriptions by hand); tests/test_config_schema.py
-  and tests/test_config_bounds.py fail where they differ.
+description: PointGS workflow configuration (config/config.yaml). The stage sections' keys, types, defaults, bounds and
+  descriptions are written from the stages' config dataclasses (each key's description from its entry in the dataclass
+  docstring) by workflow/scripts/config_schema.py; tests/test_config_schema.py and tests/test_config_bounds.py fail where
+  they differ.
 type: object
 additionalProperties: false
 properties:
@@ -214,8 +215,9 @@ properties:
       iterations:
         type: integer
         default: 500
-        description: optimisation steps (one training view each), the most a fit runs; it stops earlier when the validation
-          PSNR stops improving (validate_every, stop_min_gain_db). The learning-rate schedule runs over all of them.
+        description: 'optimisation steps (one training view each), the most a fit runs: it stops earlier when the validation
+          PSNR stops improving (``validate_every``, ``stop_min_gain_db``). The learning-rate schedule runs over all of
+          them.'
         minimum: 1
       max_init_gaussians:
         type: integer
@@ -232,8 +234,9 @@ properties:
       init_opacity:
         type: number
         default: 0.5
-        description: opacity of every initial Gaussian (3D-GS starts SfM points at 0.1; our points are dense surface samples,
-          and 0.5 fits as well and faster, see FitConfig).
+        description: opacity of every initial Gaussian. 3D-GS starts SfM points at 0.1; our points are dense samples of
+          the surfaces themselves, and 0.5 lets pixels saturate after a few layers, so the rasterizer composites fewer
+          semi-transparent layers per pixel (docs/RESULTS.md, "Fit").
         exclusiveMinimum: 0
         exclusiveMaximum: 1
       lr_means:
@@ -317,15 +320,15 @@ properties:
       holdout_every:
         type: integer
         default: 8
-        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none. With validate_every,
-          every second held-out view (n, 3n, ...) is the stopping rule's validation set and psnr_heldout is measured on
-          the others.
+        description: every n-th view (0, n, 2n, ...) is held out of training for evaluation; 0 holds out none. With ``validate_every``,
+          every second held-out view (n, 3n, ...) is the validation set of the stopping rule and ``psnr_heldout`` is measured
+          on the others (0, 2n, ...).
         minimum: 0
       validate_every:
         type: integer
         default: 50
-        description: after densify_until, the validation views' PSNR is measured every this many iterations; 0 measures
-          none and runs all iterations.
+        description: after ``densify_until``, the validation views' PSNR is measured every this many iterations; 0 measures
+          none and runs all ``iterations``.
         minimum: 0
       stop_min_gain_db:
         type: number
@@ -560,8 +563,8 @@ properties:
         type: integer
         default: 1000
         description: 'Optimisation steps, one view each. The paper trains 10,000 on a GPU; the CPU default is 1,000 of
-          1,000 pixels (config/sweeps/distill_budget.yaml measures smaller budgets against the demo''s mIoU: they lose
-          accuracy).'
+          1,000 pixels at lr 0.0025: every smaller budget measured (``config/sweeps/distill_budget.yaml``, ``distill_blocks.yaml``)
+          gave coarser segments and a lower mIoU (docs/RESULTS.md, "Distill").'
         minimum: 1
       lr:
         type: number
@@ -581,9 +584,10 @@ properties:
       pair_block_size:
         type: integer
         default: 250
-        description: The iteration's pixels are split at random into blocks of at most this many and pairs are formed
-          within each block (the blocks' losses averaged); >= pixels_per_iter forms all pairs (SAGA). The pair terms cost
-          pixels x block x scales instead of pixels^2 x scales.
+        description: The iteration's pixels are split at random into blocks of at most this many, and pairs are formed
+          within each block (the blocks' losses averaged). ``>= pixels_per_iter`` forms all pairs (SAGA). The pair terms
+          (two [S, P, P] BLAS products and the fused loss kernels) cost P x block x S instead of P^2 x S, while every
+          sampled pixel still gets a gradient.
         minimum: 1
       knn_smooth:
         type: integer
@@ -618,7 +622,9 @@ properties:
         type: integer
         default: 8192
         description: 'Mask-covered pixels per view whose compositing weights are kept (a random subset; all covered pixels
-          when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup: only the pool is composited.'
+          when fewer). Bounds memory, about pool x entries x 8 bytes per view, and the setup: the rasterizer composites
+          only the pool''s pixels. 1000 iterations of 1000 pixels over ~150 views draw ~6,700 pixels per view, under the
+          default''s 8,192; a smaller pool lost accuracy (``config/sweeps/distill_pool_scales.yaml``, docs/RESULTS.md).'
         minimum: 1
       max_entries_per_pixel:
         type: integer
@@ -666,8 +672,9 @@ properties:
       min_cluster_size:
         type: integer
         default: 40
-        description: 'HDBSCAN''s smallest cluster, in samples (SAGA: 10 on its 2 % subset; 40 on our >= 12000 samples
-          keeps it the share of the sample that 10 was of 3000).'
+        description: 'HDBSCAN''s smallest cluster, in samples (SAGA: 10 on its 2 % subset). 40 on our subset of at least
+          12000 samples keeps the smallest cluster near the share of the sample that 10 was of the 3000 samples we drew
+          before (1/300).'
         minimum: 2
       cluster_selection_epsilon:
         type: number
@@ -683,8 +690,9 @@ properties:
       min_samples_count:
         type: integer
         default: 12000
-        description: At least this many samples (or all Gaussians when fewer); with fewer the cluster seed alone decides
-          the segments (docs/RESULTS.md, "Seeds").
+        description: 'At least this many samples (or all Gaussians when fewer). The subset is what makes the segments
+          depend on the cluster seed: with fewer samples the seed alone decides them, and 12000 keeps it from deciding
+          them (docs/RESULTS.md, "Seeds").'
         minimum: 1
       max_samples_count:
         type:
@@ -702,9 +710,9 @@ properties:
         - affinity
         - vote
         default: affinity
-        description: 'labeller of the cluster rule: affinity (HDBSCAN on the distilled features, PointGS) or vote (direct
-          multi-view mask voting, pointgs_stages.ablation.vote, no distill; the ablation rows before "+ affinity features";
-          its parameters are the vote section).'
+        description: 'Which labeller the workflow''s cluster rule runs: ``affinity`` (PointGS: HDBSCAN on the distilled
+          features) or ``vote`` (``pointgs_stages.ablation.vote``, direct multi-view mask voting without features or distill,
+          the ablation rows before "+ affinity features"; its parameters are the ``vote`` section).'
   vote:
     type: object
     additionalProperties: false
@@ -715,13 +723,13 @@ properties:
       level:
         type: integer
         default: 3
-        description: mask granularity level whose per-view partition votes (graph masker, 0 = finest; a pixel takes the
-          largest mask of level <= level). SAM masks (level -1) are used whatever the value.
+        description: 'Mask granularity level whose per-view partition votes (graph masker: 0 = finest; a pixel takes the
+          largest mask of level <= ``level``). SAM masks (level -1) are used whatever the value.'
         minimum: 0
       overlap_threshold:
         type: number
         default: 0.5
-        description: two masks of different views merge when their shared elements are at least this share of each mask's
+        description: Two masks of different views merge when their shared elements are at least this share of each mask's
           elements seen by the other view (bidirectional overlap ratio).
         maximum: 1
         exclusiveMinimum: 0
@@ -733,14 +741,15 @@ properties:
       min_view_weight:
         type: number
         default: 0.05
-        description: an element votes in a view when its dominant mask holds at least this much of its compositing weight
-          there (pixel units; a projected point weighs 1 per pixel where it is visible; dense Gaussians share each pixel's
-          unit weight, so most hold well under one pixel per view).
+        description: 'An element votes in a view when its dominant mask holds at least this much of its compositing weight
+          there (in pixel units; a projected point weighs 1 per pixel where it is visible). Dense Gaussians share each
+          pixel''s unit weight, so most hold well under one pixel per view: on the tiny dataset 0.5 / 0.05 / 0.01 left
+          85 / 39 / 14 % of the Gaussians without any vote.'
         minimum: 0
       min_segment_size:
         type: integer
         default: 10
-        description: segments with fewer elements are dissolved; their elements take their nearest labelled neighbour's
+        description: Segments with fewer elements are dissolved; their elements take their nearest labelled neighbour's
           label.
         minimum: 1
       backend:
@@ -751,11 +760,11 @@ properties:
         - reference
         - gsplat
         default: auto
-        description: rasterizer backend for the Gaussians' compositing weights.
+        description: Rasterizer backend for the Gaussians' compositing weights (``auto``, ``cpu``, ``reference``, ``gsplat``).
       min_weight:
         type: number
         default: 0.00392156862745098
-        description: compositing weights below this are ignored (1/255, as 3D-GS).
+        description: Compositing weights below this are ignored (1/255, as 3D-GS).
         minimum: 0
   align:
     type: object
@@ -920,8 +929,9 @@ properties:
       kmeans_init:
         type: integer
         default: 1000
-        description: k-means restarts (the lowest inertia wins); with fewer, different group seeds end in different optima
-          (docs/RESULTS.md, "Seeds").
+        description: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of near-equal
+          inertia but very different classes, so with few restarts the group seed alone moves the result; 1000 reach the
+          same optimum from most seeds, and a restart costs milliseconds (docs/RESULTS.md, "Seeds").
         minimum: 1
       voxel_size:
         type: number
@@ -956,18 +966,20 @@ properties:
         - descriptors
         - learned
         default: learned
-        description: How segments become the dataset's K classes. ``learned`` (the default), a small network trained across
-          all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style; group.learned), then k-means
-          of the segments' learned features beside their own input statistics; ``descriptors``, k-means of handcrafted
-          segment descriptors (the feature groups above).
+        description: 'How segments become the dataset''s K classes: ``learned`` (the default), a small network trained
+          across all the dataset''s scenes on k-means pseudo-labels of their superpoints (GrowSP-style, ``group.learned``,
+          ``pointgs_stages.geometry.learned_grouping``; it uses ``voxel_size``, ``normal_k``, ``up_axis`` and ``seed``
+          from here), then k-means of the segments'' learned features beside their own input statistics; or ``descriptors``,
+          k-means of the handcrafted segment descriptors (the feature groups above), which loses to it on real and synthetic
+          scans alike (docs/RESULTS.md).'
       seams:
         type: object
         additionalProperties: false
-        description: The merge across the seams between a room's parts (pointgs_stages.geometry.seams.SeamParams). Each
-          part is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it runs through
-          into two segments; before the grouping, two segments of different parts merge again where the cut is the only
-          thing between them (their touching voxels across the seam continue one surface and are most of each one's contacts
-          there).
+        description: the merge across the seams between a room's parts (``pointgs_stages.geometry.seams``). Each part
+          is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it runs through into
+          two segments; before the whole surfaces and the grouping, two segments of different parts merge again where
+          the cut is the only thing between them (their touching voxels across the seam continue one surface and are most
+          of each one's contacts there). ``classes.h5`` keeps what was named as ``units``.
         default:
           enabled: true
           max_angle_deg: 30.0
@@ -979,28 +991,31 @@ properties:
             description: whether segments cut in two by the seam between two parts are merged before the grouping.
           max_angle_deg:
             type: number
-            description: largest angle between two touching voxels' normals across the seam for the contact to continue
-              one surface (a real scan's voxel normals are noisy by 10-20 degrees; a corner is 60-90).
+            description: largest angle between two touching voxels' normals across the seam for their contact to continue
+              one surface. Wide, since a real scan's voxel normals are noisy by 10-20 degrees; a surface meeting another
+              at a corner (a table top and a chair's back, a floor and a wall) is at 60-90.
             exclusiveMinimum: 0
             exclusiveMaximum: 90
           min_share:
             type: number
-            description: least share of each segment's seam contacts, the larger segment's included, that must continue
-              into the other for the two to merge; what merely touches across the seam (a chair under a table top, a board
-              on a wall) is a small share of the larger one's.
+            description: 'least share of each segment''s seam contacts (the larger segment''s included) that must be continuous
+              contacts with the other for the two to merge: an object cut by the seam meets its own other half there more
+              than anything else, on both sides, while what merely touches across the seam (a chair under a table top,
+              a board on a wall) is a small share of the larger one''s.'
             maximum: 1
             exclusiveMinimum: 0
           min_contacts:
             type: integer
-            description: fewest continuous contacts for a merge.
+            description: fewest continuous contacts for a merge, so that two specks touching at a voxel stay apart.
             minimum: 1
       surfaces:
         type: object
         additionalProperties: false
-        description: Whole surfaces (pointgs_stages.geometry.surfaces.SurfaceParams). Before the grouping, each scene's
-          large horizontal planes (floor, ceiling; walls too with vertical), found from its flat geometric superpoints
-          and grown over the voxels on them, replace the PointGS segments they cut through, so a floor is named as one
-          unit; those that bound the room are named by their role.
+        description: whole surfaces (``pointgs_stages.geometry.surfaces``). Before the grouping, each scene's large horizontal
+          planes (floor, ceiling; walls too with ``vertical``), found from its flat geometric superpoints and grown over
+          the voxels on them, replace the PointGS segments they cut through, so a floor is named as one unit; those that
+          bound the room are named by their role. ``classes.h5`` keeps the named units as ``units`` beside the PointGS
+          ``segments``.
         default:
           enabled: true
           min_area: 1.5
@@ -1024,8 +1039,8 @@ properties:
             description: whether the room's large planes are kept whole before the grouping.
           min_area:
             type: number
-            description: least area (square metres) of a structural plane; walls and floors are several, a table top or
-              a shelf one or less.
+            description: least area (square metres) of a structural plane; rooms' walls and floors are several square
+              metres, a table top or a shelf one or less.
             exclusiveMinimum: 0
           max_angle_deg:
             type: number
@@ -1035,12 +1050,13 @@ properties:
             exclusiveMaximum: 90
           max_offset:
             type: number
-            description: largest distance (metres) from a plane, along its normal, of a superpoint's centroid or a voxel;
-              about a voxel, below the 10-20 cm a cabinet front or a table stands off a wall or the floor.
+            description: 'largest distance (metres) from a plane, along its normal, of a superpoint''s centroid or a voxel:
+              about a voxel, below the 10-20 cm by which a cabinet front or a table stands off a wall or the floor.'
             exclusiveMinimum: 0
           max_thickness:
             type: number
-            description: thickest superpoint (standard deviation along its normal, metres) that counts as flat.
+            description: thickest superpoint (standard deviation along its normal, metres) that counts as flat; a scan's
+              noise on a wall is 1-2 cm.
             exclusiveMinimum: 0
           min_voxels:
             type: integer
@@ -1048,18 +1064,19 @@ properties:
             minimum: 3
           colour_sigmas:
             type: number
-            description: a superpoint or voxel joins a plane only within this many of the plane's colour standard deviations
-              (Lab), so a picture or a board on a wall stays its own.
+            description: a superpoint or a voxel joins a plane only while its (mean) colour is within this many of the
+              plane's colour standard deviations (Lab distance), so a picture or a board on a wall stays its own.
             minimum: 0
           colour_slack:
             type: number
-            description: Lab units always allowed beyond that.
+            description: Lab units always allowed beyond that (a plane of one even colour has a spread near 0).
             minimum: 0
           vertical:
             type: boolean
-            description: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
-              ceilings, table tops). Off by default, since a wall's plane also holds what hangs flat on it (a board or
-              a door of the wall's own colour and texture joins it).
+            description: 'whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
+              ceilings, table tops). Off by default: a wall''s plane also holds what hangs flat on it, and a board or
+              a door of the wall''s own colour and texture joins it (docs/RESULTS.md: the shared S3DIS room''s board and
+              wall become one plane), while a floor''s plane holds only floor and rugs.'
           boundaries:
             type: array
             items:
@@ -1068,33 +1085,38 @@ properties:
               - floor
               - wall
               - ceiling
-            description: the roles whose structural planes, where they bound the room (nothing of the scan beyond them),
-              are named by that role, one class per role over the dataset, instead of by the k-means; empty for none.
-              Walls are left out by default (on real scans the vertical planes with nothing behind them are as often doors,
-              windows and curtains).
+            description: 'the roles (of ``pointgs_stages.geometry.surfaces.BOUNDARY_ROLES``) whose structural planes,
+              where they bound the room (nothing of the scan beyond them), are named by that role, one class per role
+              over the dataset, instead of by the grouping''s k-means; empty: none. Walls are left out by default: on
+              real scans the vertical planes with nothing behind them are as often doors, windows and curtains as walls.'
           boundary_margin:
             type: number
-            description: how far (metres) beyond a plane a voxel must lie to count as beyond it.
+            description: 'how far (metres) beyond a plane a voxel must lie to count as beyond it: above the noise of a
+              wall, below the depth of the furniture behind a cabinet front or under a table top.'
             exclusiveMinimum: 0
           boundary_leak:
             type: number
-            description: the share of a plane's points that may lie beyond it with the plane still bounding the room.
+            description: the share of a plane's points that may lie beyond it (a reflection, a doorway, the scan's noise)
+              with the plane still bounding the room.
             minimum: 0
             exclusiveMaximum: 1
           boundary_cell:
             type: number
-            description: grid cell edge (metres) over a plane's own area that decides what lies beyond it.
+            description: 'grid cell edge (metres) over a plane''s own area that decides what lies beyond it: only what
+              lies behind the plane itself counts, not behind its infinite extension.'
             exclusiveMinimum: 0
           floor_layer:
             type: boolean
-            description: 'the floor is one surface by where it lies: voxels within max_offset of the largest floor plane''s
-              height join it whatever their colour, and where no flat superpoint found a floor (sparse scans) the scan''s
-              lowest horizontal layer covering min_area is the floor.'
+            description: 'the floor is one surface by where it lies, whatever its colour or the scan''s density: the voxels
+              within ``max_offset`` of the largest floor plane''s height that no plane took (a second material, which
+              the planes'' colour test cut off) join it, and where no structural plane bounds the room from below (in
+              a sparse scan a 5 cm voxel holds one or two points, and the floor''s superpoints are neither flat nor horizontal
+              enough) the scan''s lowest horizontal layer covering ``min_area`` is the floor.'
       learned:
         type: object
         additionalProperties: false
-        description: Parameters of the learned grouping (pointgs_stages.geometry.learned_config.LearnedConfig), also used
-          by the baseline with grouping set to learned.
+        description: Parameters of the learned grouping (``pointgs_stages.geometry.learned_config.LearnedConfig``), also
+          used by the baseline with ``grouping`` set to ``learned``.
         default:
           rounds: 3
           steps_per_round: 100
@@ -1125,7 +1147,7 @@ properties:
         properties:
           rounds:
             type: integer
-            description: pseudo-label rounds (k-means of the segment features then training).
+            description: pseudo-label rounds (k-means of the segment features, then training on the primitives).
             minimum: 1
           steps_per_round:
             type: integer
@@ -1133,7 +1155,8 @@ properties:
             minimum: 1
           primitives_per_class:
             type: integer
-            description: pseudo-classes per dataset class in each round.
+            description: 'pseudo-classes per dataset class in each round (P = this * K): more than K, so that a round''s
+              k-means need not merge two classes yet (GrowSP clusters into 300 primitives for 20 classes).'
             minimum: 1
           hidden:
             type: integer
@@ -1141,7 +1164,7 @@ properties:
             minimum: 1
           embedding_dim:
             type: integer
-            description: size of the learned unit-length feature per voxel.
+            description: size of the learned (unit-length) feature per voxel.
             minimum: 1
           input_scales:
             type: array
@@ -1154,7 +1177,7 @@ properties:
             items:
               type: number
               exclusiveMinimum: 0
-            description: grid cell edges (metres) the network mean-pools over.
+            description: grid cell edges (metres) the network mean-pools its hidden features over.
           learning_rate:
             type: number
             description: Adam step size.
@@ -1165,69 +1188,77 @@ properties:
             exclusiveMinimum: 0
           max_train_voxels:
             type: integer
-            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and CHANGELOG.md
-              (1a8d9bc) have what it costs and gives against more.
+            description: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are embedded
+              for the clustering. 10000 is about a fifth of a 100k-point room's 5 cm voxels; what it costs and gives against
+              more is in docs/RESULTS.md and CHANGELOG.md (1a8d9bc).
             minimum: 1
           scenes_per_step:
             type: integer
-            description: scenes in each step's batch.
+            description: scenes in each step's batch (a random subset when the dataset has more).
             minimum: 1
           input_weight:
             type: number
-            description: weight of the standardised input statistics beside the learned features in the final k-means.
+            description: weight of the standardised input statistics beside the learned features in the final k-means
+              (0 clusters the learned features alone).
             minimum: 0
           descriptor_weight:
             type: number
-            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the baseline's)
-              beside the learned features in the final k-means.
+            description: 'weight of the calling stage''s handcrafted segment descriptors (``group.feature_weights``, or
+              the baseline''s) beside the learned features in the final k-means (0: none; the descriptors are computed
+              only when it is above 0).'
             minimum: 0
           network_colour:
             type: boolean
-            description: whether the network sees the colour inputs (without, it learns from geometry and colour enters
-              through the segments' input statistics only).
+            description: whether the network sees the colour inputs. Without them it learns from geometry alone, and colour
+              enters the grouping only through the segments' input statistics (``input_weight``).
           kmeans_init:
             type: integer
-            description: restarts of the final k-means.
+            description: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
             minimum: 1
           round_kmeans_init:
             type: integer
-            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best optimum,
-              so few restarts do).
+            description: restarts of each round's k-means into primitives. A round's pseudo-labels need not be the best
+              optimum (the network only learns which superpoints are alike), so few restarts do.
             minimum: 1
           train_on:
             type: string
             enum:
             - superpoints
             - segments
-            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints (pointgs_stages.geometry.superpoints,
-              the baseline's defaults on this stage's voxel grid), many more targets than PointGS's segments; ``segments``,
-              the segments being grouped. The baseline's segments are its superpoints, so for it both are the same.
+            description: 'what the network''s pseudo-labels are made of: ``superpoints`` (each scene''s FH superpoints,
+              ``pointgs_stages.geometry.superpoints.SuperpointParams`` defaults on this stage''s voxel grid; many more
+              targets than PointGS''s segments) or ``segments`` (the segments being grouped). The baseline''s segments
+              are its superpoints, so for it the two are the same.'
           ensemble_rounds:
             type: boolean
-            description: the final k-means clusters every round's learned features of the grouped segments side by side
-              (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the rounds); false
-              (default), the last round's alone, since on the real ScanNet sample it widened the group seeds' spread (docs/RESULTS.md,
-              "Grouping").
+            description: 'whether the final k-means clusters every round''s learned features of the grouped segments side
+              by side (each round''s network after its training, the blocks over the square root of the rounds, so together
+              they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds; False (the default)
+              clusters the last round''s alone: the ensemble helped on the synthetic demo and hurt on the real ScanNet
+              sample, where it widened the group seeds'' spread (docs/RESULTS.md, "Grouping").'
           networks:
             type: integer
-            description: independently trained grouping networks (own initialisation, samples and pseudo-labels) whose
-              final features the last k-means clusters side by side, each block over the square root of their count; an
-              ensemble against the training's seed-to-seed variance, at a cost linear in it.
+            description: 'independently trained grouping networks (each its own initialisation, training samples and pseudo-label
+              k-means; the first seeded as a single network is) whose final features the last k-means clusters side by
+              side, each block over the square root of their count: an ensemble against the training''s seed-to-seed variance,
+              at a cost linear in it. The default is one: three came out no better (docs/RESULTS.md).'
             minimum: 1
           outline_distance:
             type: boolean
-            description: whether the network's inputs (and the segments' input statistics) carry each voxel's distance
-              from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance); walls lie
-              on it, what stands against them within a metre, the middle of the room far from it.
+            description: 'whether the network''s inputs (and so the segments'' input statistics) carry each voxel''s distance
+              from the outline of the scan''s floor plan (``pointgs_stages.geometry.features3d.outline_distance``): walls
+              lie on it, what stands against them within a metre, the middle of a room far from it; the network''s pooling
+              cells (1 m at most) cannot see that far.'
           colour_reference:
             type: string
             enum:
             - scene
             - absolute
-            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab (over
-              its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it differs from
-              its own room, whatever the room's paint, light, white balance and exposure; ``absolute`` keeps the raw Lab,
-              with which one room's walls take one class and another room's walls another.
+            description: 'what the colour inputs are measured from: ``scene`` (the default) subtracts each scene''s median
+              CIE Lab (over its voxels, weighted by their points) from its voxels'' Lab, so the segments'' colour statistics
+              say how a segment differs from its own room; ``absolute`` keeps the raw Lab. A scan''s colours shift as
+              a whole with its paint, light and the camera''s white balance and exposure, and with absolute colour the
+              final k-means gives one room''s walls a class and another room''s walls another.'
   evaluate:
     type: object
     additionalProperties: false
@@ -1252,8 +1283,9 @@ properties:
       num_classes:
         type: integer
         default: 13
-        description: classes K of the dataset-level k-means. Unless a dataset's overrides, a variant or the config set
-          it, the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet).
+        description: classes K of the dataset-level k-means, the dataset's ground-truth class count. Unless a dataset's
+          overrides, a variant or the config set it, the workflow takes it from the dataset's class list (13 for S3DIS,
+          20 for ScanNet).
         minimum: 2
       voxel_size:
         type: number
@@ -1304,7 +1336,8 @@ properties:
       kmeans_init:
         type: integer
         default: 1000
-        description: k-means restarts (the best inertia wins); as many as the group stage's.
+        description: k-means restarts (the best inertia wins); as many as the group stage's, so neither side's classes
+          depend more on its seed than the other's.
       seed:
         type: integer
         default: 0
@@ -1319,15 +1352,16 @@ properties:
         - descriptors
         - learned
         default: descriptors
-        description: How the superpoints become K classes. ``descriptors``, k-means of the handcrafted features; ``learned``,
-          the group stage's learned grouping on the superpoints (beside PointGS with the same grouping, it shows what
-          PointGS's segments contribute). With ``learned``, the workflow passes group.learned as baseline.learned unless
-          the config sets baseline.learned itself.
+        description: 'how the superpoints become K classes: ``descriptors`` (k-means of the handcrafted features above)
+          or ``learned`` (the group stage''s learned grouping, ``pointgs_stages.geometry.learned_grouping``, on these
+          superpoints; beside PointGS with the same grouping, it shows what PointGS''s segments contribute). With ``learned``,
+          the workflow passes ``group.learned`` as ``baseline.learned`` unless the config sets ``baseline.learned`` itself.'
       learned:
         type: object
         additionalProperties: false
-        description: Parameters of the learned grouping (pointgs_stages.geometry.learned_config.LearnedConfig), also used
-          by the baseline with grouping set to learned.
+        description: parameters of the learned grouping (``pointgs_stages.geometry.learned_config.LearnedConfig``) when
+          ``grouping`` is ``learned``; the workflow passes the group stage's ``learned`` unless the config sets ``baseline.learned``
+          itself.
         default:
           rounds: 3
           steps_per_round: 100
@@ -1358,7 +1392,7 @@ properties:
         properties:
           rounds:
             type: integer
-            description: pseudo-label rounds (k-means of the segment features then training).
+            description: pseudo-label rounds (k-means of the segment features, then training on the primitives).
             minimum: 1
           steps_per_round:
             type: integer
@@ -1366,7 +1400,8 @@ properties:
             minimum: 1
           primitives_per_class:
             type: integer
-            description: pseudo-classes per dataset class in each round.
+            description: 'pseudo-classes per dataset class in each round (P = this * K): more than K, so that a round''s
+              k-means need not merge two classes yet (GrowSP clusters into 300 primitives for 20 classes).'
             minimum: 1
           hidden:
             type: integer
@@ -1374,7 +1409,7 @@ properties:
             minimum: 1
           embedding_dim:
             type: integer
-            description: size of the learned unit-length feature per voxel.
+            description: size of the learned (unit-length) feature per voxel.
             minimum: 1
           input_scales:
             type: array
@@ -1387,7 +1422,7 @@ properties:
             items:
               type: number
               exclusiveMinimum: 0
-            description: grid cell edges (metres) the network mean-pools over.
+            description: grid cell edges (metres) the network mean-pools its hidden features over.
           learning_rate:
             type: number
             description: Adam step size.
@@ -1398,69 +1433,77 @@ properties:
             exclusiveMinimum: 0
           max_train_voxels:
             type: integer
-            description: per scene, the voxels a round trains on (a fixed random sample); docs/RESULTS.md and CHANGELOG.md
-              (1a8d9bc) have what it costs and gives against more.
+            description: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are embedded
+              for the clustering. 10000 is about a fifth of a 100k-point room's 5 cm voxels; what it costs and gives against
+              more is in docs/RESULTS.md and CHANGELOG.md (1a8d9bc).
             minimum: 1
           scenes_per_step:
             type: integer
-            description: scenes in each step's batch.
+            description: scenes in each step's batch (a random subset when the dataset has more).
             minimum: 1
           input_weight:
             type: number
-            description: weight of the standardised input statistics beside the learned features in the final k-means.
+            description: weight of the standardised input statistics beside the learned features in the final k-means
+              (0 clusters the learned features alone).
             minimum: 0
           descriptor_weight:
             type: number
-            description: weight of the stage's handcrafted segment descriptors (group.feature_weights, or the baseline's)
-              beside the learned features in the final k-means.
+            description: 'weight of the calling stage''s handcrafted segment descriptors (``group.feature_weights``, or
+              the baseline''s) beside the learned features in the final k-means (0: none; the descriptors are computed
+              only when it is above 0).'
             minimum: 0
           network_colour:
             type: boolean
-            description: whether the network sees the colour inputs (without, it learns from geometry and colour enters
-              through the segments' input statistics only).
+            description: whether the network sees the colour inputs. Without them it learns from geometry alone, and colour
+              enters the grouping only through the segments' input statistics (``input_weight``).
           kmeans_init:
             type: integer
-            description: restarts of the final k-means.
+            description: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
             minimum: 1
           round_kmeans_init:
             type: integer
-            description: restarts of each round's k-means into primitives (pseudo-labels need not be the best optimum,
-              so few restarts do).
+            description: restarts of each round's k-means into primitives. A round's pseudo-labels need not be the best
+              optimum (the network only learns which superpoints are alike), so few restarts do.
             minimum: 1
           train_on:
             type: string
             enum:
             - superpoints
             - segments
-            description: what the network's pseudo-labels are made of. ``superpoints``, each scene's FH superpoints (pointgs_stages.geometry.superpoints,
-              the baseline's defaults on this stage's voxel grid), many more targets than PointGS's segments; ``segments``,
-              the segments being grouped. The baseline's segments are its superpoints, so for it both are the same.
+            description: 'what the network''s pseudo-labels are made of: ``superpoints`` (each scene''s FH superpoints,
+              ``pointgs_stages.geometry.superpoints.SuperpointParams`` defaults on this stage''s voxel grid; many more
+              targets than PointGS''s segments) or ``segments`` (the segments being grouped). The baseline''s segments
+              are its superpoints, so for it the two are the same.'
           ensemble_rounds:
             type: boolean
-            description: the final k-means clusters every round's learned features of the grouped segments side by side
-              (a snapshot ensemble over the pseudo-label rounds, each block over the square root of the rounds); false
-              (default), the last round's alone, since on the real ScanNet sample it widened the group seeds' spread (docs/RESULTS.md,
-              "Grouping").
+            description: 'whether the final k-means clusters every round''s learned features of the grouped segments side
+              by side (each round''s network after its training, the blocks over the square root of the rounds, so together
+              they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds; False (the default)
+              clusters the last round''s alone: the ensemble helped on the synthetic demo and hurt on the real ScanNet
+              sample, where it widened the group seeds'' spread (docs/RESULTS.md, "Grouping").'
           networks:
             type: integer
-            description: independently trained grouping networks (own initialisation, samples and pseudo-labels) whose
-              final features the last k-means clusters side by side, each block over the square root of their count; an
-              ensemble against the training's seed-to-seed variance, at a cost linear in it.
+            description: 'independently trained grouping networks (each its own initialisation, training samples and pseudo-label
+              k-means; the first seeded as a single network is) whose final features the last k-means clusters side by
+              side, each block over the square root of their count: an ensemble against the training''s seed-to-seed variance,
+              at a cost linear in it. The default is one: three came out no better (docs/RESULTS.md).'
             minimum: 1
           outline_distance:
             type: boolean
-            description: whether the network's inputs (and the segments' input statistics) carry each voxel's distance
-              from the outline of the scan's floor plan (pointgs_stages.geometry.features3d.outline_distance); walls lie
-              on it, what stands against them within a metre, the middle of the room far from it.
+            description: 'whether the network''s inputs (and so the segments'' input statistics) carry each voxel''s distance
+              from the outline of the scan''s floor plan (``pointgs_stages.geometry.features3d.outline_distance``): walls
+              lie on it, what stands against them within a metre, the middle of a room far from it; the network''s pooling
+              cells (1 m at most) cannot see that far.'
           colour_reference:
             type: string
             enum:
             - scene
             - absolute
-            description: what the colour inputs are measured from. ``scene`` subtracts each scene's median CIE Lab (over
-              its voxels, weighted by their points) from its voxels' Lab, so a segment's colour says how it differs from
-              its own room, whatever the room's paint, light, white balance and exposure; ``absolute`` keeps the raw Lab,
-              with which one room's walls take one class and another room's walls another.
+            description: 'what the colour inputs are measured from: ``scene`` (the default) subtracts each scene''s median
+              CIE Lab (over its voxels, weighted by their points) from its voxels'' Lab, so the segments'' colour statistics
+              say how a segment differs from its own room; ``absolute`` keeps the raw Lab. A scan''s colours shift as
+              a whole with its paint, light and the camera''s white balance and exposure, and with absolute colour the
+              final k-means gives one room''s walls a class and another room''s walls another.'
   figures:
     type: object
     additionalProperties: false

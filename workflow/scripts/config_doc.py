@@ -6,8 +6,9 @@
 The schemas are the one source of the keys, their types, defaults and descriptions
 (`workflow/schemas/config.schema.yaml` for config/config.yaml, `--config` and `--configfile`;
 `workflow/schemas/dataset.schema.yaml` for the files in config/datasets/); the stage dataclasses, which declare
-each key's type, default and bounds, are checked against the first by tests/test_workflow.py and
-tests/test_config_bounds.py, and this page is checked against both by tests/test_config_doc.py.
+each key's type, default and bounds and, in their docstrings, its description, write the stage sections of the
+first (workflow/scripts/config_schema.py; tests/test_config_schema.py, tests/test_workflow.py and
+tests/test_config_bounds.py check them), and this page is checked against both by tests/test_config_doc.py.
 So a key added to a schema reaches the page by running this script, never by hand.
 """
 

@@ -7,17 +7,22 @@ Each stage's config dataclass (its record in pointgs_stages.pipeline.stages name
 types (``int``, ``float | None``, ``Literal[...]``), defaults and bounds (``pointgs_stages.bounds.bounded``). This
 script writes those into the schema's section of the stage: ``type``, ``enum``, ``default`` and ``minimum``,
 ``maximum``, ``exclusiveMinimum``, ``exclusiveMaximum`` (of the items, for a list's bounds), for every key and
-nested section. The schema keeps what the dataclasses do not say: each key's ``description``, the top-level keys
-and what a list's or mapping's items look like. A key missing from the schema gets an empty description
-(tests/test_workflow.py refuses that: write one); a key the dataclass lost is dropped. Then regenerate
-docs/CONFIG.md with workflow/scripts/config_doc.py. tests/test_config_schema.py fails while the schema is stale.
+nested section, and each key's ``description`` from the key's entry in the ``Attributes:`` (or ``Args:``) section
+of its dataclass's docstring, or of a base class's for an inherited key: the one place a key's description is
+written (whitespace folded, a Sphinx role such as :mod: written as a literal). The schema keeps what the
+dataclasses do not say: the stage sections' own descriptions, the top-level keys and what a list's or mapping's
+items look like. A key without a docstring entry gets an empty description (tests/test_config_schema.py and
+tests/test_workflow.py refuse that: write one); a key the dataclass lost is dropped. Then regenerate docs/CONFIG.md
+with workflow/scripts/config_doc.py. tests/test_config_schema.py fails while the schema is stale.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import json
+import re
 import sys
 import typing
 from pathlib import Path
@@ -56,6 +61,41 @@ def json_type(hint) -> tuple[list[str], list | None]:
     return [_JSON_TYPES[hint]], None
 
 
+_SECTION = re.compile(r"(Attributes|Args):\s*")
+_ENTRY = re.compile(r"(\w+)(?: \([^)]*\))?:(?:\s+(.*))?")
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")
+
+
+def _docstring_entries(doc: str | None) -> dict[str, str]:
+    """The ``name: text`` entries of a Google-style docstring's ``Attributes:`` and ``Args:`` sections."""
+    entries: dict[str, list[str]] = {}
+    section_indent = name = None
+    entry_indent = 0
+    for line in inspect.cleandoc(doc or "").splitlines():
+        indent = len(line) - len(line.lstrip())
+        if _SECTION.fullmatch(line.strip()):
+            section_indent, name = indent, None
+        elif section_indent is None or not line.strip():
+            continue
+        elif indent <= section_indent:
+            section_indent = name = None
+        elif (entry := _ENTRY.fullmatch(line.strip())) and (name is None or indent <= entry_indent):
+            name, entry_indent = entry.group(1), indent
+            entries[name] = [entry.group(2) or ""]
+        elif name is not None:
+            entries[name].append(line.strip())
+    return {key: " ".join(" ".join(parts).split()) for key, parts in entries.items()}
+
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """Each key's description: its entry in the docstring of ``cls`` or, for an inherited field, of the nearest base
+    class that documents it, whitespace folded and each Sphinx role (:mod:, :class:, ...) written as a literal."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        docs.update(_docstring_entries(klass.__dict__.get("__doc__")))
+    return {key: _ROLE.sub(r"``\1``", text) for key, text in docs.items()}
+
+
 def _default(field: dataclasses.Field):
     value = field.default_factory() if field.default_factory is not dataclasses.MISSING else field.default
     return json.loads(json.dumps(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value))
@@ -65,12 +105,14 @@ def write_section(cls: type, node: dict, top: bool) -> None:
     """Sets ``node``'s properties (a section of the schema) from the dataclass ``cls``; ``top``: a stage section,
     whose keys carry their defaults (a nested section's keys take theirs from the section's own default)."""
     hints = typing.get_type_hints(cls)
+    docs = attribute_docs(cls)
     old = node.get("properties", {})
     props = {}
     fields = {field.name: field for field in dataclasses.fields(cls)}
     # the schema's order of its keys (docs/CONFIG.md's rows), a new key last
     for field in [fields[name] for name in old if name in fields] + [f for n, f in fields.items() if n not in old]:
         prop = dict(old.get(field.name, {"description": ""}))
+        prop["description"] = docs.get(field.name, "")
         hint = hints[field.name]
         if dataclasses.is_dataclass(hint):
             prop["type"] = "object"

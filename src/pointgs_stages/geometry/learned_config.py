@@ -28,37 +28,40 @@ class LearnedConfig:
         input_scales: grid cell edges (metres) of the input context statistics.
         pool_scales: grid cell edges (metres) the network mean-pools its hidden features over.
         learning_rate: Adam step size.
-        temperature: of the cosine classifier's logits.
+        temperature: temperature of the cosine classifier's logits.
         max_train_voxels: per scene, the voxels a round trains on (a fixed random sample per scene); all voxels are
             embedded for the clustering. 10000 is about a fifth of a 100k-point room's 5 cm voxels; what it costs and
             gives against more is in docs/RESULTS.md and CHANGELOG.md (1a8d9bc).
         scenes_per_step: scenes in each step's batch (a random subset when the dataset has more).
         input_weight: weight of the standardised input statistics beside the learned features in the final
             k-means (0 clusters the learned features alone).
-        descriptor_weight: weight of the calling stage's handcrafted segment descriptors beside the learned
-            features in the final k-means (0: none; the descriptors are computed only when it is above 0).
+        descriptor_weight: weight of the calling stage's handcrafted segment descriptors (``group.feature_weights``,
+            or the baseline's) beside the learned features in the final k-means (0: none; the descriptors are
+            computed only when it is above 0).
         network_colour: whether the network sees the colour inputs. Without them it learns from geometry alone,
             and colour enters the grouping only through the segments' input statistics (``input_weight``).
         kmeans_init: restarts of the final k-means; see ``group.kmeans_init`` for why so many.
         round_kmeans_init: restarts of each round's k-means into primitives. A round's pseudo-labels need not be
             the best optimum (the network only learns which superpoints are alike), so few restarts do.
-        train_on: what the network's pseudo-labels are made of: ``superpoints`` (the scene's FH superpoints,
-            :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid) or
-            ``segments`` (the segments being grouped). The baseline's segments are its superpoints, so
-            for it the two are the same.
-        ensemble_rounds: the final k-means clusters every round's learned features of the grouped segments side by
-            side (each round's network after its training, the blocks over the square root of the rounds, so
-            together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds;
-            False (the default) clusters the last round's alone: the ensemble helped on the synthetic demo and hurt
-            on the real ScanNet sample (docs/RESULTS.md).
-        networks: independently trained networks (each its own initialisation, training samples and pseudo-label
-            k-means; the first seeded as a single network is) whose final features the last k-means clusters side
-            by side, each block over the square root of their count: an ensemble against the training's
-            seed-to-seed variance, at a cost linear in it. One: three came out no better (docs/RESULTS.md).
+        train_on: what the network's pseudo-labels are made of: ``superpoints`` (each scene's FH superpoints,
+            :class:`pointgs_stages.geometry.superpoints.SuperpointParams` defaults on this stage's voxel grid; many
+            more targets than PointGS's segments) or ``segments`` (the segments being grouped). The baseline's
+            segments are its superpoints, so for it the two are the same.
+        ensemble_rounds: whether the final k-means clusters every round's learned features of the grouped segments
+            side by side (each round's network after its training, the blocks over the square root of the rounds, so
+            together they keep a total variance of about 1), a snapshot ensemble over the pseudo-label rounds; False
+            (the default) clusters the last round's alone: the ensemble helped on the synthetic demo and hurt on the
+            real ScanNet sample, where it widened the group seeds' spread (docs/RESULTS.md, "Grouping").
+        networks: independently trained grouping networks (each its own initialisation, training samples and
+            pseudo-label k-means; the first seeded as a single network is) whose final features the last k-means
+            clusters side by side, each block over the square root of their count: an ensemble against the
+            training's seed-to-seed variance, at a cost linear in it. The default is one: three came out no better
+            (docs/RESULTS.md).
         outline_distance: whether the network's inputs (and so the segments' input statistics) carry each voxel's
-            distance from the outline of the scan's floor plan (:func:`pointgs_stages.geometry.features3d.
-            outline_distance`): walls lie on it, what stands against them within a metre, the middle of a room far
-            from it; the network's pooling cells (1 m at most) cannot see that far.
+            distance from the outline of the scan's floor plan
+            (:func:`pointgs_stages.geometry.features3d.outline_distance`): walls lie on it, what stands against them
+            within a metre, the middle of a room far from it; the network's pooling cells (1 m at most) cannot see
+            that far.
         colour_reference: what the colour inputs are measured from: ``scene`` (the default) subtracts each scene's
             median CIE Lab (over its voxels, weighted by their points) from its voxels' Lab, so the segments' colour
             statistics say how a segment differs from its own room; ``absolute`` keeps the raw Lab. A scan's

@@ -41,13 +41,14 @@ class SeamParams:
     """Parameters of the merge across the parts' seams (``group.seams``).
 
     Attributes:
-        enabled: whether segments cut in two by the cut between two parts are merged before the grouping.
+        enabled: whether segments cut in two by the seam between two parts are merged before the grouping.
         max_angle_deg: largest angle between two touching voxels' normals across the seam for their contact to
             continue one surface. Wide, since a real scan's voxel normals are noisy by 10-20 degrees; a surface
             meeting another at a corner (a table top and a chair's back, a floor and a wall) is at 60-90.
         min_share: least share of each segment's seam contacts (the larger segment's included) that must be
             continuous contacts with the other for the two to merge: an object cut by the seam meets its own other
-            half there more than anything else, on both sides.
+            half there more than anything else, on both sides, while what merely touches across the seam (a chair
+            under a table top, a board on a wall) is a small share of the larger one's.
         min_contacts: fewest continuous contacts for a merge, so that two specks touching at a voxel stay apart.
     """
 

@@ -60,24 +60,25 @@ class SurfaceParams:
     """Parameters of the whole-surface step (``group.surfaces``).
 
     Attributes:
-        enabled: whether the group stage keeps the room's large planes whole before grouping.
+        enabled: whether the room's large planes are kept whole before the grouping.
         min_area: least area (square metres) of a structural plane; rooms' walls and floors are several square
             metres, a table top or a shelf one or less.
-        max_angle_deg: largest angle between a superpoint's normal and a plane's that still puts it on the plane.
-        max_offset: largest distance (metres) of a superpoint's centroid from a plane, along the plane's normal:
+        max_angle_deg: largest angle between a superpoint's (or a voxel's) normal and a plane's that still puts it
+            on the plane.
+        max_offset: largest distance (metres) from a plane, along its normal, of a superpoint's centroid or a voxel:
             about a voxel, below the 10-20 cm by which a cabinet front or a table stands off a wall or the floor.
         max_thickness: thickest superpoint (standard deviation along its normal, metres) that counts as flat; a
             scan's noise on a wall is 1-2 cm.
         min_voxels: fewest voxels a superpoint needs for its plane to be trusted.
-        colour_sigmas: a superpoint joins a plane only while its mean colour is within this many of the plane's
-            colour standard deviations (Lab distance), so a picture or a board on a wall stays its own.
+        colour_sigmas: a superpoint or a voxel joins a plane only while its (mean) colour is within this many of the
+            plane's colour standard deviations (Lab distance), so a picture or a board on a wall stays its own.
         colour_slack: Lab units always allowed beyond that (a plane of one even colour has a spread near 0).
         vertical: whether vertical and sloped planes (walls) are kept whole too, not only horizontal ones (floors,
             ceilings, table tops). Off by default: a wall's plane also holds what hangs flat on it, and a board or a
             door of the wall's own colour and texture joins it (docs/RESULTS.md: the shared S3DIS room's board and
             wall become one plane), while a floor's plane holds only floor and rugs.
-        boundaries: the roles (of :data:`BOUNDARY_ROLES`) whose structural planes, where they bound the room
-            (nothing of the scan beyond them, :func:`boundary_roles`), are named by that role, one class per role
+        boundaries: the roles (of ``pointgs_stages.geometry.surfaces.BOUNDARY_ROLES``) whose structural planes,
+            where they bound the room (nothing of the scan beyond them), are named by that role, one class per role
             over the dataset, instead of by the grouping's k-means; empty: none. Walls are left out by default: on
             real scans the vertical planes with nothing behind them are as often doors, windows and curtains as
             walls.
@@ -85,13 +86,13 @@ class SurfaceParams:
             a wall, below the depth of the furniture behind a cabinet front or under a table top.
         boundary_leak: the share of a plane's points that may lie beyond it (a reflection, a doorway, the scan's
             noise) with the plane still bounding the room.
-        boundary_cell: edge (metres) of the grid over a plane's own area that decides what lies beyond it: only
-            what lies behind the plane itself counts, not behind its infinite extension.
+        boundary_cell: grid cell edge (metres) over a plane's own area that decides what lies beyond it: only what
+            lies behind the plane itself counts, not behind its infinite extension.
         floor_layer: the floor is one surface by where it lies, whatever its colour or the scan's density: the
             voxels within ``max_offset`` of the largest floor plane's height that no plane took (a second material,
-            which the planes' colour test cut off) join it, and where no structural plane bounds the room from
-            below (in a sparse scan a 5 cm voxel holds one or two points, and the floor's superpoints are neither
-            flat nor horizontal enough) the scan's lowest horizontal layer is the floor (:func:`floor_layer`).
+            which the planes' colour test cut off) join it, and where no structural plane bounds the room from below
+            (in a sparse scan a 5 cm voxel holds one or two points, and the floor's superpoints are neither flat nor
+            horizontal enough) the scan's lowest horizontal layer covering ``min_area`` is the floor.
     """
 
     enabled: bool = True

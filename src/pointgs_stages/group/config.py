@@ -32,29 +32,40 @@ class GroupConfig:
     """Parameters of the group stage.
 
     Attributes:
-        num_classes: K, the dataset's number of classes (13 for S3DIS, 20 for ScanNet).
+        num_classes: K, the dataset's number of classes. Unless a dataset's overrides, a variant or the config set
+            it, the workflow takes it from the dataset's class list (13 for S3DIS, 20 for ScanNet); this default is
+            the stage's own, for direct calls.
         seed: k-means random state.
         feature_weights: Multiplier of each standardised feature group (keys of ``FEATURE_GROUPS``); 0 drops a
             group; groups not named keep their default weight.
         kmeans_init: k-means restarts (the lowest inertia wins). A few hundred segments have many local optima of
-            near-equal inertia but very different classes, so the group seed alone moves the result with few
-            restarts; 1000 reach the same optimum from most seeds, and a restart costs milliseconds.
+            near-equal inertia but very different classes, so with few restarts the group seed alone moves the
+            result; 1000 reach the same optimum from most seeds, and a restart costs milliseconds (docs/RESULTS.md,
+            "Seeds").
         voxel_size: Voxel edge (metres) of the grid the point normals are estimated on.
         normal_k: Voxels in each voxel normal's PCA neighbourhood.
         up_axis: Index of the up coordinate (2 = z for S3DIS, ScanNet and the synthetic rooms).
-        context_scales: Grid cell edges (metres) of the ``context`` feature group, from part of an object to a
-            piece of furniture.
-        method: ``learned`` (the default: a network trained across the dataset's scenes,
-            :mod:`pointgs_stages.geometry.learned_grouping`; it uses ``voxel_size``, ``normal_k``, ``up_axis`` and ``seed`` from
-            here) or ``descriptors`` (k-means of the handcrafted descriptors above), which loses to it on real and
-            synthetic scans alike (docs/RESULTS.md).
-        learned: parameters of the learned grouping.
-        seams: the merge of each scene's segments that the cut between two of its parts split in two
-            (:mod:`pointgs_stages.geometry.seams`), before the whole surfaces; ``classes.h5`` keeps what was named
-            as ``units``.
-        surfaces: the merge of each scene's touching coplanar segments into whole surfaces before the grouping
-            (:mod:`pointgs_stages.geometry.surfaces`); the grouping then names those units, which ``classes.h5``
-            keeps as ``units`` beside the PointGS ``segments``.
+        context_scales: Grid cell edges (metres) of the ``context`` feature group (what surrounds a segment's
+            points), from part of an object to a piece of furniture.
+        method: How segments become the dataset's K classes: ``learned`` (the default), a small network trained
+            across all the dataset's scenes on k-means pseudo-labels of their superpoints (GrowSP-style,
+            ``group.learned``, :mod:`pointgs_stages.geometry.learned_grouping`; it uses ``voxel_size``,
+            ``normal_k``, ``up_axis`` and ``seed`` from here), then k-means of the segments' learned features beside
+            their own input statistics; or ``descriptors``, k-means of the handcrafted segment descriptors (the
+            feature groups above), which loses to it on real and synthetic scans alike (docs/RESULTS.md).
+        learned: Parameters of the learned grouping (:class:`pointgs_stages.geometry.learned_config.LearnedConfig`),
+            also used by the baseline with ``grouping`` set to ``learned``.
+        seams: the merge across the seams between a room's parts (:mod:`pointgs_stages.geometry.seams`). Each part
+            is segmented on its own, so the cut between two parts splits every wall, door or wardrobe it runs
+            through into two segments; before the whole surfaces and the grouping, two segments of different parts
+            merge again where the cut is the only thing between them (their touching voxels across the seam continue
+            one surface and are most of each one's contacts there). ``classes.h5`` keeps what was named as
+            ``units``.
+        surfaces: whole surfaces (:mod:`pointgs_stages.geometry.surfaces`). Before the grouping, each scene's large
+            horizontal planes (floor, ceiling; walls too with ``vertical``), found from its flat geometric
+            superpoints and grown over the voxels on them, replace the PointGS segments they cut through, so a floor
+            is named as one unit; those that bound the room are named by their role. ``classes.h5`` keeps the named
+            units as ``units`` beside the PointGS ``segments``.
     """
 
     num_classes: int = bounded(13, minimum=2)

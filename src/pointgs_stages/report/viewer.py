@@ -86,8 +86,10 @@ class ViewerConfig:
 
     Attributes:
         dataset: the dataset's name in the page's title (the workflow sets it).
-        max_points: most points drawn of one scene; a larger scene is subsampled to it.
-        max_page_points: most points of the whole page: each scene gets at most this over the number of scenes.
+        max_points: most points drawn of one scene; a larger scene is drawn with a random subsample of this many,
+            and the page says so (scores count every point).
+        max_page_points: most points of the whole page (each scene gets at most this over the number of scenes),
+            which keeps a page under ~50 MB (~20 bytes a point).
         seed: seed of the random subsample.
         point_size: the points' size on screen when the page opens, CSS pixels (a slider changes it).
         cut_height_fraction: points higher than this fraction of a scene's robust height range (1st to 99th
