@@ -1518,14 +1518,18 @@ properties:
         type: integer
         default: 360
         description: width of one panel in pixels.
+        minimum: 1
       panel_height:
         type: integer
         default: 280
         description: height of one panel in pixels.
+        minimum: 1
       fov_deg:
         type: number
         default: 40.0
         description: field of view of the cameras (across the smaller panel side), degrees.
+        exclusiveMinimum: 0
+        exclusiveMaximum: 180
       up_axis:
         default: z
         description: 'height axis: ``x``, ``y``, ``z`` or ``auto`` (shortest extent).'
@@ -1538,10 +1542,14 @@ properties:
         type: number
         default: 0.8
         description: points higher than this fraction of the robust height range are removed (ceiling).
+        maximum: 1
+        exclusiveMinimum: 0
       oblique_elevation_deg:
         type: number
         default: 50.0
         description: elevation of the oblique camera above the horizontal.
+        exclusiveMinimum: 0
+        exclusiveMaximum: 90
       oblique_azimuth_deg:
         type: number
         default: 225.0
@@ -1550,26 +1558,33 @@ properties:
         type: number
         default: 0.95
         description: the cloud's bounding circle spans this fraction of the field of view.
+        maximum: 1
+        exclusiveMinimum: 0
       splat_knn:
         type: integer
         default: 8
         description: disc radius from the distance to this neighbour (as in ``project``).
+        minimum: 1
       splat_scale:
         type: number
         default: 0.7
         description: disc radius in units of the point spacing.
+        exclusiveMinimum: 0
       max_splat_px:
         type: number
         default: 5.0
         description: cap on the disc radius in pixels.
+        exclusiveMinimum: 0
       max_points:
         type: integer
         default: 400000
         description: clouds with more points are subsampled (evenly, deterministic) to this many for drawing.
+        minimum: 1
       dpi:
         type: integer
         default: 100
         description: resolution of the text (the panels are drawn 1:1 whatever the dpi).
+        minimum: 1
   viewer:
     type: object
     additionalProperties: false
@@ -1585,11 +1600,13 @@ properties:
         default: 200000
         description: most points drawn of one scene; a larger scene is drawn with a random subsample of this many, and
           the page says so (scores count every point).
+        minimum: 1
       max_page_points:
         type: integer
         default: 2000000
         description: most points of the whole page (each scene gets at most this over the number of scenes), which keeps
           a page under ~50 MB (~20 bytes a point).
+        minimum: 1
       seed:
         type: integer
         default: 0
@@ -1598,10 +1615,13 @@ properties:
         type: number
         default: 2.0
         description: the points' size on screen when the page opens, CSS pixels (a slider changes it).
+        exclusiveMinimum: 0
       cut_height_fraction:
         type: number
         default: 0.8
         description: points higher than this fraction of a scene's robust height range (1st to 99th percentile) are hidden
           when the page opens, the ceiling, as in the pictures; a slider changes it, and 1 hides nothing.
+        maximum: 1
+        exclusiveMinimum: 0
 required:
 - default_dataset

@@ -34,6 +34,7 @@ from typing import Literal
 import numpy as np
 
 from pointgs_stages.geometry.cameras import check_points, intrinsics, look_at, resolve_up
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError
 from pointgs_stages.io import atomic_path, read_h5
@@ -92,43 +93,27 @@ class FiguresConfig:
     """
 
     method: str = "PointGS"
-    panel_width: int = 360
-    panel_height: int = 280
-    fov_deg: float = 40.0
+    panel_width: int = bounded(360, minimum=1)
+    panel_height: int = bounded(280, minimum=1)
+    fov_deg: float = bounded(40.0, exclusive_minimum=0, exclusive_maximum=180)
     up_axis: Literal["auto", "x", "y", "z"] = "z"
-    cut_height_fraction: float = 0.8
-    oblique_elevation_deg: float = 50.0
+    cut_height_fraction: float = bounded(0.8, exclusive_minimum=0, maximum=1)
+    oblique_elevation_deg: float = bounded(50.0, exclusive_minimum=0, exclusive_maximum=90)
     oblique_azimuth_deg: float = 225.0
-    fill_fraction: float = 0.95
-    splat_knn: int = 8
-    splat_scale: float = 0.7
-    max_splat_px: float = 5.0
-    max_points: int = 400_000
-    dpi: int = 100
+    fill_fraction: float = bounded(0.95, exclusive_minimum=0, maximum=1)
+    splat_knn: int = bounded(8, minimum=1)
+    splat_scale: float = bounded(0.7, exclusive_minimum=0)
+    max_splat_px: float = bounded(5.0, exclusive_minimum=0)
+    max_points: int = bounded(400_000, minimum=1)
+    dpi: int = bounded(100, minimum=1)
 
     def validate(self) -> None:
-        """Raises ConfigError naming the first invalid key."""
-        for key in ("panel_width", "panel_height", "splat_knn", "max_points", "dpi"):
-            if getattr(self, key) <= 0:
-                raise ConfigError(f"config key figures.{key}: must be positive, got {getattr(self, key)}")
-        for key in ("splat_scale", "max_splat_px"):
+        """Raises ConfigError naming the first invalid key (the bounds and ``up_axis``'s choices: check_bounds)."""
+        check_bounds(self, "figures")
+        for key in ("splat_scale", "max_splat_px"):  # no upper bound, but an infinite radius draws nothing
             value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"config key figures.{key}: must be positive, got {value}")
-        if not 0.0 < self.fov_deg < 180.0:
-            raise ConfigError(f"config key figures.fov_deg: must lie in (0, 180), got {self.fov_deg}")
-        if not 0.0 < self.cut_height_fraction <= 1.0:
-            raise ConfigError(
-                f"config key figures.cut_height_fraction: must lie in (0, 1], got {self.cut_height_fraction}"
-            )
-        if not 0.0 < self.oblique_elevation_deg < 90.0:
-            raise ConfigError(
-                f"config key figures.oblique_elevation_deg: must lie in (0, 90), got {self.oblique_elevation_deg}"
-            )
-        if not 0.0 < self.fill_fraction <= 1.0:
-            raise ConfigError(f"config key figures.fill_fraction: must lie in (0, 1], got {self.fill_fraction}")
-        if self.up_axis not in ("auto", "x", "y", "z"):
-            raise ConfigError(f"config key figures.up_axis: {self.up_axis!r} is not one of auto, x, y, z")
+            if not math.isfinite(value):
+                raise ConfigError(f"config key figures.{key}: must be finite, got {value}")
 
 
 # ----------------------------------------------------------------------------------------------------------------

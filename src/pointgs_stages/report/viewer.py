@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from pointgs_stages.bounds import bounded, check_bounds
 from pointgs_stages.cli import exit_process, run_stage
 from pointgs_stages.errors import ConfigError, InputError, PointGSError
 from pointgs_stages.evaluate import (
@@ -98,21 +99,15 @@ class ViewerConfig:
     """
 
     dataset: str = ""
-    max_points: int = 200_000
-    max_page_points: int = 2_000_000
+    max_points: int = bounded(200_000, minimum=1)
+    max_page_points: int = bounded(2_000_000, minimum=1)
     seed: int = 0
-    point_size: float = 2.0
-    cut_height_fraction: float = 0.8
+    point_size: float = bounded(2.0, exclusive_minimum=0)
+    cut_height_fraction: float = bounded(0.8, exclusive_minimum=0, maximum=1)
 
     def validate(self) -> None:
         """Raises ConfigError naming the first invalid key."""
-        for key in ("max_points", "max_page_points", "point_size"):
-            if not getattr(self, key) > 0:
-                raise ConfigError(f"config key viewer.{key}: must be positive, got {getattr(self, key)}")
-        if not 0.0 < self.cut_height_fraction <= 1.0:
-            raise ConfigError(
-                f"config key viewer.cut_height_fraction: must lie in (0, 1], got {self.cut_height_fraction}"
-            )
+        check_bounds(self, "viewer")
 
 
 # ----------------------------------------------------------------------------------------------------------------
