@@ -139,8 +139,8 @@ SIDE_STAGES: tuple[str, ...] = tuple(stage.name for stage in STAGES if stage.kin
 #: The stages whose sections a variant may override, in the order a variant's overrides take in its name.
 VARIANT_STAGES: tuple[str, ...] = (*STAGE_INPUTS, *SIDE_STAGES)
 #: Every stage in data-flow order: ingest (which has no config section; it reads what the dataset declares), the
-#: chain, the side stages. A stage module imports only stages before it (the baseline imports the group stage's
-#: learned grouping).
+#: chain, the side stages. No stage module imports another stage's (tests/test_layout.py); what two share lies below
+#: them.
 STAGE_ORDER: tuple[str, ...] = ("ingest", *VARIANT_STAGES)
 #: Config section -> ``"module:Class"`` of its dataclass, for every stage that has a section.
 CONFIG_CLASSES: dict[str, str] = {stage.name: stage.config for stage in STAGES if stage.config}
