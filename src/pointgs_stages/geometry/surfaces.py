@@ -485,7 +485,6 @@ def whole_surfaces(
         adjacency = voxel_adjacency(geometry.voxel_cells)
         voxel_plane = grow_planes(geometry.voxel_xyz, geometry.voxel_normals, voxel_lab, seed_plane, adjacency, planes,
                                   params)  # fmt: skip
-        plane_of_point = voxel_plane[geometry.voxel_of_point]
         plane_roles = np.full(num_planes, -1, np.int64)
         if params.boundaries:
             plane_roles = boundary_roles(geometry.voxel_xyz, voxel_points, voxel_plane, planes, up_axis, params)
@@ -493,7 +492,6 @@ def whole_surfaces(
             plane_roles = np.where(named, plane_roles, -1)
     else:
         voxel_plane = np.full(len(geometry.voxel_xyz), -1, np.int64)
-        plane_of_point = np.full(len(segments), -1, np.int64)
         plane_roles = np.zeros(0, np.int64)
     floor = BOUNDARY_ROLES.index("floor")
     if params.floor_layer and "floor" in params.boundaries:
@@ -511,9 +509,9 @@ def whole_surfaces(
         layer &= voxel_plane < 0
         if layer.any():
             voxel_plane = np.where(layer, target, voxel_plane)
-            plane_of_point = voxel_plane[geometry.voxel_of_point]
             if not floors.size:
                 plane_roles = np.append(plane_roles, floor)
+    plane_of_point = voxel_plane[geometry.voxel_of_point]
     units = np.where(plane_of_point >= 0, num_segments + plane_of_point, segments)
     present, compact = np.unique(units, return_inverse=True)
     roles = np.full(len(present), -1, np.int64)
